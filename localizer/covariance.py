@@ -1,0 +1,106 @@
+"""Pose covariance from the finite-difference Hessian of J (method.md §7, eqs 15-27).
+
+Notes
+-----
+Near the optimum q*, :math:`J(q) \\approx J_0 + \\tfrac12 (q-q^*)^T H (q-q^*)` (eq 15) and
+:math:`\\Sigma_q \\approx H^{-1}` (eq 17) when H is positive definite. H is assembled from
+centred differences: eqs 21-23 on the diagonal and the four-point eqs 24-26 off it, all
+19 poses evaluated in one batch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+from .field import DistanceField
+from .geometry import Pose
+from .model import ModelConfig, ScanPoints, costs
+
+
+@dataclass(frozen=True)
+class CovarianceResult:
+    """The Hessian, and its inverse when it is positive definite.
+
+    Attributes
+    ----------
+    hessian : (3, 3) over (x, y, yaw) in the map frame.
+    covariance : (3, 3) ``H⁻¹``, or ``None`` when H is not positive definite.
+    ok : True when ``covariance`` is valid.
+    reason : why it is not, in words, for the user.
+    """
+
+    hessian: np.ndarray
+    covariance: np.ndarray | None
+    ok: bool
+    reason: str = ""
+
+
+def fd_hessian(
+    field: DistanceField,
+    points: ScanPoints,
+    model: ModelConfig,
+    pose: Pose,
+    steps: tuple[float, float, float],
+) -> np.ndarray:
+    """The 3×3 Hessian of J at ``pose`` by eqs 21-27, with steps ``(h_x, h_y, h_θ)``."""
+    hx, hy, ht = steps
+    if not all(math.isfinite(h) and h > 0 for h in steps):
+        raise ConfigError(f"finite-difference steps must be > 0, got {steps}")
+    h = np.array([hx, hy, ht])
+    offsets = [np.zeros(3)]
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = h[i]
+        offsets += [e, -e]
+    pairs = [(0, 1), (0, 2), (1, 2)]
+    for i, j in pairs:
+        for si, sj in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+            e = np.zeros(3)
+            e[i], e[j] = si * h[i], sj * h[j]
+            offsets.append(e)
+    poses = np.asarray(pose, dtype=np.float64)[None, :] + np.array(offsets)
+    J = costs(field, points, model, poses)
+    J0 = J[0]
+    H = np.empty((3, 3))
+    for i in range(3):
+        H[i, i] = (J[1 + 2 * i] - 2.0 * J0 + J[2 + 2 * i]) / h[i] ** 2
+    for k, (i, j) in enumerate(pairs):
+        pp, pm, mp, mm = J[7 + 4 * k : 11 + 4 * k]
+        H[i, j] = H[j, i] = (pp - pm - mp + mm) / (4.0 * h[i] * h[j])
+    return H
+
+
+def covariance_from_hessian(H: np.ndarray, rel_tol: float = 1e-9) -> CovarianceResult:
+    """``H⁻¹`` when H is symmetric positive definite, else a flagged result with no covariance.
+
+    A direction with zero or negative curvature means J is flat or a saddle there (a
+    featureless corridor, a pose off the optimum): no finite covariance describes it.
+    """
+    H = 0.5 * (H + H.T)
+    if not np.all(np.isfinite(H)):
+        return CovarianceResult(H, None, False, "Hessian has non-finite entries")
+    eig = np.linalg.eigvalsh(H)
+    if eig[0] <= rel_tol * max(abs(eig[-1]), 1e-300):
+        names = "x, y, yaw"
+        return CovarianceResult(
+            H, None, False,
+            f"Hessian is not positive definite (eigenvalues {eig[0]:.3g}..{eig[-1]:.3g} over "
+            f"{names}): J is flat or curved the wrong way in some direction",
+        )
+    cov = np.linalg.inv(H)
+    return CovarianceResult(H, 0.5 * (cov + cov.T), True)
+
+
+def pose_covariance(
+    field: DistanceField,
+    points: ScanPoints,
+    model: ModelConfig,
+    pose: Pose,
+    steps: tuple[float, float, float],
+) -> CovarianceResult:
+    """Hessian at ``pose`` and the covariance it implies."""
+    return covariance_from_hessian(fd_hessian(field, points, model, pose, steps))

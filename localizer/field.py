@@ -1,0 +1,82 @@
+"""The distance field D_m(r) of method.md §3: exact EDT of the occupied cells, padded.
+
+The field is kept in image order (row 0 at the top), padded by ``pad`` cells of free
+space on every side so that endpoints just outside the mapped area still see a smooth
+distance (seed §3). Sampling is bilinear between cell centres (`kernels`), which makes
+J(q) continuous for refinement and for the finite-difference Hessian.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import MapError
+from .geometry import Pose
+from .maps import OccupancyMap
+
+DEFAULT_PAD_M = 2.0
+
+
+@dataclass(frozen=True)
+class DistanceField:
+    """Distances in metres to the nearest occupied cell, on the padded map grid.
+
+    Attributes
+    ----------
+    distance : (rows + 2 pad, cols + 2 pad) float64, image order.
+    resolution : metres per cell, as the map.
+    pad : cells of padding on each side.
+    n_rows, n_cols : size of the unpadded map.
+    origin : the map origin (pose of the grid's lower-left corner in the map frame).
+    free : (rows, cols) bool, the map's free cells, where a robot may stand.
+    outside : the distance reported for points beyond the padded grid.
+    """
+
+    distance: np.ndarray
+    resolution: float
+    pad: int
+    n_rows: int
+    n_cols: int
+    origin: Pose
+    free: np.ndarray
+    outside: float
+
+
+def build_field(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> DistanceField:
+    """Exact Euclidean distance transform of ``grid``'s occupied cells.
+
+    Unknown cells are not occupied (seed §3). Uses OpenCV's ``DIST_L2`` with the precise
+    mask, which is the exact EDT (Felzenszwalb & Huttenlocher) and runs multithreaded.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from localizer.maps import OccupancyMap
+    >>> data = np.zeros((5, 5), np.int8); data[2, 2] = 100
+    >>> f = build_field(OccupancyMap(data, 1.0, (0.0, 0.0, 0.0)), pad_m=1.0)
+    >>> float(f.distance[1 + 2, 1 + 4])
+    2.0
+    """
+    if not math.isfinite(pad_m) or pad_m < 0:
+        raise MapError(f"pad_m must be a finite distance >= 0, got {pad_m}")
+    occupied = grid.occupied
+    if not occupied.any():
+        raise MapError(f"{grid.source}: map has no occupied cells, nothing to match a scan against")
+    pad = int(math.ceil(pad_m / grid.resolution))
+    not_obstacle = np.pad(~occupied, pad, constant_values=True).astype(np.uint8)
+    dist_cells = cv2.distanceTransform(not_obstacle, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    distance = np.ascontiguousarray(dist_cells, dtype=np.float64) * grid.resolution
+    return DistanceField(
+        distance=distance,
+        resolution=float(grid.resolution),
+        pad=pad,
+        n_rows=grid.shape[0],
+        n_cols=grid.shape[1],
+        origin=grid.origin,
+        free=grid.free,
+        outside=float(distance.max()),
+    )

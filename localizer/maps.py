@@ -1,0 +1,315 @@
+"""ROS map_server maps: YAML + PGM/PNG in, `OccupancyMap` out, and back.
+
+The semantics follow nav2's ``map_io`` (the ROS 2 map_server), which ROS 1's
+map_server matches for 8-bit gray and RGB images:
+
+* ``shade`` is the mean of the colour channels divided by 255 (gray: the value).
+  In trinary mode an alpha channel is averaged in as a fourth channel.
+* ``occ = shade`` if ``negate`` else ``1 - shade``.
+* trinary: ``occ > occupied_thresh`` → 100, ``occ < free_thresh`` → 0, else -1.
+* scale: as trinary, but values in between become ``rint(100 (occ-free)/(occ-free))``;
+  a pixel that is not fully opaque is unknown.
+* raw: the cell is ``round(shade * 255)`` when it lies in 0..100, else -1.
+
+Cells are indexed ``(row, col)`` with row 0 at the *top* of the image, exactly as the
+file stores them. ``origin`` is the pose of the lower-left corner of the lower-left
+cell in the map frame, yaw included. `cell_to_world` / `world_to_cell` are the only
+conversion between the two.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+
+from .errors import MapError
+from .fileio import atomic_write
+from .geometry import Pose
+
+OCCUPIED = 100
+FREE = 0
+UNKNOWN = -1
+MODES = ("trinary", "scale", "raw")
+MAX_CELLS = 100_000_000  # 10k x 10k: beyond this a map is almost surely a mistake
+
+
+@dataclass(frozen=True)
+class OccupancyMap:
+    """An occupancy grid as map_server publishes it, in image row order.
+
+    Attributes
+    ----------
+    data : (rows, cols) int8, 100 occupied, 0 free, -1 unknown (1..99 in scale/raw mode).
+        Row 0 is the top of the image.
+    resolution : metres per cell.
+    origin : pose of the lower-left corner of the map in the map frame, ``(x, y, yaw)``.
+    """
+
+    data: np.ndarray
+    resolution: float
+    origin: Pose
+    negate: bool = False
+    occupied_thresh: float = 0.65
+    free_thresh: float = 0.196
+    mode: str = "trinary"
+    source: str = "<memory>"
+    frame_id: str = "map"
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, cols)``."""
+        return (int(self.data.shape[0]), int(self.data.shape[1]))
+
+    @property
+    def occupied(self) -> np.ndarray:
+        """Boolean mask of obstacle cells: 100, or in raw mode a value above occupied_thresh."""
+        if self.mode == "raw":
+            return self.data.astype(np.int16) > 100.0 * self.occupied_thresh
+        return self.data == OCCUPIED
+
+    @property
+    def free(self) -> np.ndarray:
+        """Boolean mask of free cells: the only places a robot may stand."""
+        if self.mode == "raw":
+            values = self.data.astype(np.int16)
+            return (values >= 0) & (values < 100.0 * self.free_thresh)
+        return self.data == FREE
+
+    @property
+    def unknown(self) -> np.ndarray:
+        """Boolean mask of unknown cells."""
+        return self.data == UNKNOWN
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        """Width and height in metres."""
+        rows, cols = self.shape
+        return (cols * self.resolution, rows * self.resolution)
+
+
+def cell_to_world(grid: OccupancyMap, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Centres of cells ``(row, col)`` (row 0 at top) as ``(N, 2)`` map-frame points."""
+    rows_f = np.asarray(rows, dtype=np.float64)
+    cols_f = np.asarray(cols, dtype=np.float64)
+    n_rows = grid.shape[0]
+    u = (cols_f + 0.5) * grid.resolution
+    v = (n_rows - rows_f - 0.5) * grid.resolution
+    ox, oy, oyaw = grid.origin
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    return np.stack([ox + c * u - s * v, oy + s * u + c * v], axis=-1)
+
+
+def world_to_cell(grid: OccupancyMap, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fractional ``(row, col)`` of map-frame points; cell centres land on integers."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    ox, oy, oyaw = grid.origin
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    dx, dy = pts[:, 0] - ox, pts[:, 1] - oy
+    u = c * dx + s * dy
+    v = -s * dx + c * dy
+    cols = u / grid.resolution - 0.5
+    rows = grid.shape[0] - 0.5 - v / grid.resolution
+    return rows, cols
+
+
+def _require(doc: dict[str, Any], key: str, where: str) -> Any:
+    if key not in doc:
+        raise MapError(f"{where}: missing required key '{key}'")
+    return doc[key]
+
+
+def _as_float(value: Any, key: str, where: str) -> float:
+    if isinstance(value, bool):
+        raise MapError(f"{where}: '{key}' must be a number, got {value!r}")
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as err:
+        raise MapError(f"{where}: '{key}' must be a number, got {value!r}") from err
+    if not math.isfinite(out):
+        raise MapError(f"{where}: '{key}' must be finite, got {value!r}")
+    return out
+
+
+def parse_map_yaml(text: str, where: str) -> dict[str, Any]:
+    """Validate a map YAML document; return its fields with map_server's types.
+
+    Required, as map_server requires them: ``image``, ``resolution``, ``origin``,
+    ``negate``, ``occupied_thresh``, ``free_thresh``. ``mode`` defaults to trinary.
+    """
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        first = str(err).splitlines()[0] if str(err) else "syntax error"
+        raise MapError(f"{where}: not valid YAML ({first})") from err
+    if not isinstance(doc, dict):
+        raise MapError(f"{where}: expected a YAML mapping with 'image', 'resolution', 'origin'")
+    image = _require(doc, "image", where)
+    if not isinstance(image, str) or not image.strip():
+        raise MapError(f"{where}: 'image' must be a file name, got {image!r}")
+    resolution = _as_float(_require(doc, "resolution", where), "resolution", where)
+    if resolution <= 0:
+        raise MapError(f"{where}: 'resolution' must be > 0, got {resolution}")
+    origin = _require(doc, "origin", where)
+    if not isinstance(origin, list) or len(origin) != 3:
+        raise MapError(f"{where}: 'origin' must be a list [x, y, yaw], got {origin!r}")
+    origin_t = tuple(_as_float(v, "origin", where) for v in origin)
+    negate_raw = _require(doc, "negate", where)
+    if isinstance(negate_raw, bool):
+        negate = negate_raw
+    elif isinstance(negate_raw, int) and negate_raw in (0, 1):
+        negate = bool(negate_raw)
+    else:
+        raise MapError(f"{where}: 'negate' must be 0 or 1, got {negate_raw!r}")
+    occ_th = _as_float(_require(doc, "occupied_thresh", where), "occupied_thresh", where)
+    free_th = _as_float(_require(doc, "free_thresh", where), "free_thresh", where)
+    if not 0.0 <= free_th <= occ_th <= 1.0:
+        raise MapError(
+            f"{where}: need 0 <= free_thresh <= occupied_thresh <= 1, "
+            f"got free_thresh={free_th}, occupied_thresh={occ_th}"
+        )
+    mode = doc.get("mode", "trinary")
+    if not isinstance(mode, str) or mode.lower() not in MODES:
+        raise MapError(f"{where}: 'mode' must be one of trinary, scale, raw; got {mode!r}")
+    known = {"image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode"}
+    return {
+        "image": image.strip(),
+        "resolution": resolution,
+        "origin": origin_t,
+        "negate": negate,
+        "occupied_thresh": occ_th,
+        "free_thresh": free_th,
+        "mode": mode.lower(),
+        "extra": {k: v for k, v in doc.items() if k not in known},
+    }
+
+
+def decode_image(content: bytes, where: str) -> np.ndarray:
+    """Decode PGM/PNG bytes to a (rows, cols) or (rows, cols, C) array, row 0 at the top."""
+    if not content:
+        raise MapError(f"{where}: image file is empty")
+    buf = np.frombuffer(content, dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise MapError(f"{where}: cannot decode image (not a valid PGM/PNG, or truncated)")
+    if img.ndim == 3 and img.shape[2] not in (1, 2, 3, 4):
+        raise MapError(f"{where}: unsupported image with {img.shape[2]} channels")
+    if img.size == 0:
+        raise MapError(f"{where}: image has no pixels")
+    if img.shape[0] * img.shape[1] > MAX_CELLS:
+        raise MapError(f"{where}: image of {img.shape[1]}x{img.shape[0]} pixels is too large")
+    return img
+
+
+def occupancy_from_image(
+    img: np.ndarray, negate: bool, occupied_thresh: float, free_thresh: float, mode: str
+) -> np.ndarray:
+    """Apply map_server's pixel rule to a decoded image; returns int8 cells in image order."""
+    full = 65535.0 if img.dtype == np.uint16 else 255.0
+    px = img.astype(np.float64)
+    alpha: np.ndarray | None = None
+    if px.ndim == 2:
+        color = px[:, :, None]
+    elif px.shape[2] in (2, 4):
+        alpha = px[:, :, -1]
+        color = px[:, :, :-1]
+    else:
+        color = px
+    # nav2 averages R, G and B (a gray pixel counts three times) plus, in trinary, alpha.
+    n_color = 3
+    total = color.sum(axis=2) * (n_color / color.shape[2])
+    if alpha is not None and mode == "trinary":
+        shade = (total + alpha) / (n_color + 1) / full
+    else:
+        shade = total / n_color / full
+    if mode == "raw":
+        value = np.round(shade * 255.0)
+        out = np.where((value >= 0) & (value <= 100), value, UNKNOWN)
+        return out.astype(np.int8)
+    occ = shade if negate else 1.0 - shade
+    out = np.full(occ.shape, UNKNOWN, dtype=np.int16)
+    if mode == "scale":
+        span = occupied_thresh - free_thresh
+        scaled = np.rint((occ - free_thresh) / span * 100.0) if span > 0 else np.zeros_like(occ)
+        out = np.clip(scaled, 0, 100).astype(np.int16)
+        if alpha is not None:
+            out[alpha < full] = UNKNOWN
+    out[occ > occupied_thresh] = OCCUPIED
+    out[occ < free_thresh] = FREE
+    if mode == "scale" and alpha is not None:
+        out[alpha < full] = UNKNOWN
+    return out.astype(np.int8)
+
+
+def map_from_bytes(yaml_text: str, image_bytes: bytes, source: str = "<upload>") -> OccupancyMap:
+    """Build a map from a YAML document and the bytes of its image (used by uploads)."""
+    fields = parse_map_yaml(yaml_text, source)
+    img = decode_image(image_bytes, f"{source}: image '{fields['image']}'")
+    data = occupancy_from_image(
+        img, fields["negate"], fields["occupied_thresh"], fields["free_thresh"], fields["mode"]
+    )
+    return OccupancyMap(
+        data=data,
+        resolution=fields["resolution"],
+        origin=fields["origin"],
+        negate=fields["negate"],
+        occupied_thresh=fields["occupied_thresh"],
+        free_thresh=fields["free_thresh"],
+        mode=fields["mode"],
+        source=source,
+        extra=fields["extra"],
+    )
+
+
+def load_map(yaml_path: str | os.PathLike[str]) -> OccupancyMap:
+    """Load a map_server YAML and its image (``image`` is relative to the YAML)."""
+    path = Path(yaml_path)
+    if not path.is_file():
+        raise MapError(f"{path}: map YAML not found")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise MapError(f"{path}: cannot read map YAML ({err})") from err
+    fields = parse_map_yaml(text, str(path))
+    image_path = Path(fields["image"])
+    if not image_path.is_absolute():
+        image_path = path.parent / image_path
+    if not image_path.is_file():
+        raise MapError(f"{path}: image '{fields['image']}' not found at {image_path}")
+    try:
+        content = image_path.read_bytes()
+    except OSError as err:
+        raise MapError(f"{image_path}: cannot read image ({err})") from err
+    return map_from_bytes(text, content, source=str(path))
+
+
+def save_map(grid: OccupancyMap, yaml_path: str | os.PathLike[str]) -> Path:
+    """Write ``grid`` as map_saver does: trinary PGM (0 occupied, 254 free, 205 unknown)."""
+    path = Path(yaml_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image_path = path.with_suffix(".pgm")
+    img = np.full(grid.shape, 205, dtype=np.uint8)
+    img[grid.free] = 254
+    img[grid.occupied] = 0
+    ok, encoded = cv2.imencode(".pgm", img)
+    if not ok:
+        raise MapError(f"{image_path}: cannot encode PGM")
+    atomic_write(image_path, encoded.tobytes())
+    doc = (
+        f"image: {image_path.name}\n"
+        f"mode: trinary\n"
+        f"resolution: {grid.resolution:.6g}\n"
+        f"origin: [{grid.origin[0]:.6f}, {grid.origin[1]:.6f}, {grid.origin[2]:.6f}]\n"
+        f"negate: 0\n"
+        f"occupied_thresh: 0.65\n"
+        f"free_thresh: 0.25\n"
+    )
+    atomic_write(path, doc.encode())
+    return path

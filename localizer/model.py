@@ -1,0 +1,234 @@
+"""The observation model of method.md §4-5: per-point variance and the cost J(q).
+
+Notes
+-----
+Each endpoint i carries the variance (eqs 11-13)
+
+.. math:: \\sigma_i^2 = \\sigma_r^2 + (r_i \\sigma_\\theta)^2 + \\sigma_{map}^2
+
+and the negative log likelihood over all points is (eq 10)
+
+.. math:: J(q) = \\sum_i \\rho(d_i(q), \\sigma_i^2),\\quad d_i(q) = D_m(r_i(q))
+
+with ρ the seed's Gaussian ``d²/2σ²``, or a robust variant: truncated at ``c σ`` or a
+hit/random mixture, so that unmapped clutter costs a bounded amount per point.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kernels
+from .errors import ConfigError, ScanError
+from .field import DistanceField
+from .geometry import Pose, transform_points
+from .scans import LaserScan
+
+LOSSES = {"gaussian": kernels.GAUSSIAN, "truncated": kernels.TRUNCATED, "mixture": kernels.MIXTURE}
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Observation model parameters.
+
+    Attributes
+    ----------
+    sigma_r : radial range noise [m]; SICK LMS-class lidars are about 1-3 cm.
+    sigma_theta : beam angle noise [rad].
+    sigma_map : map uncertainty [m]; about one cell of a 5 cm map plus wall thickness.
+    loss : ``"truncated"`` (default, chosen by `globloc bench`), ``"gaussian"`` (seed
+        eq 10) or ``"mixture"``.
+    truncation : for ``truncated``, the distance in σ beyond which a point costs no more.
+    random_weight : for ``mixture``, the weight of the uniform "random return" part.
+    inlier_sigmas : a point is an inlier when its distance is within this many σ.
+    """
+
+    sigma_r: float = 0.03
+    sigma_theta: float = 0.005
+    sigma_map: float = 0.05
+    loss: str = "truncated"
+    truncation: float = 3.0
+    random_weight: float = 0.05
+    inlier_sigmas: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_r", "sigma_theta", "sigma_map"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name} must be a finite value >= 0, got {value}")
+        if self.sigma_r == 0 and self.sigma_map == 0:
+            raise ConfigError("sigma_r and sigma_map cannot both be 0 (a point would have σ = 0)")
+        if self.loss not in LOSSES:
+            raise ConfigError(f"loss must be one of {', '.join(LOSSES)}, got {self.loss!r}")
+        if not (math.isfinite(self.truncation) and self.truncation > 0):
+            raise ConfigError(f"truncation must be > 0, got {self.truncation}")
+        if not 0.0 < self.random_weight < 1.0:
+            raise ConfigError(f"random_weight must lie in (0, 1), got {self.random_weight}")
+        if not (math.isfinite(self.inlier_sigmas) and self.inlier_sigmas > 0):
+            raise ConfigError(f"inlier_sigmas must be > 0, got {self.inlier_sigmas}")
+
+    @property
+    def loss_id(self) -> int:
+        """Kernel id of the loss."""
+        return LOSSES[self.loss]
+
+    @property
+    def loss_param(self) -> float:
+        """The loss's one parameter, as the kernels take it."""
+        return self.random_weight if self.loss == "mixture" else self.truncation
+
+
+@dataclass(frozen=True)
+class ScanPoints:
+    """Endpoints of one or more scans in the robot base frame, with their σ².
+
+    Attributes
+    ----------
+    xy : (N, 2) float64 base-frame points.
+    ranges : (N,) measured ranges (distance from the lidar).
+    sigma2 : (N,) per-point variance, eqs 11-13.
+    """
+
+    xy: np.ndarray
+    ranges: np.ndarray
+    sigma2: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.xy.shape[0])
+
+    def subset(self, index: np.ndarray) -> ScanPoints:
+        """The points at ``index``."""
+        return ScanPoints(
+            np.ascontiguousarray(self.xy[index]),
+            np.ascontiguousarray(self.ranges[index]),
+            np.ascontiguousarray(self.sigma2[index]),
+        )
+
+    def decimate(self, max_points: int) -> ScanPoints:
+        """At most ``max_points`` points, evenly spread over the beam order (seed §6.1)."""
+        n = len(self)
+        if n <= max_points:
+            return self
+        index = np.unique(np.linspace(0, n - 1, max_points).round().astype(np.int64))
+        return self.subset(index)
+
+    def inflated(self, extra_sigma_xy: float, extra_sigma_theta: float) -> ScanPoints:
+        """Points whose σ² also covers a search cell of the given half-widths.
+
+        A pose on a coarse grid can be up to half a step from the true pose; adding that
+        offset's spread to σ² widens each basin to about one grid step, so the coarse
+        grid cannot step over it. Refinement levels shrink the inflation by 2 each time.
+        """
+        extra = extra_sigma_xy**2 + (self.ranges * extra_sigma_theta) ** 2
+        return ScanPoints(self.xy, self.ranges, self.sigma2 + extra)
+
+
+def scan_points(
+    scans: Sequence[LaserScan], model: ModelConfig, T_base_lidar: Pose | None = None
+) -> ScanPoints:
+    """Stack the valid endpoints of scans taken by a standing robot, in the base frame.
+
+    ``T_base_lidar`` (to base from lidar) overrides what each scan carries; a scan that
+    carries none and gets none is taken to be at the base origin.
+    """
+    if not scans:
+        raise ScanError("no scans given")
+    xy_parts, r_parts = [], []
+    for scan in scans:
+        mount = T_base_lidar or scan.T_base_lidar or (0.0, 0.0, 0.0)
+        pts = scan.points()
+        if len(pts) == 0:
+            continue
+        xy_parts.append(transform_points(mount, pts))
+        r_parts.append(scan.ranges[scan.valid])
+    if not xy_parts:
+        sources = ", ".join(sorted({s.source or "<scan>" for s in scans}))
+        raise ScanError(f"{sources}: no valid ranges (all beams are inf/NaN or outside range limits)")
+    xy = np.ascontiguousarray(np.concatenate(xy_parts), dtype=np.float64)
+    ranges = np.ascontiguousarray(np.concatenate(r_parts), dtype=np.float64)
+    sigma2 = model.sigma_r**2 + (ranges * model.sigma_theta) ** 2 + model.sigma_map**2
+    return ScanPoints(xy, ranges, np.ascontiguousarray(sigma2))
+
+
+def poses_to_grid(field: DistanceField, poses_map: np.ndarray) -> np.ndarray:
+    """Map-frame poses (N, 3) to the grid frame G that the kernels use."""
+    ox, oy, oyaw = field.origin
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    p = np.atleast_2d(np.asarray(poses_map, dtype=np.float64))
+    dx, dy = p[:, 0] - ox, p[:, 1] - oy
+    out = np.empty_like(p)
+    out[:, 0] = c * dx + s * dy
+    out[:, 1] = -s * dx + c * dy
+    out[:, 2] = p[:, 2] - oyaw
+    return np.ascontiguousarray(out)
+
+
+def poses_to_map(field: DistanceField, poses_grid: np.ndarray) -> np.ndarray:
+    """Grid-frame poses (N, 3) to the map frame, yaw wrapped to (-π, π]."""
+    ox, oy, oyaw = field.origin
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    p = np.atleast_2d(np.asarray(poses_grid, dtype=np.float64))
+    out = np.empty_like(p)
+    out[:, 0] = ox + c * p[:, 0] - s * p[:, 1]
+    out[:, 1] = oy + s * p[:, 0] + c * p[:, 1]
+    yaw = np.remainder(p[:, 2] + oyaw + math.pi, 2.0 * math.pi) - math.pi
+    out[:, 2] = np.where(yaw == -math.pi, math.pi, yaw)
+    return out
+
+
+def _field_args(field: DistanceField) -> tuple[np.ndarray, float, int, int, float]:
+    return (field.distance, field.resolution, field.pad, field.n_rows, field.outside)
+
+
+def costs_grid(
+    field: DistanceField, points: ScanPoints, model: ModelConfig, poses_grid: np.ndarray
+) -> np.ndarray:
+    """J(q) for grid-frame poses (N, 3)."""
+    return kernels._batch_costs(
+        *_field_args(field), points.xy[:, 0].copy(), points.xy[:, 1].copy(), points.sigma2,
+        model.loss_id, model.loss_param, np.ascontiguousarray(poses_grid, dtype=np.float64),
+    )
+
+
+def costs(
+    field: DistanceField, points: ScanPoints, model: ModelConfig, poses_map: np.ndarray
+) -> np.ndarray:
+    """J(q) for map-frame poses (N, 3), eq 10 with the configured loss."""
+    return costs_grid(field, points, model, poses_to_grid(field, poses_map))
+
+
+def grid_costs(
+    field: DistanceField,
+    points: ScanPoints,
+    model: ModelConfig,
+    positions_grid: np.ndarray,
+    thetas_grid: np.ndarray,
+) -> np.ndarray:
+    """J over all (heading, position) pairs in the grid frame; shape (T, M)."""
+    return kernels._grid_costs(
+        *_field_args(field), points.xy[:, 0].copy(), points.xy[:, 1].copy(), points.sigma2,
+        model.loss_id, model.loss_param,
+        np.ascontiguousarray(positions_grid, dtype=np.float64),
+        np.ascontiguousarray(thetas_grid, dtype=np.float64),
+    )
+
+
+def point_distances(field: DistanceField, points: ScanPoints, pose_map: Pose) -> np.ndarray:
+    """D_m(r_i(q)) of every point at one map-frame pose."""
+    q = poses_to_grid(field, np.array([pose_map]))[0]
+    return kernels._point_distances(
+        *_field_args(field), points.xy[:, 0].copy(), points.xy[:, 1].copy(),
+        float(q[0]), float(q[1]), float(q[2]),
+    )
+
+
+def inlier_fraction(
+    field: DistanceField, points: ScanPoints, model: ModelConfig, pose_map: Pose
+) -> float:
+    """Share of points within ``inlier_sigmas`` σ of an occupied cell at ``pose_map``."""
+    d = point_distances(field, points, pose_map)
+    return float(np.mean(d * d <= model.inlier_sigmas**2 * points.sigma2))

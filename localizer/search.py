@@ -1,0 +1,253 @@
+"""Global search over (x, y, yaw): the seed's coarse grid and ×2 refinement (method.md §6).
+
+All work happens in the grid frame G of `kernels`; poses go back to the map frame at the
+end. Candidate positions lie only in free space.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError, LocalizerError
+from .field import DistanceField
+from .hypotheses import non_maximum_suppression
+from .model import ModelConfig, ScanPoints, costs_grid, grid_costs, poses_to_grid, poses_to_map
+
+Progress = Callable[[float, str], "bool | None"]
+METHODS = ("grid",)
+
+
+class SearchCancelled(LocalizerError):
+    """The caller's progress callback asked the search to stop."""
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """Search parameters.
+
+    Attributes
+    ----------
+    method : ``"grid"``: the seed's coarse grid plus refinement.
+    region : ``(xmin, ymin, xmax, ymax)`` in the map frame, or ``None`` for the whole map.
+    xy_step : coarse grid step [m].
+    yaw_step : coarse heading step [rad].
+    levels : refinement levels, each halving both steps (seed §6.2).
+    coarse_points, fine_points : points kept after decimation at the coarse and fine stages.
+    refine_count : distinct coarse candidates that go on to refinement.
+    top_k : hypotheses returned.
+    nms_radius, nms_yaw : two poses closer than both are the same hypothesis.
+    fd_steps : ``(h_x, h_y, h_θ)`` for the Hessian; ``None`` = one map cell and 1°.
+    effective_points : independent observations per scan, for probabilities.
+    ambiguity_ratio : flag the result when #2 is at least this times as likely as #1.
+    """
+
+    method: str = "grid"
+    region: tuple[float, float, float, float] | None = None
+    xy_step: float = 0.25
+    yaw_step: float = math.radians(4.0)
+    levels: int = 5
+    coarse_points: int = 90
+    fine_points: int = 720
+    refine_count: int = 40
+    top_k: int = 5
+    nms_radius: float = 0.5
+    nms_yaw: float = math.radians(20.0)
+    fd_steps: tuple[float, float, float] | None = None
+    effective_points: float = 30.0
+    ambiguity_ratio: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        positive = ("xy_step", "yaw_step", "nms_radius", "nms_yaw", "effective_points")
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be > 0, got {value}")
+        for name in ("levels",):
+            if not 0 <= getattr(self, name) <= 12:
+                raise ConfigError(f"{name} must lie in 0..12, got {getattr(self, name)}")
+        for name in ("coarse_points", "fine_points", "refine_count", "top_k"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.ambiguity_ratio <= 1.0:
+            raise ConfigError(f"ambiguity_ratio must lie in (0, 1], got {self.ambiguity_ratio}")
+        if self.region is not None:
+            xmin, ymin, xmax, ymax = self.region
+            if not all(math.isfinite(v) for v in self.region) or xmin >= xmax or ymin >= ymax:
+                raise ConfigError(
+                    f"region must be XMIN YMIN XMAX YMAX with XMIN < XMAX and YMIN < YMAX, "
+                    f"got {self.region}"
+                )
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Refined, distinct poses in the map frame, best first, with the timing of each stage."""
+
+    poses: np.ndarray
+    cost: np.ndarray
+    timing: dict[str, float]
+    evaluations: int
+
+
+def candidate_positions(
+    field: DistanceField, step: float, region: tuple[float, float, float, float] | None
+) -> np.ndarray:
+    """Grid-frame (u, v) of one position per coarse block that holds free cells.
+
+    Each block of ``step`` × ``step`` metres contributes the centroid of its free cells,
+    so a corridor narrower than a block is not missed. Free cells outside ``region``
+    (a map-frame box) are left out first.
+    """
+    rows, cols = np.nonzero(field.free)
+    res = field.resolution
+    u = (cols + 0.5) * res
+    v = (field.n_rows - rows - 0.5) * res
+    if region is not None:
+        ox, oy, oyaw = field.origin
+        c, s = math.cos(oyaw), math.sin(oyaw)
+        x, y = ox + c * u - s * v, oy + s * u + c * v
+        xmin, ymin, xmax, ymax = region
+        inside = (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
+        u, v = u[inside], v[inside]
+    if len(u) == 0:
+        where = "inside the search region" if region is not None else "in the map"
+        raise LocalizerError(f"no free cells {where}: nowhere for the robot to stand")
+    bu = np.floor(u / step).astype(np.int64)
+    bv = np.floor(v / step).astype(np.int64)
+    block = (bv - bv.min()) * (int(bu.max() - bu.min()) + 1) + (bu - bu.min())
+    _, inverse, counts = np.unique(block, return_inverse=True, return_counts=True)
+    cu = np.bincount(inverse, weights=u) / counts
+    cv = np.bincount(inverse, weights=v) / counts
+    return np.ascontiguousarray(np.stack([cu, cv], axis=1))
+
+
+def _is_free(field: DistanceField, poses_grid: np.ndarray) -> np.ndarray:
+    cols = np.floor(poses_grid[:, 0] / field.resolution).astype(np.int64)
+    rows = field.n_rows - 1 - np.floor(poses_grid[:, 1] / field.resolution).astype(np.int64)
+    ok = (rows >= 0) & (rows < field.n_rows) & (cols >= 0) & (cols < field.n_cols)
+    out = np.zeros(len(poses_grid), dtype=bool)
+    out[ok] = field.free[rows[ok], cols[ok]]
+    return out
+
+
+_NEIGHBOURS = np.array(
+    [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.float64
+)
+
+
+def refine_grid(
+    field: DistanceField,
+    points: ScanPoints,
+    model: ModelConfig,
+    seeds_grid: np.ndarray,
+    xy_step: float,
+    yaw_step: float,
+    levels: int,
+    max_moves: int = 6,
+) -> tuple[np.ndarray, int]:
+    """Local grid descent from each seed, halving the steps at each of ``levels`` levels.
+
+    At each level every pose moves to the best of its 3×3×3 neighbourhood (positions kept
+    in free space) until it stays put; σ² carries the half-step inflation of that level,
+    and a last pass uses the plain model. Returns refined grid-frame poses and the count
+    of J evaluations.
+    """
+    poses = np.array(seeds_grid, dtype=np.float64, copy=True)
+    evaluations = 0
+    schedule = [(xy_step / 2**lvl, yaw_step / 2**lvl, True) for lvl in range(1, levels + 1)]
+    schedule.append((schedule[-1][0] if schedule else xy_step, schedule[-1][1] if schedule else yaw_step, False))
+    for step_xy, step_yaw, inflate in schedule:
+        pts = points.inflated(step_xy / 2, step_yaw / 2) if inflate else points
+        scale = np.array([step_xy, step_xy, step_yaw])
+        active = np.ones(len(poses), dtype=bool)
+        for _ in range(max_moves):
+            idx = np.nonzero(active)[0]
+            if len(idx) == 0:
+                break
+            trial = poses[idx, None, :] + _NEIGHBOURS[None, :, :] * scale
+            flat = trial.reshape(-1, 3)
+            J = costs_grid(field, pts, model, flat)
+            J[~_is_free(field, flat)] = np.inf
+            evaluations += len(flat)
+            J = J.reshape(len(idx), len(_NEIGHBOURS))
+            best = np.argmin(J, axis=1)
+            centre = len(_NEIGHBOURS) // 2
+            stay = (best == centre) | ~np.isfinite(J[np.arange(len(idx)), best])
+            moved = idx[~stay]
+            poses[moved] = trial[~stay, best[~stay]]
+            active[:] = False
+            active[moved] = True
+    return poses, evaluations
+
+
+def grid_search(
+    field: DistanceField,
+    points: ScanPoints,
+    model: ModelConfig,
+    config: SearchConfig,
+    progress: Progress | None = None,
+) -> SearchResult:
+    """The seed's coarse-to-fine search (§6): coarse grid, then ×2 refinement levels."""
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    positions = candidate_positions(field, config.xy_step, config.region)
+    thetas = np.arange(0.0, 2.0 * math.pi - 1e-12, config.yaw_step)
+    coarse = points.decimate(config.coarse_points).inflated(config.xy_step / 2, config.yaw_step / 2)
+    chunks = np.array_split(np.arange(len(thetas)), min(len(thetas), 16))
+    J = np.empty((len(thetas), len(positions)))
+    for n, chunk in enumerate(chunks):
+        J[chunk] = grid_costs(field, coarse, model, positions, thetas[chunk])
+        _report(progress, 0.8 * (n + 1) / len(chunks), "coarse grid")
+    evaluations = J.size
+    timing["coarse_s"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    flat = J.ravel()
+    n_pre = min(flat.size, max(50 * config.refine_count, 2000))
+    pre = np.argpartition(flat, n_pre - 1)[:n_pre]
+    t_idx, m_idx = np.divmod(pre, len(positions))
+    seeds = np.column_stack([positions[m_idx], thetas[t_idx]])
+    keep = non_maximum_suppression(
+        seeds, flat[pre], config.nms_radius, config.nms_yaw, config.refine_count
+    )
+    fine = points.decimate(config.fine_points)
+    refined, n_eval = refine_grid(
+        field, fine, model, seeds[keep], config.xy_step, config.yaw_step, config.levels
+    )
+    evaluations += n_eval
+    final_cost = costs_grid(field, fine, model, refined)
+    _report(progress, 0.95, "refine")
+    order = non_maximum_suppression(
+        refined, final_cost, config.nms_radius, config.nms_yaw, config.top_k
+    )
+    timing["refine_s"] = time.perf_counter() - t1
+    timing["search_s"] = time.perf_counter() - t0
+    return SearchResult(poses_to_map(field, refined[order]), final_cost[order], timing, evaluations)
+
+
+def local_refine(
+    field: DistanceField,
+    points: ScanPoints,
+    model: ModelConfig,
+    pose_map: tuple[float, float, float],
+    xy_step: float = 0.2,
+    yaw_step: float = math.radians(4.0),
+    levels: int = 6,
+) -> tuple[np.ndarray, float]:
+    """Refine one map-frame guess (a user's click) by the same grid descent."""
+    seed = poses_to_grid(field, np.array([pose_map]))
+    refined, _ = refine_grid(field, points, model, seed, xy_step, yaw_step, levels)
+    cost = float(costs_grid(field, points, model, refined)[0])
+    return poses_to_map(field, refined)[0], cost
+
+
+def _report(progress: Progress | None, fraction: float, stage: str) -> None:
+    if progress is not None and progress(fraction, stage) is False:
+        raise SearchCancelled("search cancelled")
