@@ -1,0 +1,192 @@
+"""The ``globloc`` command: ``localize``, ``bench`` and ``serve``.
+
+User errors (`LocalizerError`, bad arguments) print one line on stderr and exit with 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .errors import ConfigError, LocalizerError
+
+DEMO_MAP = Path(__file__).resolve().parent.parent / "static_maps" / "intel.yaml"
+DEMO_SCAN = Path(__file__).resolve().parent.parent / "static_maps" / "intel_scan.yaml"
+SHARED_LOGS = Path("../shared/data/logs")
+DEFAULT_BENCH_LOGS = [
+    SHARED_LOGS / "radish_gmapping_corrected" / f"{name}-corrected.log.gz"
+    for name in ("intel", "aces", "csail", "freiburg-079")
+]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that exits with 2 and one line, as every other user error does."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"globloc: error: {message}\n")
+
+
+def _add_model_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("observation model")
+    g.add_argument("--sigma-r", type=float, default=None, help="range noise [m] (0.03)")
+    g.add_argument("--sigma-theta", type=float, default=None, help="beam angle noise [rad] (0.005)")
+    g.add_argument("--sigma-map", type=float, default=None, help="map uncertainty [m] (0.05)")
+    g.add_argument("--loss", choices=("truncated", "gaussian", "mixture"), default=None)
+    s = p.add_argument_group("search")
+    s.add_argument("--method", choices=("grid",), default=None, help="search method (grid)")
+    s.add_argument("--region", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"))
+    s.add_argument("--top-k", type=int, default=None, help="hypotheses to return (5)")
+    s.add_argument("--levels", type=int, default=None, help="refinement levels (5)")
+    s.add_argument("--xy-step", type=float, default=None, help="coarse grid step [m] (0.25)")
+    s.add_argument("--yaw-step", type=float, default=None, help="coarse heading step [deg] (4)")
+
+
+def _configs(args: argparse.Namespace) -> tuple[object, object]:
+    from .model import ModelConfig
+    from .search import SearchConfig
+
+    model_kw = {
+        k: v
+        for k, v in (
+            ("sigma_r", args.sigma_r),
+            ("sigma_theta", args.sigma_theta),
+            ("sigma_map", args.sigma_map),
+            ("loss", args.loss),
+        )
+        if v is not None
+    }
+    search_kw = {
+        k: v
+        for k, v in (
+            ("method", args.method),
+            ("region", tuple(args.region) if args.region else None),
+            ("top_k", args.top_k),
+            ("levels", args.levels),
+            ("xy_step", args.xy_step),
+            ("yaw_step", math.radians(args.yaw_step) if args.yaw_step is not None else None),
+        )
+        if v is not None
+    }
+    return ModelConfig(**model_kw), SearchConfig(**search_kw)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = _Parser(prog="globloc", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    loc = sub.add_parser("localize", help="find the robot's pose in a map from laser scans")
+    loc.add_argument("--map", required=True, type=Path, help="map_server YAML")
+    loc.add_argument("--scan", required=True, type=Path, action="append", help="scan file (repeat)")
+    loc.add_argument("--topic", default=None, help="LaserScan topic in a bag")
+    loc.add_argument("--lidar-pose", type=float, nargs=3, metavar=("X", "Y", "YAW"),
+                     help="base→lidar static transform [m, m, rad]")
+    loc.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    loc.add_argument("--out", type=Path, help="write the best pose as PoseWithCovarianceStamped YAML")
+    _add_model_args(loc)
+
+    bench = sub.add_parser("bench", help="success rate and timing on logs with corrected poses")
+    bench.add_argument("--log", type=Path, action="append", help="CARMEN log (repeat); default: the four shared logs")
+    bench.add_argument("--cases", type=int, default=20, help="random odd scans per log (20)")
+    bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument("--out-dir", type=Path, default=Path("bench_out"), help="where maps are saved")
+    _add_model_args(bench)
+
+    serve = sub.add_parser("serve", help="open the browser tool (viser)")
+    serve.add_argument("--map", type=Path, default=None, help="map_server YAML (default: bundled demo)")
+    serve.add_argument("--scan", type=Path, action="append", default=None, help="scan file (repeat)")
+    serve.add_argument("--topic", default=None)
+    serve.add_argument("--host", default="127.0.0.1")
+    serve.add_argument("--port", type=int, default=8080)
+    serve.add_argument("--out", type=Path, default=None, help="also save each export to this file")
+    return parser
+
+
+def _print_human(hyps: object) -> None:
+    from .hypotheses import Hypotheses
+
+    assert isinstance(hyps, Hypotheses)
+    print(f"{'#':>2} {'x':>9} {'y':>9} {'yaw°':>7} {'σx':>7} {'σy':>7} {'σyaw°':>6} {'prob':>6} {'inl':>5}")
+    for k, c in enumerate(hyps.candidates, 1):
+        sig = c.sigmas
+        sx, sy, st = (f"{sig[0]:.3f}", f"{sig[1]:.3f}", f"{math.degrees(sig[2]):.2f}") if sig else ("-",) * 3
+        print(
+            f"{k:>2} {c.pose[0]:9.3f} {c.pose[1]:9.3f} {math.degrees(c.pose[2]):7.2f} "
+            f"{sx:>7} {sy:>7} {st:>6} {c.probability:6.3f} {c.inlier_fraction:5.2f}"
+        )
+    if hyps.ambiguous:
+        print(f"AMBIGUOUS: {hyps.ambiguity_note}")
+    t = hyps.timing
+    print(f"time: total {t['total_s']:.3f} s (EDT {t['edt_s']:.3f}, search {t['search_s']:.3f}, "
+          f"covariance {t['covariance_s']:.3f})")
+
+
+def _cmd_localize(args: argparse.Namespace) -> int:
+    from .api import localize
+    from .export import pose_with_covariance_yaml, write_pose_yaml
+    from .maps import load_map
+    from .readers import read_scans
+
+    model, search = _configs(args)
+    grid = load_map(args.map)
+    scans = [s for path in args.scan for s in read_scans(path, topic=args.topic)]
+    lidar = tuple(args.lidar_pose) if args.lidar_pose else None
+    hyps = localize(grid, scans, model, search, T_base_lidar=lidar)  # type: ignore[arg-type]
+    if args.out:
+        best = hyps.best
+        if best.covariance is None:
+            raise LocalizerError(f"cannot write {args.out}: {best.covariance_note}")
+        write_pose_yaml(args.out, pose_with_covariance_yaml(best.pose, best.covariance))
+    if args.json:
+        out = hyps.to_dict()
+        out["timing"] = {k: v for k, v in hyps.timing.items()}
+        print(json.dumps(out))
+    else:
+        _print_human(hyps)
+        if args.out:
+            print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import run_bench
+
+    logs = args.log or DEFAULT_BENCH_LOGS
+    for log in logs:
+        if not Path(log).is_file():
+            raise LocalizerError(f"{log}: log not found")
+    if args.cases < 1:
+        raise ConfigError(f"--cases must be >= 1, got {args.cases}")
+    model, search = _configs(args)
+    print(run_bench(logs, args.out_dir, args.cases, args.seed, model, search))  # type: ignore[arg-type]
+    return 0
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from app.server import serve
+
+    map_path = args.map or DEMO_MAP
+    scans = args.scan if args.scan is not None else ([DEMO_SCAN] if args.map is None else [])
+    serve(map_path, scans, topic=args.topic, host=args.host, port=args.port, out=args.out)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``globloc`` command."""
+    args = build_parser().parse_args(argv)
+    handlers = {"localize": _cmd_localize, "bench": _cmd_bench, "serve": _cmd_serve}
+    try:
+        return handlers[args.command](args)
+    except LocalizerError as err:
+        print(f"globloc: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
