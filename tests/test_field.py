@@ -1,0 +1,58 @@
+import math
+
+import numpy as np
+import pytest
+import scipy.ndimage as ndi
+
+from localizer import kernels
+from localizer.errors import MapError
+from localizer.field import build_field
+from localizer.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap, cell_to_world
+
+
+def test_edt_is_exact_against_scipy_and_unknown_is_not_occupied():
+    rng = np.random.default_rng(3)
+    data = rng.choice([FREE, OCCUPIED, UNKNOWN], size=(40, 55), p=[0.7, 0.05, 0.25]).astype(np.int8)
+    grid = OccupancyMap(data, 0.05, (1.0, -2.0, 0.3))
+    f = build_field(grid, pad_m=0.5)
+    expected = ndi.distance_transform_edt(~np.pad(data == OCCUPIED, f.pad)) * 0.05
+    np.testing.assert_allclose(f.distance, expected, atol=1e-6)
+    assert f.pad == 10
+
+
+def test_padding_keeps_field_smooth_beyond_map_edge():
+    data = np.zeros((5, 5), np.int8)
+    data[:, 4] = OCCUPIED  # wall on the right edge
+    f = build_field(OccupancyMap(data, 1.0, (0.0, 0.0, 0.0)), pad_m=3.0)
+    row = f.distance[f.pad + 2]
+    # beyond the wall the distance keeps growing 1, 2, 3 cells, no cliff
+    np.testing.assert_allclose(row[f.pad + 4 : f.pad + 8], [0, 1, 2, 3])
+
+
+def test_bilinear_sample_hits_cell_centres_and_interpolates():
+    data = np.zeros((5, 5), np.int8)
+    data[2, 2] = OCCUPIED
+    grid = OccupancyMap(data, 0.5, (0.0, 0.0, 0.0))
+    f = build_field(grid, pad_m=1.0)
+    def sample(u, v):
+        return kernels._sample(f.distance, f.resolution, f.pad, f.n_rows, f.outside, u, v)
+    # centre of the occupied cell (row 2, col 2) in the grid frame
+    centre = cell_to_world(grid, np.array([2]), np.array([2]))[0]
+    assert sample(*centre) == pytest.approx(0.0)
+    assert sample(centre[0] + 0.5, centre[1]) == pytest.approx(0.5)
+    assert sample(centre[0] + 0.25, centre[1]) == pytest.approx(0.25)
+    assert sample(100.0, 100.0) == f.outside
+    assert sample(math.nan, 0.0) == f.outside
+
+
+def test_map_without_obstacles_is_rejected():
+    grid = OccupancyMap(np.zeros((4, 4), np.int8), 0.05, (0, 0, 0), source="empty.yaml")
+    with pytest.raises(MapError, match="empty.yaml: map has no occupied cells"):
+        build_field(grid)
+
+
+def test_bad_padding_is_rejected():
+    data = np.zeros((4, 4), np.int8)
+    data[0, 0] = OCCUPIED
+    with pytest.raises(MapError, match="pad_m"):
+        build_field(OccupancyMap(data, 0.05, (0, 0, 0)), pad_m=math.nan)

@@ -1,0 +1,113 @@
+import math
+
+import numpy as np
+import pytest
+
+from localizer.api import localize, refine_pose
+from localizer.errors import ConfigError, LocalizerError
+from localizer.hypotheses import angle_diff, non_maximum_suppression, probabilities
+from localizer.search import SearchCancelled, SearchConfig
+
+from .synth import raycast, room_map
+
+
+def _err(pose, truth):
+    return math.hypot(pose[0] - truth[0], pose[1] - truth[1]), abs(float(angle_diff(pose[2], truth[2])))
+
+
+@pytest.mark.parametrize("origin", [(0.0, 0.0, 0.0), (3.0, -2.0, 3.14)])
+@pytest.mark.parametrize("truth_grid", [(2.3, 2.1, 0.4), (8.6, 1.4, -2.6)])
+def test_grid_search_finds_the_true_pose(origin, truth_grid):
+    grid = room_map(origin=origin)
+    # the truth is given in the map's own frame: rotate through the origin
+    ox, oy, oyaw = origin
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    tx, ty, tt = truth_grid
+    truth = (ox + c * tx - s * ty, oy + s * tx + c * ty, float(angle_diff(tt + oyaw, 0.0)))
+    scan = raycast(grid, truth, n_beams=180, noise=0.01)
+    hyps = localize(grid, [scan])
+    dxy, dyaw = _err(hyps.best.pose, truth)
+    assert dxy < 0.08 and dyaw < math.radians(1.5)
+    assert hyps.best.covariance_ok
+    assert hyps.best.inlier_fraction > 0.9
+    probs = [c.probability for c in hyps.candidates]
+    assert probs == sorted(probs, reverse=True)
+    assert sum(probs) == pytest.approx(1.0)
+
+
+def test_search_is_deterministic_and_respects_the_region():
+    grid = room_map()
+    truth = (2.3, 2.1, 0.4)
+    scan = raycast(grid, truth, n_beams=120)
+    a = localize(grid, [scan])
+    b = localize(grid, [scan])
+    assert [c.pose for c in a.candidates] == [c.pose for c in b.candidates]
+    box = (5.5, 0.5, 9.5, 5.5)  # excludes the truth
+    boxed = localize(grid, [scan], search=SearchConfig(region=box))
+    for cand in boxed.candidates:
+        x, y, _ = cand.pose
+        assert box[0] - 0.3 <= x <= box[2] + 0.3 and box[1] - 0.3 <= y <= box[3] + 0.3
+
+
+def test_symmetric_room_is_flagged_ambiguous():
+    grid = room_map(pillar=False)
+    scan = raycast(grid, (3.0, 2.0, 0.3), n_beams=180)
+    hyps = localize(grid, [scan])
+    assert hyps.ambiguous
+    assert "as likely" in hyps.ambiguity_note
+    assert len(hyps.candidates) >= 2
+
+
+def test_progress_reports_and_cancel():
+    grid = room_map()
+    scan = raycast(grid, (2.3, 2.1, 0.4), n_beams=60)
+    seen = []
+    localize(grid, [scan], progress=lambda f, stage: seen.append(f))
+    assert seen == sorted(seen) and seen[-1] == 1.0
+    with pytest.raises(SearchCancelled):
+        localize(grid, [scan], progress=lambda f, stage: False)
+
+
+def test_refine_pose_from_a_rough_guess():
+    grid = room_map()
+    truth = (8.6, 1.4, -2.6)
+    scan = raycast(grid, truth, n_beams=180)
+    cand = refine_pose(grid, [scan], (8.9, 1.2, -2.45))
+    dxy, dyaw = _err(cand.pose, truth)
+    assert dxy < 0.06 and dyaw < math.radians(1.0)
+    assert cand.source == "manual" and cand.covariance_ok
+
+
+def test_region_without_free_space_is_an_error():
+    grid = room_map()
+    scan = raycast(grid, (2.3, 2.1, 0.4), n_beams=60)
+    with pytest.raises(LocalizerError, match="no free cells inside the search region"):
+        localize(grid, [scan], search=SearchConfig(region=(100, 100, 101, 101)))
+
+
+def test_nms_keeps_same_place_facing_another_way():
+    poses = np.array([[0, 0, 0], [0.1, 0, 0.05], [0, 0, math.pi], [3, 0, 0]], float)
+    keep = non_maximum_suppression(poses, np.array([1.0, 2.0, 3.0, 4.0]), 0.5, 0.3, 10)
+    assert keep.tolist() == [0, 2, 3]
+
+
+def test_probabilities_are_tempered_and_normalised():
+    p = probabilities(np.array([10.0, 10.0, 500.0]), n_points=100, effective_points=10)
+    assert p[0] == pytest.approx(p[1]) and p[2] < 1e-10 and p.sum() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"method": "magic"}, "method must be one of"),
+        ({"xy_step": 0.0}, "xy_step"),
+        ({"levels": 40}, "levels"),
+        ({"top_k": 0}, "top_k"),
+        ({"region": (1, 1, 0, 2)}, "region"),
+        ({"region": (0, 0, math.nan, 2)}, "region"),
+        ({"ambiguity_ratio": 0.0}, "ambiguity_ratio"),
+    ],
+)
+def test_bad_search_config(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        SearchConfig(**kwargs)
