@@ -309,7 +309,9 @@ def save_map(grid: OccupancyMap, yaml_path: str | os.PathLike[str]) -> Path:
         f"origin: [{grid.origin[0]:.6f}, {grid.origin[1]:.6f}, {grid.origin[2]:.6f}]\n"
         f"negate: 0\n"
         f"occupied_thresh: 0.65\n"
-        f"free_thresh: 0.25\n"
+        # 0.196, not nav2 map_saver's 0.25: with 0.25 the unknown gray 205 (p = 0.196)
+        # would read back as free.
+        f"free_thresh: 0.196\n"
     )
     atomic_write(path, doc.encode())
     return path
