@@ -47,7 +47,7 @@ _INT32_MAX = 2**31 - 1
 _NSEC_PER_SEC = 1_000_000_000
 
 
-def _float_text(value: float) -> str:
+def yaml_float(value: float) -> str:
     """Shortest text that reads back as the same float, and as a float in YAML 1.1.
 
     ``repr`` round-trips, but PyYAML (which ``ros2 topic pub`` uses) reads ``1e-09`` as a
@@ -193,7 +193,7 @@ def pose_with_covariance_yaml(
     frame = _check_frame_id(frame_id)
     sec, nanosec = _check_stamp(stamp)
     qx, qy, qz, qw = yaw_to_quaternion(yaw)
-    f = _float_text
+    f = yaml_float
     rows = [", ".join(f(v) for v in cov[i : i + 6]) for i in range(0, 36, 6)]
     covariance_text = "[\n    " + ",\n    ".join(rows) + "]"
     return (
@@ -239,7 +239,7 @@ def amcl_initial_pose_yaml(pose: Pose) -> str:
         On a pose that is not three finite numbers.
     """
     x, y, yaw = _check_pose(pose)
-    f = _float_text
+    f = yaml_float
     return (
         "amcl:\n"
         "  ros__parameters:\n"

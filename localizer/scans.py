@@ -61,12 +61,14 @@ class LaserScan:
 
     def to_echo_yaml(self) -> str:
         """This scan as one ``ros2 topic echo /scan`` document (how a user would save it)."""
+        from .export import yaml_float
+
         def num(v: float) -> str:
             if np.isnan(v):
                 return ".nan"
             if np.isinf(v):
                 return ".inf" if v > 0 else "-.inf"
-            return repr(float(v))
+            return yaml_float(v)
 
         sec = int(np.floor(self.stamp))
         nanosec = int(round((self.stamp - sec) * 1e9))

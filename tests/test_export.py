@@ -89,7 +89,7 @@ def test_floats_round_trip_and_stay_floats_in_yaml_1_1(value: float) -> None:
     x = doc["pose"]["pose"]["position"]["x"]
     assert type(x) is float
     assert x == value and math.copysign(1.0, x) == math.copysign(1.0, value)
-    assert export._float_text(value) == export._float_text(x)
+    assert export.yaml_float(value) == export.yaml_float(x)
 
 
 def test_frame_id_that_looks_like_a_yaml_keyword_stays_a_string() -> None:
