@@ -71,21 +71,15 @@ def test_localize_human_output_and_lidar_pose(files, capsys):
 def test_user_errors_exit_2_with_one_line(files, capsys, argv, match):
     _, map_path, scan_path = files
     argv = [a.format(map=map_path, scan=scan_path) for a in argv]
-    with pytest.raises(SystemExit) if argv[0] == "frobnicate" or "--scan" not in argv else _nothing():
+    try:
         rc = main(argv)
-        assert rc == 2
+    except SystemExit as exc:  # argparse errors leave through SystemExit
+        rc = exc.code
+    assert rc == 2
     err = capsys.readouterr().err
     assert match in err
-    assert len(err.strip().splitlines()) == 1 or "usage" in err
+    assert len(err.strip().splitlines()) == 1
     assert "Traceback" not in err
-
-
-class _nothing:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
 
 def test_console_script_exit_code(files, tmp_path):
