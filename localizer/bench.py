@@ -118,8 +118,7 @@ def bench_log(
     with tempfile.TemporaryDirectory() as tmp:
         for i in picks:
             scan = odd[int(i)]
-            truth = scan.reference_pose
-            assert truth is not None
+            truth: tuple[float, float, float] = scan.reference_pose  # type: ignore[assignment]
             scan_file = Path(tmp) / f"scan_{i}.yaml"
             scan_file.write_text(scan.to_echo_yaml())
             user_scans = read_scans(scan_file)
@@ -150,7 +149,7 @@ def bench_log(
                     f"  {name} scan {case.index:5d}: {mark:11s} "
                     f"best=({poses[0][0]:.2f}, {poses[0][1]:.2f}, {math.degrees(poses[0][2]):.1f}°) "
                     f"truth=({truth[0]:.2f}, {truth[1]:.2f}, {math.degrees(truth[2]):.1f}°) "
-                    f"{hyps.timing['total_s']:.2f}s",
+                    f"{hyps.timing['total_s']:.2f}s{' AMBIGUOUS' if hyps.ambiguous else ''}",
                     flush=True,
                 )
     return result
