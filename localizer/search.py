@@ -53,7 +53,7 @@ class SearchConfig:
     levels: int = 5
     coarse_points: int = 90
     fine_points: int = 720
-    refine_count: int = 40
+    refine_count: int = 100
     top_k: int = 5
     nms_radius: float = 0.5
     nms_yaw: float = math.radians(20.0)
