@@ -1,0 +1,1 @@
+"""globloc's browser tool, a thin viser shell over `localizer` (see `app.server`)."""
