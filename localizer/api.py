@@ -85,7 +85,7 @@ def localize(
     probs = probabilities(result.cost, len(fine), search.effective_points)
     candidates = [
         _candidate(field, fine, model, search, tuple(map(float, p)), float(c), float(pr), "search")
-        for p, c, pr in zip(result.poses, result.cost, probs)
+        for p, c, pr in zip(result.poses, result.cost, probs, strict=True)
     ]
     t_cov = time.perf_counter() - t2
     flagged, note = ambiguity(probs, search.ambiguity_ratio)

@@ -20,8 +20,8 @@ from .api import localize
 from .errors import LocalizerError
 from .field import build_field
 from .hypotheses import angle_diff
-from .maps import load_map, save_map
 from .mapping import build_map
+from .maps import load_map, save_map
 from .model import ModelConfig, scan_points
 from .readers import read_scans
 from .search import SearchConfig, local_refine
@@ -52,6 +52,8 @@ class BuildingResult:
 
     name: str
     map_path: Path
+    edt_s: float = 0.0
+    map_shape: tuple[int, int] = (0, 0)
     cases: list[CaseResult] = field(default_factory=list)
 
     def row(self) -> dict[str, float | int | str]:
@@ -65,6 +67,8 @@ class BuildingResult:
         n = max(len(clean), 1)
         return {
             "building": self.name,
+            "map": f"{self.map_shape[1]}×{self.map_shape[0]}",
+            "edt_s": self.edt_s,
             "cases": len(self.cases),
             "label_noise": len(self.cases) - len(clean),
             "top1": sum(c.top1 for c in clean) / n,
@@ -111,8 +115,9 @@ def bench_log(
     name = building_name(log_path)
     map_path = save_map(grid, out_dir / f"{name}.yaml")
     grid = load_map(map_path)
+    t_edt = time.perf_counter()
     field_ = build_field(grid)
-    result = BuildingResult(name, map_path)
+    result = BuildingResult(name, map_path, edt_s=time.perf_counter() - t_edt, map_shape=grid.shape)
     rng = np.random.default_rng(seed)
     picks = np.sort(rng.choice(len(odd), size=min(n_cases, len(odd)), replace=False))
     with tempfile.TemporaryDirectory() as tmp:
@@ -158,16 +163,17 @@ def bench_log(
 def format_table(rows: list[dict[str, float | int | str]]) -> str:
     """A Markdown table of building rows."""
     head = (
-        "| building | cases | label noise | top-1 | top-5 | ambiguous | median s | p90 s "
-        "| coarse s | refine s | covariance s |\n"
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "| building | map cells | cases | label noise | top-1 | top-5 | ambiguous | median s "
+        "| p90 s | EDT s | coarse s | refine s | covariance s |\n"
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     )
     lines = [head]
     for r in rows:
         lines.append(
-            f"| {r['building']} | {r['cases']} | {r['label_noise']} | {r['top1']:.0%} | "
-            f"{r['top5']:.0%} | {r['ambiguous']} | {r['median_s']:.3f} | {r['p90_s']:.3f} | "
-            f"{r['coarse_s']:.3f} | {r['refine_s']:.3f} | {r['covariance_s']:.3f} |"
+            f"| {r['building']} | {r['map']} | {r['cases']} | {r['label_noise']} | "
+            f"{r['top1']:.0%} | {r['top5']:.0%} | {r['ambiguous']} | {r['median_s']:.3f} | "
+            f"{r['p90_s']:.3f} | {r['edt_s']:.3f} | {r['coarse_s']:.3f} | {r['refine_s']:.3f} | "
+            f"{r['covariance_s']:.3f} |"
         )
     return "\n".join(lines)
 

@@ -1,9 +1,9 @@
-"""Pose covariance from the finite-difference Hessian of J (method.md §7, eqs 15-27).
+r"""Pose covariance from the finite-difference Hessian of J (method.md §7, eqs 15-27).
 
 Notes
 -----
-Near the optimum q*, :math:`J(q) \\approx J_0 + \\tfrac12 (q-q^*)^T H (q-q^*)` (eq 15) and
-:math:`\\Sigma_q \\approx H^{-1}` (eq 17) when H is positive definite. H is assembled from
+Near the optimum q*, :math:`J(q) \approx J_0 + \tfrac12 (q-q^*)^T H (q-q^*)` (eq 15) and
+:math:`\Sigma_q \approx H^{-1}` (eq 17) when H is positive definite. H is assembled from
 centred differences: eqs 21-23 on the diagonal and the four-point eqs 24-26 off it, all
 19 poses evaluated in one batch.
 """

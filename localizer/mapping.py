@@ -31,7 +31,7 @@ def build_map(
     if len(scans) != len(poses) or not scans:
         raise ScanError("build_map needs one pose per scan and at least one scan")
     starts, ends = [], []
-    for scan, pose in zip(scans, poses):
+    for scan, pose in zip(scans, poses, strict=True):
         mount = compose(pose, scan.T_base_lidar or (0.0, 0.0, 0.0))
         keep = scan.valid & (scan.ranges <= max_ray_m)
         r, a = scan.ranges[keep], scan.angles[keep]

@@ -1,14 +1,14 @@
-"""The observation model of method.md §4-5: per-point variance and the cost J(q).
+r"""The observation model of method.md §4-5: per-point variance and the cost J(q).
 
 Notes
 -----
 Each endpoint i carries the variance (eqs 11-13)
 
-.. math:: \\sigma_i^2 = \\sigma_r^2 + (r_i \\sigma_\\theta)^2 + \\sigma_{map}^2
+.. math:: \sigma_i^2 = \sigma_r^2 + (r_i \sigma_\theta)^2 + \sigma_{map}^2
 
 and the negative log likelihood over all points is (eq 10)
 
-.. math:: J(q) = \\sum_i \\rho(d_i(q), \\sigma_i^2),\\quad d_i(q) = D_m(r_i(q))
+.. math:: J(q) = \sum_i \rho(d_i(q), \sigma_i^2),\quad d_i(q) = D_m(r_i(q))
 
 with ρ the seed's Gaussian ``d²/2σ²``, or a robust variant: truncated at ``c σ`` or a
 hit/random mixture, so that unmapped clutter costs a bounded amount per point.

@@ -60,7 +60,7 @@ class LaserScan:
         return np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
 
     def to_echo_yaml(self) -> str:
-        """This scan as one ``ros2 topic echo /scan`` document (how a user would save it)."""
+        """Format the scan as one ``ros2 topic echo /scan`` document (how a user would save it)."""
         from .export import yaml_float
 
         def num(v: float) -> str:
