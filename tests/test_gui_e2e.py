@@ -1,0 +1,220 @@
+"""End-to-end tests of the browser tool in a real headless Chromium (Playwright).
+
+One server and one page serve the whole module; the tests run in file order and build
+on each other: open the page, search, click candidate #2 in the scene, export it,
+reject a malformed map, and check that no request left the machine.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from urllib.parse import urlparse
+
+import numpy as np
+import pytest
+import yaml
+
+pytestmark = pytest.mark.e2e
+
+CHROMIUM = Path("/usr/bin/chromium")
+if not CHROMIUM.is_file():
+    pytest.skip("Debian chromium is not installed at /usr/bin/chromium", allow_module_level=True)
+sync_api = pytest.importorskip("playwright.sync_api")
+
+from app.server import GloblocApp, start  # noqa: E402
+from localizer import LaserScan, OccupancyMap, save_map, world_to_cell  # noqa: E402
+from localizer.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
+
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+LOCAL_HOSTS = {"127.0.0.1", "localhost"}
+
+
+def _simulate(grid: OccupancyMap, pose: tuple[float, float, float], n: int = 360) -> LaserScan:
+    """Ray-march ``n`` beams from ``pose`` until they hit an occupied cell."""
+    angles = np.linspace(-math.pi, math.pi, n, endpoint=False)
+    r = np.arange(grid.resolution / 2, 15.0, grid.resolution / 2)
+    a = pose[2] + angles
+    xy = np.stack([pose[0] + np.cos(a)[:, None] * r, pose[1] + np.sin(a)[:, None] * r], -1)
+    rows, cols = (np.rint(v).astype(int) for v in world_to_cell(grid, xy.reshape(-1, 2)))
+    inside = (rows >= 0) & (rows < grid.shape[0]) & (cols >= 0) & (cols < grid.shape[1])
+    hit = np.zeros(len(rows), dtype=bool)
+    hit[inside] = grid.occupied[rows[inside], cols[inside]]
+    hit = hit.reshape(n, -1)
+    ranges = np.where(hit.any(axis=1), r[np.argmax(hit, axis=1)], np.inf)
+    return LaserScan(ranges, -math.pi, 2 * math.pi / n, 0.05, 15.0, source="simulated")
+
+
+def _synthetic_inputs(folder: Path) -> tuple[Path, Path]:
+    """An asymmetric 12 x 8 m room with furniture, and a scan taken in it."""
+    data = np.zeros((160, 240), dtype=np.int8)
+    data[[0, -1], :] = 100
+    data[:, [0, -1]] = 100
+    data[40:60, 50:70] = 100
+    data[100:160, 120:124] = 100
+    data[20:30, 180:230] = 100
+    data[120:130, 30:40] = 100
+    grid = OccupancyMap(data, 0.05, (-2.0, -1.0, 0.0), free_thresh=0.25, source="room")
+    map_path = save_map(grid, folder / "room.yaml")
+    scan_path = folder / "room_scan.yaml"
+    scan_path.write_text(_simulate(grid, (3.0, 3.0, 0.4)).to_echo_yaml())
+    return map_path, scan_path
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GloblocApp]:
+    folder = tmp_path_factory.mktemp("e2e")
+    if DEMO_MAP.is_file() and DEMO_SCAN.is_file():
+        map_path, scan_path = DEMO_MAP, DEMO_SCAN
+    else:
+        map_path, scan_path = _synthetic_inputs(folder)
+    application = start(map_path, [scan_path], port=0, out=folder / "saved_pose.yaml")
+    yield application
+    application.worker.cancel()
+    application.server.stop()
+
+
+@pytest.fixture(scope="module")
+def requests_seen() -> list[str]:
+    return []
+
+
+@pytest.fixture(scope="module")
+def page(app: GloblocApp, requests_seen: list[str]) -> Iterator[object]:
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        context = browser.new_context(viewport={"width": 1000, "height": 700},
+                                      accept_downloads=True)
+        pg = context.new_page()
+        pg.on("request", lambda r: requests_seen.append(r.url))
+        pg.on("websocket", lambda ws: requests_seen.append(ws.url))
+        pg.goto(f"http://127.0.0.1:{app.server.get_port()}")
+        yield pg
+        browser.close()
+
+
+def _wait(predicate, timeout: float = 20.0, what: str = "condition") -> None:
+    t0 = time.monotonic()
+    while not predicate():
+        if time.monotonic() - t0 > timeout:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.05)
+
+
+def _settle(page) -> None:
+    """Wait until the canvas renders 10 frames in under 400 ms."""
+    for _ in range(50):
+        ms = page.evaluate("""() => new Promise(done => { let n = 0; const t0 = performance.now();
+            const f = () => (++n >= 10) ? done(performance.now() - t0) : requestAnimationFrame(f);
+            requestAnimationFrame(f); })""")
+        if ms < 400:
+            return
+    raise AssertionError("rendering never settled")
+
+
+def _client(app: GloblocApp):
+    _wait(lambda: len(app.server.get_clients()) == 1, what="one connected client")
+    return next(iter(app.server.get_clients().values()))
+
+
+def _project(page, client, xyz: np.ndarray) -> tuple[float, float]:
+    """Page pixel of a world point, through the camera the server reports for the client."""
+    from viser import transforms as tf
+
+    cam = client.camera
+    R_world_camera = tf.SO3(np.asarray(cam.wxyz)).as_matrix()
+    p = R_world_camera.T @ (np.asarray(xyz, dtype=float) - np.asarray(cam.position))
+    box = page.locator("canvas").first.bounding_box()
+    fy = 0.5 * box["height"] / math.tan(cam.fov / 2.0)
+    return box["x"] + box["width"] / 2 + fy * p[0] / p[2], box["y"] + box["height"] / 2 + fy * p[1] / p[2]
+
+
+def test_demo_page_opens(app: GloblocApp, page) -> None:
+    page.get_by_role("button", name="Run search").wait_for(timeout=20000)
+    assert page.get_by_text("Show distance field").is_visible()
+    assert page.get_by_role("button", name="Export pose").is_visible()
+    webgl = page.get_by_text("Software WebGL rendering detected")
+    try:
+        webgl.wait_for(timeout=3000)
+        page.locator(".mantine-Notification-root", has_text="Software WebGL").locator(
+            "button").first.click()
+    except sync_api.TimeoutError:
+        pass  # a hardware-accelerated browser shows no such notification
+    assert page.get_by_role("button", name="Share").count() == 0
+
+
+def test_search_shows_progress_and_candidates(app: GloblocApp, page) -> None:
+    page.evaluate("""() => { window.__progress = [];
+        new MutationObserver(ms => ms.forEach(m => window.__progress.push(
+            Number(m.target.getAttribute('aria-valuenow'))))).observe(document.body,
+            {attributes: true, attributeFilter: ['aria-valuenow'], subtree: true}); }""")
+    run = page.get_by_role("button", name="Run search")
+    run.click()
+    run.click(force=True)  # a second click while running must not start a second search
+    _wait(lambda: bool(app.candidates), timeout=40, what="search result")
+    page.get_by_text("▶#1").wait_for(timeout=10000)
+    assert len(app.candidates) >= 2
+    seen = page.evaluate("window.__progress")
+    assert seen and max(seen) == 100, seen
+    assert any(0 < v < 100 for v in seen), f"progress bar never moved in between: {seen}"
+    assert page.get_by_role("progressbar").get_attribute("aria-valuenow") == "100"
+    assert page.get_by_text("#2", exact=True).count() >= 1
+
+
+def test_click_candidate_two_in_scene(app: GloblocApp, page) -> None:
+    client = _client(app)
+    x, y, _ = app.candidates[1].pose
+    others = [np.hypot(c.pose[0] - x, c.pose[1] - y) for c in app.candidates if c is not app.candidates[1]]
+    height = max(4.0, 3.0 * min(others))
+    client.camera.position = (x, y - 0.01, height)
+    client.camera.look_at = (x, y, 0.0)
+    _wait(lambda: np.allclose(client.camera.look_at, (x, y, 0.0), atol=1e-3), what="camera")
+    _settle(page)
+    u, v = _project(page, client, np.array([x, y, 0.0]))
+    page.mouse.click(u, v)
+    _wait(lambda: app.selected == 1, timeout=10, what="candidate #2 selected")
+    page.get_by_text("▶#2").wait_for(timeout=5000)
+    assert app.last_click is not None
+    assert math.hypot(app.last_click[0] - x, app.last_click[1] - y) < 0.1
+    assert page.get_by_role("combobox", name="Candidate").input_value() == "#2"
+
+
+def test_export_downloads_candidate_two(app: GloblocApp, page) -> None:
+    with page.expect_download(timeout=10000) as info:
+        page.get_by_role("button", name="Export pose").click()
+    doc = yaml.safe_load(Path(info.value.path()).read_text())
+    x, y, yaw = app.candidates[1].pose
+    pos, q = doc["pose"]["pose"]["position"], doc["pose"]["pose"]["orientation"]
+    assert (pos["x"], pos["y"]) == (x, y)
+    assert math.isclose(2 * math.atan2(q["z"], q["w"]), yaw, abs_tol=1e-12)
+    assert doc["header"]["frame_id"] == "map"
+    assert len(doc["pose"]["covariance"]) == 36
+    assert app.out is not None and yaml.safe_load(app.out.read_text()) == doc
+    page.get_by_text("ros2 topic pub --once /initialpose", exact=False).first.wait_for()
+    assert page.get_by_text("set_initial_pose", exact=False).count() >= 1
+
+
+def test_malformed_map_upload_is_reported(app: GloblocApp, page) -> None:
+    grid_before = app.grid
+    bad = b"image: map.pgm\nresolution: 0.05\norigin: [1.0, 2.0]\nnegate: 0\n"
+    with page.expect_file_chooser() as chooser:
+        page.get_by_role("button", name="Upload map YAML").click()
+    chooser.value.set_files(files=[{"name": "bad.yaml", "mimeType": "text/yaml", "buffer": bad}])
+    page.get_by_text("Map YAML rejected").wait_for(timeout=10000)
+    assert page.get_by_text("'origin' must be a list", exact=False).count() >= 1
+    assert app.grid is grid_before
+    # The page keeps working with what it had: choose candidate #1 in the list.
+    page.get_by_role("combobox", name="Candidate").click()
+    page.get_by_role("option", name="#1", exact=True).click()
+    _wait(lambda: app.selected == 0, timeout=10, what="candidate #1 selected from the list")
+    page.get_by_text("▶#1").wait_for(timeout=5000)
+
+
+def test_no_request_left_the_machine(requests_seen: list[str]) -> None:
+    assert requests_seen
+    remote = [u for u in requests_seen
+              if urlparse(u).scheme not in ("data", "blob") and urlparse(u).hostname not in LOCAL_HOSTS]
+    assert not remote, remote
