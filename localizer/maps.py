@@ -205,7 +205,27 @@ def decode_image(content: bytes, where: str) -> np.ndarray:
         raise MapError(f"{where}: image has no pixels")
     if img.shape[0] * img.shape[1] > MAX_CELLS:
         raise MapError(f"{where}: image of {img.shape[1]}x{img.shape[0]} pixels is too large")
+    maxval = _pgm_maxval(content)
+    if maxval is not None and maxval not in (255, 65535):
+        # OpenCV keeps raw sample values; map_server (GraphicsMagick) scales them to full range.
+        full = 255 if maxval < 256 else 65535
+        img = np.round(img.astype(np.float64) * (full / maxval)).astype(np.uint8 if full == 255 else np.uint16)
     return img
+
+
+def _pgm_maxval(content: bytes) -> int | None:
+    """The maxval of a binary or ASCII PGM header, or ``None`` for other formats."""
+    if content[:2] not in (b"P5", b"P2"):
+        return None
+    tokens: list[bytes] = []
+    for line in content[2:1024].split(b"\n"):
+        tokens += line.split(b"#", 1)[0].split()
+        if len(tokens) >= 3:
+            break
+    try:
+        return int(tokens[2])
+    except (IndexError, ValueError):
+        return None
 
 
 def occupancy_from_image(

@@ -384,10 +384,6 @@ def test_pgm_with_comment_line(tmp_path: Path) -> None:
     assert load_map(tmp_path / "m.yaml").data.tolist() == [[100, -1, 0]]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="cv2 does not rescale a PGM whose maxval is not 255; nav2 (GraphicsMagick) does",
-)
 def test_pgm_maxval_below_255_is_rescaled(tmp_path: Path) -> None:
     (tmp_path / "m.pgm").write_bytes(b"P5\n3 1\n100\n" + bytes([0, 50, 100]))
     (tmp_path / "m.yaml").write_text(
