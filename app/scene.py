@@ -180,9 +180,17 @@ def candidate_label(k: int, candidate: Candidate) -> str:
 
 
 def draw_candidates(
-    scene: viser.SceneApi, candidates: list[Candidate], selected: int | None, lay: MapLayout
+    scene: viser.SceneApi,
+    candidates: list[Candidate],
+    selected: int | None,
+    lay: MapLayout,
+    scale: float = 1.0,
 ) -> None:
-    """Arrows coloured by probability, labels, 95 % ellipses and ±2σ yaw wedges."""
+    """Arrows coloured by probability, labels, 95 % ellipses and ±2σ yaw wedges.
+
+    ``scale`` magnifies the ellipses and wedges (1 = true size), as RViz's covariance
+    scale does: a good fit is often a few centimetres across.
+    """
     scene.remove_by_name("/cands")
     if not candidates:
         return
@@ -199,10 +207,11 @@ def draw_candidates(
     for c, rgb in zip(candidates, colors, strict=True):
         if c.covariance is None:
             continue
-        parts = [_loop(ellipse_xy(c.pose[:2], c.covariance[:2, :2]), 0.015)]
+        cov_xy = c.covariance[:2, :2] * scale**2
+        parts = [_loop(ellipse_xy(c.pose[:2], cov_xy), 0.015)]
         sig = c.sigmas
         if sig is not None:
-            parts.append(yaw_wedge(c.pose, sig[2], 0.8 * L))
+            parts.append(yaw_wedge(c.pose, scale * sig[2], 0.8 * L))
         block = np.concatenate(parts)
         segs.append(block)
         seg_colors.append(np.broadcast_to(rgb, (len(block), 2, 3)))

@@ -165,6 +165,9 @@ class GloblocApp:
             self.md_warn = gui.add_markdown("", visible=False)
             self.dd_cand = gui.add_dropdown("Candidate", ("-",), hint="or click one in the map")
             self.md_table = gui.add_markdown("No candidates yet: run the search.")
+            self.num_scale = gui.add_number(
+                "Uncertainty drawn ×", 1.0, min=1.0, max=200.0, step=1.0,
+                hint="magnifies the 95 % x-y ellipses and ±2σ yaw wedges (1 = true size)")
             self.btn_manual = gui.add_button("Set pose (2 clicks)",
                                              hint="like RViz's 2D Pose Estimate, then refined")
         with gui.add_folder("Export"):
@@ -188,6 +191,7 @@ class GloblocApp:
         self.btn_run.on_click(self._on_run)
         self.btn_cancel.on_click(lambda _: self.worker.cancel())
         self.dd_cand.on_update(self._on_candidate_choice)
+        self.num_scale.on_update(lambda _: self._redraw_candidates())
         self.btn_export.on_click(self._on_export)
 
     # ------------------------------------------------------------------ helpers
@@ -511,8 +515,14 @@ class GloblocApp:
             ambiguous = hyps is not None and hyps.ambiguous
             self.md_warn.content = f"**⚠ Ambiguous:** {hyps.ambiguity_note}" if ambiguous else ""
             self.md_warn.visible = ambiguous
-            draw.draw_candidates(self.server.scene, candidates, None, self.layout)
+            self._redraw_candidates()
             self._update_table()
+
+    def _redraw_candidates(self) -> None:
+        with self.lock:
+            scale = max(float(self.num_scale.value), 1.0)
+            draw.draw_candidates(self.server.scene, self.candidates, self.selected, self.layout,
+                                 scale)
 
     def _update_table(self) -> None:
         if not self.candidates:

@@ -1,0 +1,122 @@
+"""Screenshot of the browser tool on the bundled demo, and its serve-to-candidates time.
+
+1. Times ``globloc serve`` (a subprocess, as a user starts it) until the candidates are
+   on screen in headless Chromium: start, page load, **Run search**, table shown.
+2. Starts the app in-process, runs the search, selects candidate #1, frames the map left
+   of the control panel and saves ``docs/screenshot.png`` (ellipses and wedges drawn ×20).
+
+Needs Debian's chromium at ``/usr/bin/chromium``. Run: ``.venv/bin/python scripts/screenshot.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from playwright.sync_api import Page, sync_playwright  # noqa: E402
+
+from app.server import start  # noqa: E402
+from localizer.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+VIEW_W, VIEW_H = 1600, 1000
+PANEL_PX = 440  # width of the "large" control panel, measured on screenshots
+OUT = ROOT / "docs" / "screenshot.png"
+
+
+def _run_search_and_wait(page: Page, timeout_ms: float = 120_000) -> None:
+    page.get_by_role("button", name="Run search").wait_for(timeout=timeout_ms)
+    page.get_by_role("button", name="Run search").click()
+    page.get_by_text("▶#1").wait_for(timeout=timeout_ms)
+
+
+def _dismiss_webgl_notice(page: Page) -> None:
+    notice = page.locator(".mantine-Notification-root", has_text="Software WebGL")
+    try:
+        notice.wait_for(timeout=3000)
+        notice.locator("button").first.click()
+    except Exception:  # no notice in a hardware-accelerated browser
+        pass
+
+
+def time_serve_to_candidates() -> dict[str, float]:
+    """Seconds from launching ``globloc serve`` to the URL, the page and the candidates."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from localizer.cli import main; main()", "serve", "--port", "0"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            match = re.search(r"http://[\w.]+:(\d+)", line)
+            if match and "globloc" in line:
+                port = int(match.group(1))
+                break
+        else:
+            raise RuntimeError("globloc serve exited without printing its URL")
+        t_url = time.perf_counter() - t0
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": VIEW_W, "height": VIEW_H})
+            page.goto(f"http://127.0.0.1:{port}")
+            page.get_by_role("button", name="Run search").wait_for(timeout=60_000)
+            t_page = time.perf_counter() - t0
+            _run_search_and_wait(page)
+            t_cands = time.perf_counter() - t0
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    return {"url_s": t_url, "page_s": t_page, "candidates_s": t_cands}
+
+
+def save_screenshot() -> None:
+    """Run the demo in-process and save `OUT`."""
+    app = start(DEMO_MAP, [DEMO_SCAN], port=0)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": VIEW_W, "height": VIEW_H})
+            page.goto(f"http://127.0.0.1:{app.server.get_port()}")
+            _dismiss_webgl_notice(page)
+            app.num_scale.value = 20.0
+            _run_search_and_wait(page)
+            app.select(0)
+            client = next(iter(app.server.get_clients().values()))
+            xmin, ymin, xmax, ymax = app.layout.bounds
+            fy = (VIEW_H / 2) / math.tan(client.camera.fov / 2)
+            h = max((ymax - ymin) * fy / (0.95 * VIEW_H),
+                    (xmax - xmin) * fy / (0.95 * (VIEW_W - PANEL_PX)))
+            cx = (xmin + xmax) / 2 + (PANEL_PX / 2) * h / fy
+            cy = (ymin + ymax) / 2
+            client.camera.position = (cx, cy - 0.01, h)
+            client.camera.look_at = (cx, cy, 0.0)
+            page.get_by_text("▶#1").scroll_into_view_if_needed()
+            time.sleep(3.0)
+            OUT.parent.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(OUT))
+            browser.close()
+    finally:
+        app.server.stop()
+
+
+def main() -> None:
+    """Time the demo, then save the screenshot."""
+    timing = time_serve_to_candidates()
+    print(", ".join(f"{k} {v:.1f}" for k, v in timing.items()), "(seconds from globloc serve)")
+    save_screenshot()
+    print(f"saved {OUT}")
+
+
+if __name__ == "__main__":
+    main()
