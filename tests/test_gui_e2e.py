@@ -25,43 +25,12 @@ if not CHROMIUM.is_file():
 sync_api = pytest.importorskip("playwright.sync_api")
 
 from app.server import GloblocApp, start  # noqa: E402
-from localizer import LaserScan, OccupancyMap, save_map, world_to_cell  # noqa: E402
 from localizer.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
+from tests.test_app_unit import synthetic_inputs  # noqa: E402
 
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 LOCAL_HOSTS = {"127.0.0.1", "localhost"}
-
-
-def _simulate(grid: OccupancyMap, pose: tuple[float, float, float], n: int = 360) -> LaserScan:
-    """Ray-march ``n`` beams from ``pose`` until they hit an occupied cell."""
-    angles = np.linspace(-math.pi, math.pi, n, endpoint=False)
-    r = np.arange(grid.resolution / 2, 15.0, grid.resolution / 2)
-    a = pose[2] + angles
-    xy = np.stack([pose[0] + np.cos(a)[:, None] * r, pose[1] + np.sin(a)[:, None] * r], -1)
-    rows, cols = (np.rint(v).astype(int) for v in world_to_cell(grid, xy.reshape(-1, 2)))
-    inside = (rows >= 0) & (rows < grid.shape[0]) & (cols >= 0) & (cols < grid.shape[1])
-    hit = np.zeros(len(rows), dtype=bool)
-    hit[inside] = grid.occupied[rows[inside], cols[inside]]
-    hit = hit.reshape(n, -1)
-    ranges = np.where(hit.any(axis=1), r[np.argmax(hit, axis=1)], np.inf)
-    return LaserScan(ranges, -math.pi, 2 * math.pi / n, 0.05, 15.0, source="simulated")
-
-
-def _synthetic_inputs(folder: Path) -> tuple[Path, Path]:
-    """An asymmetric 12 x 8 m room with furniture, and a scan taken in it."""
-    data = np.zeros((160, 240), dtype=np.int8)
-    data[[0, -1], :] = 100
-    data[:, [0, -1]] = 100
-    data[40:60, 50:70] = 100
-    data[100:160, 120:124] = 100
-    data[20:30, 180:230] = 100
-    data[120:130, 30:40] = 100
-    grid = OccupancyMap(data, 0.05, (-2.0, -1.0, 0.0), free_thresh=0.25, source="room")
-    map_path = save_map(grid, folder / "room.yaml")
-    scan_path = folder / "room_scan.yaml"
-    scan_path.write_text(_simulate(grid, (3.0, 3.0, 0.4)).to_echo_yaml())
-    return map_path, scan_path
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +39,7 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GloblocApp]:
     if DEMO_MAP.is_file() and DEMO_SCAN.is_file():
         map_path, scan_path = DEMO_MAP, DEMO_SCAN
     else:
-        map_path, scan_path = _synthetic_inputs(folder)
+        map_path, scan_path = synthetic_inputs(folder)  # before the demo existed
     application = start(map_path, [scan_path], port=0, out=folder / "saved_pose.yaml")
     yield application
     application.worker.cancel()
