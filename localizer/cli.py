@@ -1,4 +1,4 @@
-"""The ``globloc`` command: ``localize``, ``bench`` and ``serve``.
+"""The ``globloc`` command: ``localize`` and ``bench`` (``serve`` comes from ``app.cli``).
 
 User errors (`LocalizerError`, bad arguments) print one line on stderr and exit with 2.
 """
@@ -9,18 +9,20 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from .errors import ConfigError, LocalizerError
 
-DEMO_MAP = Path(__file__).resolve().parent.parent / "static_maps" / "intel.yaml"
-DEMO_SCAN = Path(__file__).resolve().parent.parent / "static_maps" / "intel_scan.yaml"
 SHARED_LOGS = Path("../shared/data/logs")
 DEFAULT_BENCH_LOGS = [
     SHARED_LOGS / "radish_gmapping_corrected" / f"{name}-corrected.log.gz"
     for name in ("intel", "aces", "csail", "freiburg-079")
 ]
+
+
+#: ``(add_parser(subparsers), handler(args) -> exit code)`` of a command added from outside.
+ExtraCommand = tuple[Callable[[argparse._SubParsersAction], None], Callable[[argparse.Namespace], int]]  # type: ignore[type-arg]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -74,9 +76,10 @@ def _configs(args: argparse.Namespace) -> tuple[object, object]:
     return ModelConfig(**model_kw), SearchConfig(**search_kw)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every subcommand."""
-    parser = _Parser(prog="globloc", description=__doc__.splitlines()[0])
+def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> argparse.ArgumentParser:
+    """The argument parser of every subcommand, plus ``extra_commands`` (the GUI's ``serve``)."""
+    extra_commands = extra_commands or {}
+    parser = _Parser(prog="globloc", description="Global localization of a 2D-lidar robot in a ROS map.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     loc = sub.add_parser("localize", help="find the robot's pose in a map from laser scans")
@@ -96,13 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out-dir", type=Path, default=Path("bench_out"), help="where maps are saved")
     _add_model_args(bench)
 
-    serve = sub.add_parser("serve", help="open the browser tool (viser)")
-    serve.add_argument("--map", type=Path, default=None, help="map_server YAML (default: bundled demo)")
-    serve.add_argument("--scan", type=Path, action="append", default=None, help="scan file (repeat)")
-    serve.add_argument("--topic", default=None)
-    serve.add_argument("--host", default="127.0.0.1")
-    serve.add_argument("--port", type=int, default=8080)
-    serve.add_argument("--out", type=Path, default=None, help="also save each export to this file")
+    for add_parser, _ in extra_commands.values():
+        add_parser(sub)
     return parser
 
 
@@ -166,19 +164,18 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_serve(args: argparse.Namespace) -> int:
-    from app.server import serve
+def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCommand] | None = None) -> int:
+    """Run ``globloc``; ``extra_commands`` maps a name to ``(add_parser, handler)``.
 
-    map_path = args.map or DEMO_MAP
-    scans = args.scan if args.scan is not None else ([DEMO_SCAN] if args.map is None else [])
-    serve(map_path, scans, topic=args.topic, host=args.host, port=args.port, out=args.out)
-    return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``globloc`` command."""
-    args = build_parser().parse_args(argv)
-    handlers = {"localize": _cmd_localize, "bench": _cmd_bench, "serve": _cmd_serve}
+    The library knows nothing of the GUI: ``app.cli`` adds ``serve`` this way.
+    """
+    extra_commands = extra_commands or {}
+    args = build_parser(extra_commands).parse_args(argv)
+    handlers: dict[str, Callable[[argparse.Namespace], int]] = {
+        "localize": _cmd_localize,
+        "bench": _cmd_bench,
+        **{name: handler for name, (_, handler) in extra_commands.items()},
+    }
     try:
         return handlers[args.command](args)
     except LocalizerError as err:

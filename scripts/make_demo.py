@@ -12,8 +12,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from localizer.maps import save_map
 from localizer.mapping import build_map
+from localizer.maps import save_map
 from localizer.readers import read_scans
 
 ROOT = Path(__file__).resolve().parent.parent

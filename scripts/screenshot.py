@@ -22,8 +22,8 @@ sys.path.insert(0, str(ROOT))
 
 from playwright.sync_api import Page, sync_playwright  # noqa: E402
 
+from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
 from app.server import start  # noqa: E402
-from localizer.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -52,7 +52,7 @@ def time_serve_to_candidates() -> dict[str, float]:
     """Seconds from launching ``globloc serve`` to the URL, the page and the candidates."""
     t0 = time.perf_counter()
     proc = subprocess.Popen(
-        [sys.executable, "-c", "from localizer.cli import main; main()", "serve", "--port", "0"],
+        [sys.executable, "-c", "from app.cli import main; main()", "serve", "--port", "0"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     try:

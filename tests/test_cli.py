@@ -94,3 +94,21 @@ def test_console_script_exit_code(files, tmp_path):
     assert proc.stderr.startswith("globloc: error:") and "garbage.yaml" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert Path(map_path).exists()
+
+
+def test_library_never_imports_the_gui():
+    code = (
+        "import sys, localizer, localizer.cli, localizer.bench, localizer.readers, localizer.export; "
+        "bad = [m for m in sys.modules if m == 'viser' or m == 'app' or m.startswith('app.')]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_globloc_entry_point_has_serve():
+    from app.cli import main as app_main
+
+    with pytest.raises(SystemExit) as exc:
+        app_main(["serve", "--help"])
+    assert exc.value.code == 0

@@ -24,8 +24,8 @@ if not CHROMIUM.is_file():
     pytest.skip("Debian chromium is not installed at /usr/bin/chromium", allow_module_level=True)
 sync_api = pytest.importorskip("playwright.sync_api")
 
+from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
 from app.server import GloblocApp, start  # noqa: E402
-from localizer.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
 from tests.test_app_unit import synthetic_inputs  # noqa: E402
 
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
