@@ -236,7 +236,7 @@ class GloblocApp:
             ox, oy, oyaw = g.origin
             self.md_map.content = (
                 f"**{Path(g.source).name}**: {w:.1f} × {h:.1f} m, {g.resolution:g} m/cell, "
-                f"origin ({ox:.2f}, {oy:.2f}, {math.degrees(oyaw):.1f}°). "
+                f"origin [{ox:.3f}, {oy:.3f}, {oyaw:.3f}]. "
                 "Grid: 1 m cells, 10 m lines."
             )
             self._reset_camera()
@@ -265,36 +265,42 @@ class GloblocApp:
             self._show_map()
 
     def _on_map_yaml(self, ev: viser.GuiEvent) -> None:
-        f = self.up_yaml.value
-        try:
-            text = f.content.decode("utf-8")
-        except UnicodeDecodeError:
-            self._notify(ev.client, "Map YAML rejected", f"{f.name}: not UTF-8 text")
-            return
-        try:
-            fields = parse_map_yaml(text, f.name)
-        except LocalizerError as err:
-            self._notify(ev.client, "Map YAML rejected", str(err))
-            return
-        self._pending_yaml = (f.name, text)
-        if self._pending_image is None:
-            self._notify(ev.client, "Map YAML read",
-                         f"now upload its image ('{fields['image']}')", color="blue")
-        else:
-            self._combine_map(ev.client)
+        self.upload_map_yaml(self.up_yaml.value.name, self.up_yaml.value.content, ev.client)
 
     def _on_map_image(self, ev: viser.GuiEvent) -> None:
-        f = self.up_image.value
+        self.upload_map_image(self.up_image.value.name, self.up_image.value.content, ev.client)
+
+    def upload_map_yaml(self, name: str, content: bytes, client: viser.ClientHandle | None) -> None:
+        """Check an uploaded map YAML; load the map once its image is there too."""
         try:
-            decode_image(f.content, f.name)
-        except LocalizerError as err:
-            self._notify(ev.client, "Map image rejected", str(err))
+            text = content.decode("utf-8")
+        except UnicodeDecodeError:
+            self._notify(client, "Map YAML rejected", f"{name}: not UTF-8 text")
             return
-        self._pending_image = (f.name, f.content)
-        if self._pending_yaml is None:
-            self._notify(ev.client, "Map image read", "now upload the map YAML", color="blue")
+        try:
+            fields = parse_map_yaml(text, name)
+        except LocalizerError as err:
+            self._notify(client, "Map YAML rejected", str(err))
+            return
+        self._pending_yaml = (name, text)
+        if self._pending_image is None:
+            self._notify(client, "Map YAML read",
+                         f"now upload its image ('{fields['image']}')", color="blue")
         else:
-            self._combine_map(ev.client)
+            self._combine_map(client)
+
+    def upload_map_image(self, name: str, content: bytes, client: viser.ClientHandle | None) -> None:
+        """Check an uploaded map image; load the map once its YAML is there too."""
+        try:
+            decode_image(content, name)
+        except LocalizerError as err:
+            self._notify(client, "Map image rejected", str(err))
+            return
+        self._pending_image = (name, content)
+        if self._pending_yaml is None:
+            self._notify(client, "Map image read", "now upload the map YAML", color="blue")
+        else:
+            self._combine_map(client)
 
     def _combine_map(self, client: viser.ClientHandle | None) -> None:
         assert self._pending_yaml is not None and self._pending_image is not None
@@ -322,6 +328,12 @@ class GloblocApp:
             self.num_lyaw.value = round(math.degrees(myaw), 3)
             self._on_scan_range()
 
+    def set_scan_range(self, first: int, last: int) -> None:
+        """Use scans ``first..last`` (inclusive, clamped to what is loaded)."""
+        with self.lock:
+            self.num_first.value, self.num_last.value = int(first), int(last)
+            self._on_scan_range()
+
     def _on_scan_range(self) -> None:
         with self.lock:
             n = len(self.all_scans)
@@ -332,37 +344,45 @@ class GloblocApp:
                 self.md_scans.content = "No scans: upload a scan file."
             else:
                 beams = sum(int(s.valid.sum()) for s in self.used_scans)
-                self.md_scans.content = (f"**{Path(self.scan_name).name}**: {n} scan(s); "
+                self.md_scans.content = (f"**{self.scan_name}**: {n} scan(s); "
                                          f"using {lo}..{hi} ({beams} valid beams).")
             self._redraw_scan()
 
     def _on_scan_upload(self, ev: viser.GuiEvent) -> None:
-        f = self.up_scan.value
+        self.upload_scans(self.up_scan.value.name, self.up_scan.value.content, ev.client)
+
+    def upload_scans(self, name: str, content: bytes, client: viser.ClientHandle | None) -> None:
+        """Read an uploaded scan file (the bag's first LaserScan topic until one is picked)."""
         try:
-            topics = list_scan_topics_bytes(f.name, f.content)
-            scans = read_scans_bytes(f.name, f.content, topics[0] if topics else None)
+            topics = list_scan_topics_bytes(name, content)
+            scans = read_scans_bytes(name, content, topics[0] if topics else None)
         except LocalizerError as err:
-            self._notify(ev.client, "Scan file rejected", str(err))
+            self._notify(client, "Scan file rejected", str(err))
             return
-        self._scan_upload = (f.name, f.content)
+        self._scan_upload = (name, content)
         with self.lock:
             self.dd_topic.visible = bool(topics)
             if topics:
                 self.dd_topic.options = tuple(topics)
                 self.dd_topic.value = topics[0]
-            self._set_scans(scans, f.name)
-        self._notify(ev.client, "Scans loaded", self.md_scans.content, color="green")
+            self._set_scans(scans, f"{name} {topics[0]}" if topics else name)
+        self._notify(client, "Scans loaded", self.md_scans.content, color="green")
 
     def _on_topic(self, ev: viser.GuiEvent) -> None:
-        if ev.client is None or self._scan_upload is None:
+        if ev.client is not None:
+            self.choose_topic(str(self.dd_topic.value), ev.client)
+
+    def choose_topic(self, topic: str, client: viser.ClientHandle | None) -> None:
+        """Read the uploaded bag again, from ``topic``."""
+        if self._scan_upload is None:
             return
         name, content = self._scan_upload
         try:
-            scans = read_scans_bytes(name, content, str(self.dd_topic.value))
+            scans = read_scans_bytes(name, content, topic)
         except LocalizerError as err:
-            self._notify(ev.client, "Topic not read", str(err))
+            self._notify(client, "Topic not read", str(err))
             return
-        self._set_scans(scans, f"{name} {self.dd_topic.value}")
+        self._set_scans(scans, f"{name} {topic}")
 
     # ------------------------------------------------------------------ clicks
     def _set_mode(self, mode: str, client: viser.ClientHandle | None) -> None:

@@ -192,3 +192,64 @@ def test_unusable_map_keeps_the_old_one(app: GloblocApp) -> None:
     with pytest.raises(MapError, match="no occupied cells"):
         app.set_map(empty)
     assert app.grid is before and app.candidates
+
+
+# Uploads change the map and scans: these tests run last on the shared app.
+
+STATA = Path(__file__).resolve().parents[2] / "shared/data/maps/mit_stata_basement"
+
+
+def _flaser_log(n_lines: int) -> bytes:
+    lines = []
+    for i in range(n_lines):
+        ranges = " ".join(f"{2.0 + 0.01 * ((i + b) % 7):.2f}" for b in range(181))
+        lines.append(f"FLASER 181 {ranges} 1.0 2.0 0.1 1.0 2.0 0.1 {i}.5 host {i}.5")
+    return ("\n".join(lines) + "\n").encode()
+
+
+def test_carmen_upload_starts_with_one_scan_and_takes_a_range(app: GloblocApp) -> None:
+    app.upload_scans("run.log", _flaser_log(25), None)
+    assert len(app.all_scans) == 25 and len(app.used_scans) == 1
+    app.set_scan_range(3, 7)
+    assert [s.stamp for s in app.used_scans] == [3.5, 4.5, 5.5, 6.5, 7.5]
+    app.set_scan_range(20, 99)
+    assert len(app.used_scans) == 5
+    assert "25 scan(s); using 20..24" in app.md_scans.content
+
+
+def test_bag_upload_lists_topics_and_reads_the_chosen_one(app: GloblocApp, tmp_path: Path) -> None:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from tests.test_readers import LINKS, write_bag
+
+    ts1 = get_typestore(Stores.ROS1_NOETIC)
+    ts1.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
+                                    "tf2_msgs/msg/TFMessage"))
+    ts2 = get_typestore(Stores.ROS2_HUMBLE)
+    bag = write_bag(tmp_path / "run.bag", "bag1", ts1, ts2, topics=("/scan", "/scan_rear"),
+                    tf=LINKS, count=3)
+    app.upload_scans("run.bag", bag.read_bytes(), None)
+    assert app.dd_topic.visible and app.dd_topic.options == ("/scan", "/scan_rear")
+    assert len(app.all_scans) == 3
+    assert app.lidar_mount == pytest.approx((0.2, 0.15, math.pi / 2), abs=1e-4)
+    app.choose_topic("/scan_rear", None)
+    assert "/scan_rear" in app.md_scans.content
+
+
+def test_bad_scan_upload_keeps_the_scans(app: GloblocApp) -> None:
+    before = app.all_scans
+    app.upload_scans("junk.yaml", b"just: text\n", None)
+    assert app.all_scans is before
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not STATA.is_dir(), reason="shared Stata map not available")
+def test_map_upload_with_another_image_name_and_yaw(app: GloblocApp) -> None:
+    app.upload_map_image("upload.png", (STATA / "basement_fixed.png").read_bytes(), None)
+    assert app.grid.source != "basement_fixed.map.yaml"
+    app.upload_map_yaml("basement_fixed.map.yaml",
+                        (STATA / "basement_fixed.map.yaml").read_bytes(), None)
+    assert app.grid.source == "basement_fixed.map.yaml"
+    assert app.grid.origin[2] == pytest.approx(3.14)
+    assert app.candidates == [] and app.region is None
+    assert "origin [25.900, 48.500, 3.140]" in app.md_map.content
