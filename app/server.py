@@ -486,6 +486,8 @@ class GloblocApp:
         grid, field, mount, gen = self.grid, self.field, self.lidar_mount, self._generation
 
         def job(progress: Progress) -> Hypotheses:
+            self.btn_run.disabled, self.btn_cancel.disabled = True, False
+            progress(0.0, "starting")
             return localize(grid, scans, model, search, field=field, T_base_lidar=mount,
                             progress=progress)
 
@@ -517,10 +519,6 @@ class GloblocApp:
         started = self.worker.start(job, on_progress, on_done, on_error, on_cancelled)
         if not started:
             self._notify(client, "Search running", "wait for it or press Cancel", color="yellow")
-            return
-        self.btn_run.disabled, self.btn_cancel.disabled = True, False
-        self.progress.value = 0.0
-        self.md_status.content = "Searching..."
 
     def _search_ended(self) -> None:
         self.btn_run.disabled, self.btn_cancel.disabled = False, True

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -192,6 +193,41 @@ def test_unusable_map_keeps_the_old_one(app: GloblocApp) -> None:
     with pytest.raises(MapError, match="no occupied cells"):
         app.set_map(empty)
     assert app.grid is before and app.candidates
+
+
+def test_edt_toggle_swaps_the_images(app: GloblocApp) -> None:
+    app.cb_edt.value = True
+    assert app._edt_image is not None and app._edt_image.visible
+    assert app._occ_image is not None and not app._occ_image.visible
+    app.cb_edt.value = False
+    assert app._occ_image.visible and not app._edt_image.visible
+
+
+def test_run_is_guarded_and_cancel_stops_the_search(
+    app: GloblocApp, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls, started = [], threading.Event()
+
+    def slow_localize(*args, progress, **kwargs):
+        calls.append(1)
+        while progress(0.3, "coarse grid") is not False:
+            started.set()
+            time.sleep(0.01)
+        raise SearchCancelled("search cancelled")
+
+    monkeypatch.setattr("app.server.localize", slow_localize)
+    before = app.candidates
+    app._on_run(SimpleNamespace(client=None))
+    assert started.wait(5.0)
+    assert app.btn_run.disabled and not app.btn_cancel.disabled
+    app._on_run(SimpleNamespace(client=None))  # a second click while running
+    assert app.progress.value == pytest.approx(30.0)
+    app.worker.cancel()  # what the Cancel button does
+    app.worker.join(5.0)
+    assert calls == [1]
+    assert app.md_status.content == "Search cancelled."
+    assert not app.btn_run.disabled and app.btn_cancel.disabled
+    assert app.candidates is before
 
 
 # Uploads change the map and scans: these tests run last on the shared app.
