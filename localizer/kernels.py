@@ -159,34 +159,42 @@ def _raycast_counts(hits, passes, res, n_rows, ox, oy, ex, ey, valid):  # type: 
 
 
 # ---------------------------------------------------------------------------------------
-# Branch-and-bound over translation (`bnb`), after Hess et al. 2016, "Real-time loop
-# closure in 2D LIDAR SLAM", ICRA, doi:10.1109/ICRA.2016.7487258, §V-C (their
-# FastCorrelativeScanMatcher2D maximises a score with max-pooled grids; J is minimised
-# here, so the grids are min-pooled and the bounds are lower bounds).
+# Branch and bound over translation and heading (`bnb`), after the multi-level search of
+# Hess et al. 2016, "Real-time loop closure in 2D LIDAR SLAM", ICRA,
+# doi:10.1109/ICRA.2016.7487258, §V (their FastCorrelativeScanMatcher2D maximises a score
+# with max-pooled grids; J is minimised here, so the grids are min-pooled and the bounds
+# are lower bounds; headings are branched on too, not only enumerated).
 #
 # Conventions of this block
 # -------------------------
-# ``pyr`` (L, H, W) float32 holds the min-pooled levels k = 1..L of the padded field
-# (``pyr[k - 1]``), each value rounded *down*: ``pyr[k-1, a, b] = min dist[a:a+2^k+1,
-# b:b+2^k+1]`` (the window is truncated at the bottom/right edge). The extra row and
-# column cover the bilinear footprint, so for every map cell (r, c) of the node whose
-# top-left cell is (r0, c0) and every point i, the bilinear sample at that leaf is
-# >= ``pyr[k-1, r0 + pad + dr_i, c0 + pad + dc_i]``.
+# ``pyr`` (L, H, W) float32 holds the min-pooled levels p = 1..L of the padded field
+# (``pyr[p - 1]``), rounded *down*: ``pyr[p-1, a, b] = min dist[a:a+2^p+1, b:b+2^p+1]``
+# (windows truncated at the bottom/right edge).
 #
-# A translation node is (k, r0, c0): the 2^k x 2^k map cells from (r0, c0), with r0 and
-# c0 multiples of 2^k. Leaves (k = 0) are single cells; the robot stands at the cell
-# centre. For a heading θ the rotated point i lands at padded index
-# ``(r + pad + gr_i, c + pad + gc_i)`` with ``gr_i = -ry_i/res`` and ``gc_i = rx_i/res``,
-# split as ``dr_i = floor(gr_i)`` plus fraction ``fr_i`` (same for columns).
+# Headings are ``t * dtheta``, t = 0..T-1, with T a multiple of 2^J. A node is
+# (k, j, r0, c0, u): the 2^k x 2^k map cells from (r0, c0) (multiples of 2^k) times the
+# 2^j headings from ``u * 2^j``. Leaves (k = j = 0) are one cell centre and one heading.
+# Point i at heading t and cell (r, c) lands at padded index
+# ``(r + pad + gr_i(t), c + pad + gc_i(t))`` with ``gr = -ry/res``, ``gc = rx/res``.
+#
+# Heading tables (`_heading_tables`): row ``toff[j] + u`` describes the heading node
+# (j, u) of mid heading θm and half-width α = (2^j - 1) dtheta / 2. Over the node the
+# point stays within ``m_i = |p_i| α / res`` cells of its position at θm, so the cells
+# that bilinear sampling reads over the whole node (k, j, r0, c0, u) lie in rows
+# ``r0 + pad + lo_r .. r0 + pad + lo_r + 2^k + span`` (columns alike), with
+# ``lo_r = floor(gr(θm) - m)`` and ``span = max(floor(gr + m) - floor(gr - m), same for
+# columns)``; the pooled level p with ``2^p >= 2^k + span`` covers that square. A point
+# whose p exceeds L adds 0 to the bound. For j = 0, ``lo_r`` is floor(gr) and
+# ``fr``/``fc`` hold the bilinear fractions of each heading.
 #
 # ``freep`` (flat uint8) is the "any allowed cell in block" pyramid of the unpadded map:
 # level k starts at ``foff[k]``, is ``fw[k]`` blocks wide and ``fh[k]`` high; level 0 is
 # the allowed mask itself (free, and inside the search region).
 #
-# ``w2`` holds 1/(2σᵢ²) per point, so a point at distance d costs ``ρ(d² w2_i)``.
-# Every loss is >= 0 and non-decreasing in d, which makes both the min-pooled bound and
-# any partial sum over the points lower bounds of J: a sum stops as soon as it reaches
-# the pruning threshold ``tau`` (it is then reported as is, >= tau).
+# ``w2`` holds 1/(2σᵢ²) per point, so a point at distance d costs ``ρ(d² w2_i)``. Every
+# loss is >= 0 and non-decreasing in d, which makes both the min-pooled bound and any
+# partial sum over the points lower bounds of J: a sum stops as soon as it reaches the
+# pruning threshold ``tau`` (it is then reported as is, >= tau).
 
 
 @njit(cache=True, inline="always")
@@ -293,52 +301,84 @@ def _sliding_min_rows(src, out, window):  # type: ignore[no-untyped-def]
                 out[j, c] = v
 
 
-@njit(cache=True, inline="always")
-def _rotate_offsets(px, py, th, res, dr, dc, fr, fc):  # type: ignore[no-untyped-def]
-    """Fill integer offsets and fractions of the points rotated by ``th``; JIT-compiled."""
-    c = math.cos(th)
-    s = math.sin(th)
-    for i in range(px.shape[0]):
-        gr = -(s * px[i] + c * py[i]) / res
-        gc = (c * px[i] - s * py[i]) / res
-        ir = math.floor(gr)
-        ic = math.floor(gc)
-        dr[i] = int(ir)
-        dc[i] = int(ic)
-        fr[i] = gr - ir
-        fc[i] = gc - ic
+@njit(cache=True, parallel=True)
+def _heading_tables(px, py, res, dtheta, toff, lo_r, lo_c, span, fr, fc):  # type: ignore[no-untyped-def]
+    """Fill the heading tables of every heading node (see the block comment); JIT-compiled.
 
-
-@njit(cache=True, inline="always")
-def _node_bound(pyr, level, r0, c0, pad, dr, dc, w2, loss_id, param, outside32, tau):  # type: ignore[no-untyped-def]
-    """Lower bound of J over node (level, r0, c0), stopping at ``tau``; JIT-compiled.
-
-    Returns ``(bound, lookups)``; a bound >= tau may be a partial sum.
+    ``toff`` (J + 2,) gives the first row of each level j and the total row count;
+    ``lo_r``, ``lo_c``, ``span`` are (rows, N) int32; ``fr``, ``fc`` (T, N) float64.
+    Parallel over rows, each row written by one thread.
     """
+    n = px.shape[0]
+    n_lvl = toff.shape[0] - 1
+    for row in prange(toff[n_lvl]):
+        j = 0
+        while j + 1 < n_lvl and row >= toff[j + 1]:
+            j += 1
+        u = row - toff[j]
+        width = 1 << j
+        mid = (u * width + 0.5 * (width - 1)) * dtheta
+        alpha = 0.5 * (width - 1) * dtheta
+        c = math.cos(mid)
+        s = math.sin(mid)
+        for i in range(n):
+            gr = -(s * px[i] + c * py[i]) / res
+            gc = (c * px[i] - s * py[i]) / res
+            m = 0.0
+            if j > 0:
+                m = math.sqrt(px[i] * px[i] + py[i] * py[i]) * alpha / res * (1.0 + 1e-9) + 1e-9
+            r_lo = math.floor(gr - m)
+            c_lo = math.floor(gc - m)
+            lo_r[row, i] = int(r_lo)
+            lo_c[row, i] = int(c_lo)
+            span[row, i] = int(max(math.floor(gr + m) - r_lo, math.floor(gc + m) - c_lo))
+            if j == 0:
+                fr[u, i] = gr - r_lo
+                fc[u, i] = gc - c_lo
+
+
+@njit(cache=True, inline="always")
+def _joint_bound(pyr, k, r0, c0, pad, lo_r, lo_c, span, w2, loss_id, param, outside32, tau):  # type: ignore[no-untyped-def]
+    """Lower bound of J over a node from its heading-table row; stops at ``tau``.
+
+    ``lo_r``, ``lo_c``, ``span`` are the (N,) rows of the node's heading node. Returns
+    ``(bound, pooled reads)``; a bound >= tau may be a partial sum. JIT-compiled.
+    """
+    n_lvl = pyr.shape[0]
     h = pyr.shape[1]
     w = pyr.shape[2]
-    size = 1 << level
+    base = 1 << k
+    start = max(k, 1)
     total = 0.0
-    n = dr.shape[0]
-    for i in range(n):
-        a = r0 + pad + dr[i]
-        b = c0 + pad + dc[i]
+    reads = 0
+    for i in range(lo_r.shape[0]):
+        need = base + span[i]
+        lvl = start
+        while (1 << lvl) < need:
+            lvl += 1
+        if lvl > n_lvl:
+            continue
+        size = 1 << lvl
+        a = r0 + pad + lo_r[i]
+        b = c0 + pad + lo_c[i]
         if a >= h or b >= w or a < -size or b < -size:
             d = np.float64(outside32)
         else:
-            d = np.float64(pyr[level - 1, max(a, 0), max(b, 0)])
+            d = np.float64(pyr[lvl - 1, max(a, 0), max(b, 0)])
+        reads += 1
         total += _loss_z(d * d * w2[i], loss_id, param)
         if total >= tau:
-            return total, i + 1
-    return total, n
+            return total, reads
+    return total, reads
 
 
 @njit(cache=True, inline="always")
 def _leaf_cost(dist, r, c, pad, dr, dc, fr, fc, w2, loss_id, param, outside, tau):  # type: ignore[no-untyped-def]
     """J at the centre of map cell (r, c) by bilinear sampling, stopping at ``tau``.
 
-    The same bilinear interpolation as `_sample`, from precomputed integer offsets and
-    fractions. Returns ``(cost, lookups)``; JIT-compiled.
+    The same bilinear interpolation as `_sample`, from the integer offsets ``dr``,
+    ``dc`` and fractions ``fr``, ``fc`` of one heading. Returns ``(cost, samples)``;
+    JIT-compiled.
     """
     h, w = dist.shape
     total = 0.0
@@ -371,258 +411,270 @@ def _has_free(freep, foff, fw, fh, level, r0, c0):  # type: ignore[no-untyped-de
 
 
 @njit(cache=True)
-def _bound_at(pyr, level, r0, c0, pad, px, py, th, res, w2, loss_id, param, outside32):  # type: ignore[no-untyped-def]
-    """The full (never stopped) lower bound of one node at heading ``th``; JIT-compiled."""
-    n = px.shape[0]
-    dr = np.empty(n, np.int64)
-    dc = np.empty(n, np.int64)
-    fr = np.empty(n)
-    fc = np.empty(n)
-    _rotate_offsets(px, py, th, res, dr, dc, fr, fc)
-    if level == 0:
-        return np.inf
-    b, _ = _node_bound(pyr, level, r0, c0, pad, dr, dc, w2, loss_id, param, outside32, np.inf)
-    return b
-
-
-@njit(cache=True)
-def _leaf_at(dist, r, c, pad, px, py, th, res, w2, loss_id, param, outside):  # type: ignore[no-untyped-def]
-    """The exact leaf cost J at the centre of map cell (r, c), heading ``th``; JIT-compiled."""
-    n = px.shape[0]
-    dr = np.empty(n, np.int64)
-    dc = np.empty(n, np.int64)
-    fr = np.empty(n)
-    fc = np.empty(n)
-    _rotate_offsets(px, py, th, res, dr, dc, fr, fc)
-    cost, _ = _leaf_cost(dist, r, c, pad, dr, dc, fr, fc, w2, loss_id, param, outside, np.inf)
-    return cost
-
-
-@njit(cache=True, parallel=True)
-def _bnb_roots(pyr, dist, pad, res, outside, outside32, px, py, w2, loss_id, param, thetas,
-               freep, foff, fw, fh, top, root_r, root_c, n_dives):  # type: ignore[no-untyped-def]
-    """Root bounds for every heading, and greedy dives to seed the threshold.
-
-    For each heading t, ``bounds[t, m]`` is the full lower bound of root m (level
-    ``top``, top-left cell ``(root_r[m], root_c[m])``). From each of the ``n_dives`` best
-    roots a greedy dive descends into the child of lowest bound down to a leaf;
-    ``dives[t, j]`` is ``(cost, r, c)`` of that leaf (cost inf when no dive ran).
-    ``lookups[t]`` counts pooled reads plus point samples. JIT-compiled, parallel over
-    headings; each thread writes its own rows.
-    """
-    n_t = thetas.shape[0]
-    n_m = root_r.shape[0]
-    n = px.shape[0]
-    bounds = np.empty((n_t, n_m))
-    dives = np.full((n_t, n_dives, 3), np.inf)
-    lookups = np.zeros(n_t, np.int64)
-    for t in prange(n_t):
-        dr = np.empty(n, np.int64)
-        dc = np.empty(n, np.int64)
-        fr = np.empty(n)
-        fc = np.empty(n)
-        _rotate_offsets(px, py, thetas[t], res, dr, dc, fr, fc)
-        count = 0
-        for m in range(n_m):
-            b, nl = _node_bound(pyr, top, root_r[m], root_c[m], pad, dr, dc, w2, loss_id,
-                                param, outside32, np.inf)
-            bounds[t, m] = b
-            count += nl
-        order = np.argsort(bounds[t], kind="mergesort")
-        for j in range(min(n_dives, n_m)):
-            k = top
-            r0 = root_r[order[j]]
-            c0 = root_c[order[j]]
-            while k > 0:
-                half = 1 << (k - 1)
-                best = np.inf
-                br = -1
-                bc = -1
-                for q in range(4):
-                    cr = r0 + (q >> 1) * half
-                    cc = c0 + (q & 1) * half
-                    if not _has_free(freep, foff, fw, fh, k - 1, cr, cc):
-                        continue
-                    if k - 1 == 0:
-                        v, nl = _leaf_cost(dist, cr, cc, pad, dr, dc, fr, fc, w2, loss_id,
-                                           param, outside, np.inf)
-                    else:
-                        v, nl = _node_bound(pyr, k - 1, cr, cc, pad, dr, dc, w2, loss_id,
-                                            param, outside32, np.inf)
-                    count += nl
-                    if br < 0 or v < best:
-                        best = v
-                        br = cr
-                        bc = cc
-                if br < 0:
-                    break
-                r0 = br
-                c0 = bc
-                k -= 1
-            if k == 0:
-                cost, _ = _leaf_cost(dist, r0, c0, pad, dr, dc, fr, fc, w2, loss_id, param,
-                                     outside, np.inf)
-                dives[t, j, 0] = cost
-                dives[t, j, 1] = r0
-                dives[t, j, 2] = c0
-        lookups[t] = count
-    return bounds, dives, lookups
+def _node_value(pyr, dist, pad, outside, outside32, toff, lo_r, lo_c, span, fr, fc, w2, loss_id, param,
+                k, j, r0, c0, u):  # type: ignore[no-untyped-def]
+    """The full bound of node (k, j, r0, c0, u), or the exact J when it is a leaf; JIT-compiled."""
+    row = toff[j] + u
+    if k == 0 and j == 0:
+        v, _ = _leaf_cost(dist, r0, c0, pad, lo_r[row], lo_c[row], fr[u], fc[u], w2, loss_id, param,
+                          outside, np.inf)
+        return v
+    v, _ = _joint_bound(pyr, k, r0, c0, pad, lo_r[row], lo_c[row], span[row], w2, loss_id, param,
+                        outside32, np.inf)
+    return v
 
 
 @njit(cache=True, inline="always")
-def _topk_insert(cost, r, c, kc, kr, kk, n, k_max, rad2):  # type: ignore[no-untyped-def]
-    """Insert leaf (r, c) of ``cost`` into a list of mutually distinct leaves; JIT-compiled.
+def _children(k, j, r0, c0, u, n_rows, n_cols, freep, foff, fw, fh, ck, cj, cr, cc, cu):  # type: ignore[no-untyped-def]
+    """Write the children of a node that hold allowed cells; returns their count; JIT-compiled."""
+    nk = k - 1 if k > 0 else 0
+    nj = j - 1 if j > 0 else 0
+    n_tr = 4 if k > 0 else 1
+    n_ang = 2 if j > 0 else 1
+    half = 1 << nk if k > 0 else 0
+    count = 0
+    for q in range(n_tr):
+        rr = r0 + (q >> 1) * half
+        c2 = c0 + (q & 1) * half
+        if rr >= n_rows or c2 >= n_cols:
+            continue
+        if not _has_free(freep, foff, fw, fh, nk, rr, c2):
+            continue
+        for a in range(n_ang):
+            ck[count] = nk
+            cj[count] = nj
+            cr[count] = rr
+            cc[count] = c2
+            cu[count] = u * 2 + a if j > 0 else u
+            count += 1
+    return count
 
-    A leaf within ``sqrt(rad2)`` cells of a kept leaf that is no worse is dropped; kept
-    leaves within that radius of a better new leaf are removed; when the list holds
-    ``k_max`` leaves, the new one replaces the worst if it is better. Returns the count.
+
+@njit(cache=True, parallel=True)
+def _bnb_roots(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, lo_c, span, fr, fc, w2,
+               loss_id, param, freep, foff, fw, fh, top_k, top_j, root_r, root_c, root_u, dive):  # type: ignore[no-untyped-def]
+    """Bounds of the roots, and greedy dives from the roots flagged in ``dive``.
+
+    Root m is node ``(top_k, top_j, root_r[m], root_c[m], root_u[m])``. A dive descends
+    into the child of lowest bound down to a leaf. Returns ``(bounds, leaves, reads)``:
+    ``leaves[m] = (cost, r, c, t)`` of the dive's leaf (cost inf without a dive) and the
+    pooled reads plus point samples per root. JIT-compiled, parallel over roots; each
+    thread writes its own rows.
     """
-    for j in range(n):
-        ddr = kr[j] - r
-        ddc = kk[j] - c
-        if ddr * ddr + ddc * ddc < rad2 and kc[j] <= cost:
+    n_m = root_r.shape[0]
+    bounds = np.empty(n_m)
+    leaves = np.full((n_m, 4), np.inf)
+    reads = np.zeros(n_m, np.int64)
+    n = w2.shape[0]
+    for m in prange(n_m):
+        row = toff[top_j] + root_u[m]
+        b, nl = _joint_bound(pyr, top_k, root_r[m], root_c[m], pad, lo_r[row], lo_c[row], span[row], w2,
+                             loss_id, param, outside32, np.inf)
+        bounds[m] = b
+        count = nl
+        if dive[m]:
+            ck = np.empty(8, np.int64)
+            cj = np.empty(8, np.int64)
+            cr = np.empty(8, np.int64)
+            cc = np.empty(8, np.int64)
+            cu = np.empty(8, np.int64)
+            k, j, r0, c0, u = top_k, top_j, root_r[m], root_c[m], root_u[m]
+            best = np.inf
+            while k > 0 or j > 0:
+                nc = _children(k, j, r0, c0, u, n_rows, n_cols, freep, foff, fw, fh, ck, cj, cr, cc, cu)
+                if nc == 0:
+                    break
+                best = np.inf
+                pick = 0
+                for q in range(nc):
+                    row = toff[cj[q]] + cu[q]
+                    if ck[q] == 0 and cj[q] == 0:
+                        v, nl = _leaf_cost(dist, cr[q], cc[q], pad, lo_r[row], lo_c[row], fr[cu[q]], fc[cu[q]],
+                                           w2, loss_id, param, outside, np.inf)
+                    else:
+                        v, nl = _joint_bound(pyr, ck[q], cr[q], cc[q], pad, lo_r[row], lo_c[row], span[row],
+                                             w2, loss_id, param, outside32, np.inf)
+                    count += nl
+                    if q == 0 or v < best:
+                        best = v
+                        pick = q
+                k, j, r0, c0, u = ck[pick], cj[pick], cr[pick], cc[pick], cu[pick]
+            if k == 0 and j == 0 and n > 0:
+                leaves[m, 0] = best
+                leaves[m, 1] = r0
+                leaves[m, 2] = c0
+                leaves[m, 3] = u
+        reads[m] = count
+    return bounds, leaves, reads
+
+
+@njit(cache=True, inline="always")
+def _topk_insert(cost, r, c, t, kc, kr, kk, kt, n, k_max, rad2, yaw_steps, n_t):  # type: ignore[no-untyped-def]
+    """Insert leaf (r, c, t) of ``cost`` into a list of mutually distinct leaves; JIT-compiled.
+
+    Two leaves are the same hypothesis when they are closer than ``sqrt(rad2)`` cells
+    *and* ``yaw_steps`` headings (as `hypotheses.non_maximum_suppression`). A new leaf
+    that a no-worse kept leaf covers is dropped; kept leaves that a better new leaf
+    covers are removed; a full list (``k_max``) replaces its worst leaf if the new one is
+    better. Returns the new count.
+    """
+    for q in range(n):
+        ddr = kr[q] - r
+        ddc = kk[q] - c
+        dt = abs(kt[q] - t) % n_t
+        dt = min(dt, n_t - dt)
+        if ddr * ddr + ddc * ddc < rad2 and dt < yaw_steps and kc[q] <= cost:
             return n
     m = 0
-    for j in range(n):
-        ddr = kr[j] - r
-        ddc = kk[j] - c
-        if ddr * ddr + ddc * ddc < rad2:
+    for q in range(n):
+        ddr = kr[q] - r
+        ddc = kk[q] - c
+        dt = abs(kt[q] - t) % n_t
+        dt = min(dt, n_t - dt)
+        if ddr * ddr + ddc * ddc < rad2 and dt < yaw_steps:
             continue
-        kc[m] = kc[j]
-        kr[m] = kr[j]
-        kk[m] = kk[j]
+        kc[m] = kc[q]
+        kr[m] = kr[q]
+        kk[m] = kk[q]
+        kt[m] = kt[q]
         m += 1
     if m < k_max:
         kc[m] = cost
         kr[m] = r
         kk[m] = c
+        kt[m] = t
         return m + 1
     worst = 0
-    for j in range(1, m):
-        if kc[j] > kc[worst]:
-            worst = j
+    for q in range(1, m):
+        if kc[q] > kc[worst]:
+            worst = q
     if cost < kc[worst]:
         kc[worst] = cost
         kr[worst] = r
         kk[worst] = c
+        kt[worst] = t
     return m
 
 
 @njit(cache=True, parallel=True)
-def _bnb_batch(pyr, dist, pad, n_rows, n_cols, res, outside, outside32, px, py, w2, loss_id,
-               param, thetas, freep, foff, fw, fh, top, root_r, root_c, root_bounds, rots,
-               tau0, k_max, rad2):  # type: ignore[no-untyped-def]
-    """Depth-first branch and bound over translation for the headings ``rots``.
+def _bnb_batch(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, lo_c, span, fr, fc, w2,
+               loss_id, param, freep, foff, fw, fh, top_k, top_j, root_r, root_c, root_u, root_bound, tasks,
+               tau0, margin, k_max, rad2, yaw_steps):  # type: ignore[no-untyped-def]
+    """Depth-first branch and bound below the roots ``tasks``, each on its own.
 
-    Each heading ``thetas[rots[j]]`` is searched on its own: roots in order of their
-    bound (``root_bounds[rots[j]]``), children best first, a node pruned when its bound
-    reaches ``tau`` = min(``tau0``, the ``k_max``-th cost of this heading's distinct
-    leaves). Returns ``(cost, rows, cols, counters)``: up to ``k_max`` mutually distinct
-    leaves per heading (cost inf for unused slots) and per heading counters ``[pooled
-    reads, point samples, nodes bounded, leaves scored]``. JIT-compiled, parallel over
-    headings; each thread writes its own rows, so the output does not depend on the
-    schedule.
+    Children are expanded best first; a node is pruned when its bound reaches ``tau`` =
+    min(``tau0``, the ``k_max``-th cost of the root's distinct leaves, the root's best
+    leaf + ``margin``). Returns ``(cost, rows, cols, headings, counters)``: up to
+    ``k_max`` mutually distinct leaves per task (cost inf in unused slots), and per task
+    ``[pooled reads, point samples, nodes bounded, leaves scored, nodes at level
+    k = 0..top_k]``. JIT-compiled, parallel over tasks; each thread writes its own rows,
+    so the output does not depend on the schedule.
     """
-    nb = rots.shape[0]
-    n = px.shape[0]
-    n_m = root_r.shape[0]
+    nb = tasks.shape[0]
+    n_t = fr.shape[0]
+    levels = max(top_k, top_j) + 1
+    depth = 8 * (levels + 1)
     out_c = np.full((nb, k_max), np.inf)
     out_r = np.full((nb, k_max), -1, np.int64)
     out_k = np.full((nb, k_max), -1, np.int64)
-    counters = np.zeros((nb, 4), np.int64)
-    depth = 3 * top + 4
-    for j in prange(nb):
-        t = rots[j]
-        dr = np.empty(n, np.int64)
-        dc = np.empty(n, np.int64)
-        fr = np.empty(n)
-        fc = np.empty(n)
-        _rotate_offsets(px, py, thetas[t], res, dr, dc, fr, fc)
+    out_t = np.full((nb, k_max), -1, np.int64)
+    counters = np.zeros((nb, 4 + top_k + 1), np.int64)
+    for jb in prange(nb):
+        m = tasks[jb]
         kc = np.full(k_max, np.inf)
         kr = np.zeros(k_max, np.int64)
         kk = np.zeros(k_max, np.int64)
+        kt = np.zeros(k_max, np.int64)
         n_kept = 0
+        best = np.inf
         tau = tau0
-        s_lvl = np.empty(depth, np.int64)
+        s_k = np.empty(depth, np.int64)
+        s_j = np.empty(depth, np.int64)
         s_r = np.empty(depth, np.int64)
         s_c = np.empty(depth, np.int64)
+        s_u = np.empty(depth, np.int64)
         s_b = np.empty(depth)
-        ch_r = np.empty(4, np.int64)
-        ch_c = np.empty(4, np.int64)
-        ch_b = np.empty(4)
+        ck = np.empty(8, np.int64)
+        cj = np.empty(8, np.int64)
+        cr = np.empty(8, np.int64)
+        cc = np.empty(8, np.int64)
+        cu = np.empty(8, np.int64)
+        cb = np.empty(8)
         n_pool = 0
         n_samp = 0
         n_nodes = 0
         n_leaves = 0
-        order = np.argsort(root_bounds[t], kind="mergesort")
-        for m_i in range(n_m):
-            m = order[m_i]
-            if root_bounds[t, m] >= tau:
-                break
-            sp = 0
-            s_lvl[0] = top
-            s_r[0] = root_r[m]
-            s_c[0] = root_c[m]
-            s_b[0] = root_bounds[t, m]
-            sp = 1
-            while sp > 0:
-                sp -= 1
-                k = s_lvl[sp]
-                r0 = s_r[sp]
-                c0 = s_c[sp]
-                if s_b[sp] >= tau:
-                    continue
-                half = 1 << (k - 1)
-                nc = 0
-                for q in range(4):
-                    cr = r0 + (q >> 1) * half
-                    cc = c0 + (q & 1) * half
-                    if cr >= n_rows or cc >= n_cols:
-                        continue
-                    if not _has_free(freep, foff, fw, fh, k - 1, cr, cc):
-                        continue
-                    if k == 1:
-                        v, nl = _leaf_cost(dist, cr, cc, pad, dr, dc, fr, fc, w2, loss_id,
-                                           param, outside, tau)
-                        n_samp += nl
-                        n_leaves += 1
-                        if v < tau:
-                            n_kept = _topk_insert(v, cr, cc, kc, kr, kk, n_kept, k_max, rad2)
-                            if n_kept == k_max:
-                                worst = kc[0]
-                                for q2 in range(1, n_kept):
-                                    worst = max(worst, kc[q2])
-                                tau = min(tau0, worst)
-                    else:
-                        v, nl = _node_bound(pyr, k - 1, cr, cc, pad, dr, dc, w2, loss_id,
-                                            param, outside32, tau)
-                        n_pool += nl
-                        n_nodes += 1
-                        if v < tau:
-                            ch_r[nc] = cr
-                            ch_c[nc] = cc
-                            ch_b[nc] = v
-                            nc += 1
-                # push worst first so that the best child is expanded next
-                for a in range(nc):
-                    worst_i = a
-                    for b2 in range(a + 1, nc):
-                        if ch_b[b2] > ch_b[worst_i]:
-                            worst_i = b2
-                    tr, tcc, tb = ch_r[a], ch_c[a], ch_b[a]
-                    ch_r[a], ch_c[a], ch_b[a] = ch_r[worst_i], ch_c[worst_i], ch_b[worst_i]
-                    ch_r[worst_i], ch_c[worst_i], ch_b[worst_i] = tr, tcc, tb
-                    s_lvl[sp] = k - 1
-                    s_r[sp] = ch_r[a]
-                    s_c[sp] = ch_c[a]
-                    s_b[sp] = ch_b[a]
-                    sp += 1
+        s_k[0] = top_k
+        s_j[0] = top_j
+        s_r[0] = root_r[m]
+        s_c[0] = root_c[m]
+        s_u[0] = root_u[m]
+        s_b[0] = root_bound[m]
+        sp = 1
+        while sp > 0:
+            sp -= 1
+            if s_b[sp] >= tau:
+                continue
+            nc = _children(s_k[sp], s_j[sp], s_r[sp], s_c[sp], s_u[sp], n_rows, n_cols, freep, foff, fw, fh,
+                           ck, cj, cr, cc, cu)
+            keep = 0
+            for q in range(nc):
+                row = toff[cj[q]] + cu[q]
+                if ck[q] == 0 and cj[q] == 0:
+                    v, nl = _leaf_cost(dist, cr[q], cc[q], pad, lo_r[row], lo_c[row], fr[cu[q]], fc[cu[q]], w2,
+                                       loss_id, param, outside, tau)
+                    n_samp += nl
+                    n_leaves += 1
+                    if v < tau:
+                        n_kept = _topk_insert(v, cr[q], cc[q], cu[q], kc, kr, kk, kt, n_kept, k_max, rad2,
+                                              yaw_steps, n_t)
+                        best = min(best, v)
+                        tau = min(tau0, best + margin)
+                        if n_kept == k_max:
+                            worst = kc[0]
+                            for q2 in range(1, n_kept):
+                                worst = max(worst, kc[q2])
+                            tau = min(tau, worst)
+                else:
+                    v, nl = _joint_bound(pyr, ck[q], cr[q], cc[q], pad, lo_r[row], lo_c[row], span[row], w2,
+                                         loss_id, param, outside32, tau)
+                    n_pool += nl
+                    n_nodes += 1
+                    counters[jb, 4 + ck[q]] += 1
+                    if v < tau:
+                        ck[keep] = ck[q]
+                        cj[keep] = cj[q]
+                        cr[keep] = cr[q]
+                        cc[keep] = cc[q]
+                        cu[keep] = cu[q]
+                        cb[keep] = v
+                        keep += 1
+            # push the worst first, so that the best child is expanded next
+            for a in range(keep):
+                wi = a
+                for b2 in range(a + 1, keep):
+                    if cb[b2] > cb[wi]:
+                        wi = b2
+                s_k[sp] = ck[wi]
+                s_j[sp] = cj[wi]
+                s_r[sp] = cr[wi]
+                s_c[sp] = cc[wi]
+                s_u[sp] = cu[wi]
+                s_b[sp] = cb[wi]
+                sp += 1
+                ck[wi] = ck[a]
+                cj[wi] = cj[a]
+                cr[wi] = cr[a]
+                cc[wi] = cc[a]
+                cu[wi] = cu[a]
+                cb[wi] = cb[a]
         for q in range(n_kept):
-            out_c[j, q] = kc[q]
-            out_r[j, q] = kr[q]
-            out_k[j, q] = kk[q]
-        counters[j, 0] = n_pool
-        counters[j, 1] = n_samp
-        counters[j, 2] = n_nodes
-        counters[j, 3] = n_leaves
-    return out_c, out_r, out_k, counters
+            out_c[jb, q] = kc[q]
+            out_r[jb, q] = kr[q]
+            out_k[jb, q] = kk[q]
+            out_t[jb, q] = kt[q]
+        counters[jb, 0] = n_pool
+        counters[jb, 1] = n_samp
+        counters[jb, 2] = n_nodes
+        counters[jb, 3] = n_leaves
+    return out_c, out_r, out_k, out_t, counters

@@ -19,7 +19,7 @@ from .hypotheses import non_maximum_suppression
 from .model import ModelConfig, ScanPoints, costs_grid, grid_costs, poses_to_grid, poses_to_map
 
 Progress = Callable[[float, str], "bool | None"]
-METHODS = ("grid",)
+METHODS = ("bnb", "grid")
 
 
 class SearchCancelled(LocalizerError):
@@ -32,7 +32,9 @@ class SearchConfig:
 
     Attributes
     ----------
-    method : ``"grid"``: the seed's coarse grid plus refinement.
+    method : ``"bnb"`` (default): exact branch and bound over every free cell and a fine
+        set of headings (`localizer.bnb`); ``"grid"``: the seed's coarse grid plus
+        refinement.
     region : ``(xmin, ymin, xmax, ymax)`` in the map frame, or ``None`` for the whole map.
     xy_step : coarse grid step [m].
     yaw_step : coarse heading step [rad].
@@ -44,9 +46,21 @@ class SearchConfig:
     fd_steps : ``(h_x, h_y, h_θ)`` for the Hessian; ``None`` = one map cell and 1°.
     effective_points : independent observations per scan, for probabilities.
     ambiguity_ratio : flag the result when #2 is at least this times as likely as #1.
+    bnb_points : points kept after decimation for the branch and bound.
+    bnb_depth : most pooled levels of the branch and bound (roots of ``2^depth`` cells).
+    bnb_refine_levels : refinement levels after the branch and bound, from one cell and
+        one heading step.
+    bnb_margin : per search point, how far above the best J the branch and bound still
+        searches runners-up exactly; beyond it (relative probability about
+        ``exp(-bnb_margin * effective_points)``) runners-up are the best found, not
+        guaranteed. ``inf`` searches the top-K exactly.
+    bnb_tau_start : the first pruning threshold per search point; doubled until a pose
+        lies below it (J* is then exact).
+    bnb_dives : greedy dives from a spread of roots; their leaves fill the runners-up
+        when fewer than ``top_k`` distinct poses lie below the threshold.
     """
 
-    method: str = "grid"
+    method: str = "bnb"
     region: tuple[float, float, float, float] | None = None
     xy_step: float = 0.25
     yaw_step: float = math.radians(4.0)
@@ -60,6 +74,12 @@ class SearchConfig:
     fd_steps: tuple[float, float, float] | None = None
     effective_points: float = 30.0
     ambiguity_ratio: float = 0.3
+    bnb_points: int = 200
+    bnb_depth: int = 7
+    bnb_refine_levels: int = 2
+    bnb_margin: float = 0.1
+    bnb_tau_start: float = 0.1
+    bnb_dives: int = 64
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -69,10 +89,18 @@ class SearchConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be > 0, got {value}")
-        for name in ("levels",):
+        for name in ("levels", "bnb_refine_levels"):
             if not 0 <= getattr(self, name) <= 12:
                 raise ConfigError(f"{name} must lie in 0..12, got {getattr(self, name)}")
-        for name in ("coarse_points", "fine_points", "refine_count", "top_k"):
+        if not 1 <= self.bnb_depth <= 12:
+            raise ConfigError(f"bnb_depth must lie in 1..12, got {self.bnb_depth}")
+        if not (self.bnb_margin >= 0 and not math.isnan(self.bnb_margin)):
+            raise ConfigError(f"bnb_margin must be >= 0 (inf allowed), got {self.bnb_margin}")
+        if not (math.isfinite(self.bnb_tau_start) and self.bnb_tau_start > 0):
+            raise ConfigError(f"bnb_tau_start must be > 0, got {self.bnb_tau_start}")
+        if self.bnb_dives < 0:
+            raise ConfigError(f"bnb_dives must be >= 0, got {self.bnb_dives}")
+        for name in ("coarse_points", "fine_points", "refine_count", "top_k", "bnb_points"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 < self.ambiguity_ratio <= 1.0:
@@ -94,6 +122,7 @@ class SearchResult:
     cost: np.ndarray
     timing: dict[str, float]
     evaluations: int
+    lookups: int = 0
 
 
 def candidate_positions(
@@ -229,7 +258,10 @@ def grid_search(
     )
     timing["refine_s"] = time.perf_counter() - t1
     timing["search_s"] = time.perf_counter() - t0
-    return SearchResult(poses_to_map(field, refined[order]), final_cost[order], timing, evaluations)
+    lookups = J.size * len(coarse) + (n_eval + len(refined)) * len(fine)
+    return SearchResult(
+        poses_to_map(field, refined[order]), final_cost[order], timing, evaluations, lookups
+    )
 
 
 def local_refine(

@@ -1,0 +1,435 @@
+r"""Exact global search by branch and bound over translation, for every heading.
+
+The search of `search.grid_search` scores a coarse grid and refines the best poses; it
+can step over a narrow basin. This module finds the pose of lowest J on the grid of
+*every* map cell and a fine set of headings, exactly, without scoring most of it, in
+the manner of Cartographer's FastCorrelativeScanMatcher2D (Hess et al. 2016, §V-C):
+
+1. A stack of min-pooled copies of the distance field, one per level k = 1..L, where
+   level k holds the minimum over windows of ``2^k + 1`` cells (`build_pyramid`, once
+   per field, O(cells) per level). For a block of ``2^k × 2^k`` candidate cells and a
+   heading, the pooled value under each rotated point is at most the distance that the
+   point sees from any cell of the block, bilinear interpolation included (the extra
+   cell covers the interpolation footprint).
+2. Every loss is >= 0 and non-decreasing in d, so the sum of the losses of these pooled
+   distances, with each point's own σᵢ², is a lower bound of J over the block (and any
+   partial sum is one too, which lets a bound stop as soon as it reaches the threshold).
+3. Per heading, a depth-first search from the roots (blocks of ``2^L`` cells), best
+   child first, prunes every block whose bound reaches the cost of the K-th best
+   *distinct* leaf found (non-maximum suppression with ``nms_radius``), so the runners-up
+   that the ambiguity check and the GUI show are not pruned away by the best pose's own
+   neighbours. Blocks without a free cell are never visited.
+4. Headings are searched in batches, in parallel, most promising first (the order of a
+   greedy dive's leaf cost per heading); the threshold is shared between batches only,
+   which keeps the output independent of the thread schedule.
+
+Leaves are the centres of free map cells; headings are ``2π/T`` apart with
+``T = ceil(2π r_max / res)``, so that no point of the scan moves by more than one cell
+between neighbouring headings. The best leaf is the exact minimum of J over that grid;
+each of the K hypotheses then goes through `search.refine_grid`, as in the grid path.
+
+Notes
+-----
+J is eq 10 of method.md with the configured loss and the per-point σᵢ² of eqs 11-13,
+evaluated at the search's decimated points with σᵢ² widened by half a leaf (as the grid
+search widens it by half a grid step). The lower bound over a node N at heading θ is
+
+.. math:: \\underline{J}(N, \\theta) = \\sum_i \\rho\\big(P_k[r_0 + \\delta r_i(\\theta),
+          c_0 + \\delta c_i(\\theta)], \\sigma_i^2\\big) \\le \\min_{q \\in N} J(q)
+
+with :math:`P_k` the level-k min-pooled field and :math:`(\\delta r_i, \\delta c_i)` the
+integer cell offset of rotated point i.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import weakref
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from . import kernels
+from .errors import LocalizerError
+from .field import DistanceField
+from .hypotheses import non_maximum_suppression
+from .model import ModelConfig, ScanPoints, costs_grid, poses_to_map
+from .search import Progress, SearchCancelled, SearchConfig, SearchResult, refine_grid
+
+__all__ = [
+    "HeadingTables",
+    "Pyramid",
+    "bnb_search",
+    "build_pyramid",
+    "free_pyramid",
+    "heading_count",
+    "heading_levels",
+    "heading_tables",
+    "search_points",
+]
+
+GOLDEN = 0.6180339887498949
+
+
+@dataclass(frozen=True)
+class Pyramid:
+    """Min-pooled levels of one distance field.
+
+    Attributes
+    ----------
+    levels : (L, H, W) float32; ``levels[k-1, a, b]`` is the minimum of the padded field
+        over rows ``a..a+2^k`` and columns ``b..b+2^k`` (truncated at the far edges),
+        rounded down.
+    outside : ``field.outside`` rounded down to float32.
+    """
+
+    levels: np.ndarray
+    outside: float
+
+    @property
+    def depth(self) -> int:
+        """L, the number of pooled levels."""
+        return int(self.levels.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the levels."""
+        return int(self.levels.nbytes)
+
+
+def build_pyramid(field: DistanceField, depth: int) -> Pyramid:
+    """Min-pool ``field.distance`` over windows of ``2^k + 1`` cells, k = 1..depth.
+
+    Each level is two separable van Herk / Gil-Werman passes over the rounded-down
+    float32 field, O(cells) whatever the window.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from localizer.field import build_field
+    >>> from localizer.maps import OccupancyMap
+    >>> data = np.zeros((5, 5), np.int8); data[2, 2] = 100
+    >>> p = build_pyramid(build_field(OccupancyMap(data, 1.0, (0.0, 0.0, 0.0)), pad_m=0.0), 1)
+    >>> p.levels[0].round(3).tolist()[0]
+    [1.414, 1.0, 0.0, 0.0, 1.0]
+    """
+    if depth < 1:
+        raise LocalizerError(f"pyramid depth must be >= 1, got {depth}")
+    h, w = field.distance.shape
+    base = np.empty((h, w), np.float32)
+    kernels._round_down_f32(field.distance, base)
+    levels = np.empty((depth, h, w), np.float32)
+    tmp = np.empty((h, w), np.float32)
+    for k in range(1, depth + 1):
+        window = (1 << k) + 1
+        kernels._sliding_min_rows(base, tmp, window)
+        kernels._sliding_min_cols(tmp, levels[k - 1], window)
+    out32 = np.empty((1, 1), np.float32)
+    kernels._round_down_f32(np.array([[field.outside]]), out32)
+    return Pyramid(levels, float(out32[0, 0]))
+
+
+def free_pyramid(allowed: np.ndarray, depth: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """"Any allowed cell in the block" for blocks of ``2^k`` cells, k = 0..depth.
+
+    Returns ``(flat, offsets, widths, heights)``: level k is the uint8 image
+    ``flat[offsets[k]:offsets[k] + heights[k] * widths[k]]`` of ``heights[k] × widths[k]``
+    blocks, block (i, j) covering map cells ``i 2^k .. (i+1) 2^k - 1`` (rows) and the same
+    for columns; level 0 is ``allowed`` itself.
+    """
+    parts = [np.ascontiguousarray(allowed, dtype=np.uint8)]
+    for _ in range(depth):
+        prev = parts[-1]
+        hp, wp = prev.shape
+        padded = np.zeros((hp + hp % 2, wp + wp % 2), np.uint8)
+        padded[:hp, :wp] = prev
+        parts.append(padded.reshape(padded.shape[0] // 2, 2, padded.shape[1] // 2, 2).max(axis=(1, 3)))
+    heights = np.array([p.shape[0] for p in parts], np.int64)
+    widths = np.array([p.shape[1] for p in parts], np.int64)
+    offsets = np.concatenate([[0], np.cumsum(heights * widths)[:-1]]).astype(np.int64)
+    flat = np.ascontiguousarray(np.concatenate([p.ravel() for p in parts]))
+    return flat, offsets, widths, heights
+
+
+def heading_count(points: ScanPoints, resolution: float, cells: float = 1.0) -> int:
+    """Headings T over 360° so that the farthest point moves at most ``cells`` cells."""
+    r_max = float(np.max(np.hypot(points.xy[:, 0], points.xy[:, 1]))) if len(points) else 0.0
+    r_max = max(r_max, resolution)
+    return max(8, int(math.ceil(2.0 * math.pi * r_max / (cells * resolution))))
+
+
+def heading_levels(n_min: int, depth: int) -> tuple[int, int]:
+    """``(T, J)``: T >= ``n_min`` headings, a multiple of 2^J, with at least 8 heading roots."""
+    top_j = int(max(0, min(depth, math.floor(math.log2(max(n_min, 1))) - 3)))
+    step = 1 << top_j
+    return int(math.ceil(n_min / step) * step), top_j
+
+
+@dataclass(frozen=True)
+class HeadingTables:
+    """Per heading node, where each point lands and how far it moves (see `kernels`).
+
+    Attributes
+    ----------
+    n_headings : T; heading t is ``t * 2π/T`` in the grid frame.
+    top : J, the level of the heading roots (2^J headings each).
+    offsets : (J + 2,) first row of each level, then the row count.
+    lo_r, lo_c, span : (rows, N) int32.
+    fr, fc : (T, N) bilinear fractions of each heading.
+    """
+
+    n_headings: int
+    top: int
+    offsets: np.ndarray
+    lo_r: np.ndarray
+    lo_c: np.ndarray
+    span: np.ndarray
+    fr: np.ndarray
+    fc: np.ndarray
+
+    @property
+    def step(self) -> float:
+        """The heading step [rad]."""
+        return 2.0 * math.pi / self.n_headings
+
+
+def heading_tables(px: np.ndarray, py: np.ndarray, resolution: float, n_headings: int, top: int) -> HeadingTables:
+    """Tables of every heading node for levels 0..``top`` of ``n_headings`` headings."""
+    if n_headings % (1 << top):
+        raise LocalizerError(f"{n_headings} headings do not split into 2^{top} per root")
+    counts = [n_headings >> j for j in range(top + 1)]
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    rows, n = int(offsets[-1]), len(px)
+    lo_r = np.empty((rows, n), np.int32)
+    lo_c = np.empty((rows, n), np.int32)
+    span = np.empty((rows, n), np.int32)
+    fr = np.empty((n_headings, n))
+    fc = np.empty((n_headings, n))
+    kernels._heading_tables(
+        np.ascontiguousarray(px, dtype=np.float64), np.ascontiguousarray(py, dtype=np.float64),
+        float(resolution), 2.0 * math.pi / n_headings, offsets, lo_r, lo_c, span, fr, fc,
+    )
+    return HeadingTables(n_headings, top, offsets, lo_r, lo_c, span, fr, fc)
+
+
+_CACHE: dict[int, tuple[weakref.ref[DistanceField], Pyramid]] = {}
+
+
+def _pyramid_for(field: DistanceField, depth: int) -> tuple[Pyramid, bool]:
+    """The pyramid of ``field`` (built once per field and depth; the last two kept)."""
+    key = id(field)
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0]() is field and hit[1].depth == depth:
+        return hit[1], False
+    pyramid = build_pyramid(field, depth)
+    while len(_CACHE) >= 2:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = (weakref.ref(field), pyramid)
+    return pyramid, True
+
+
+def _allowed_mask(field: DistanceField, region: tuple[float, float, float, float] | None) -> np.ndarray:
+    allowed = np.asarray(field.free, dtype=bool)
+    if region is not None:
+        res = field.resolution
+        rows, cols = np.indices(allowed.shape)
+        u = (cols + 0.5) * res
+        v = (field.n_rows - rows - 0.5) * res
+        ox, oy, oyaw = field.origin
+        c, s = math.cos(oyaw), math.sin(oyaw)
+        x, y = ox + c * u - s * v, oy + s * u + c * v
+        xmin, ymin, xmax, ymax = region
+        allowed = allowed & (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
+    if not allowed.any():
+        where = "inside the search region" if region is not None else "in the map"
+        raise LocalizerError(f"no free cells {where}: nowhere for the robot to stand")
+    return allowed
+
+
+def _depth(field: DistanceField, config: SearchConfig) -> int:
+    size = max(field.n_rows, field.n_cols)
+    return int(max(1, min(config.bnb_depth, math.ceil(math.log2(max(size, 2))))))
+
+
+def search_points(points: ScanPoints, config: SearchConfig, resolution: float) -> tuple[ScanPoints, int, int]:
+    """The points that drive the search, T and J.
+
+    ``config.bnb_points`` points, σ² widened by half a cell and half a heading step, in
+    an order whose prefixes spread over the whole scan (so that a partial sum reaches
+    the threshold early).
+    """
+    if len(points) == 0:
+        raise LocalizerError("no scan points to search with")
+    if not np.all(np.isfinite(points.xy)):
+        raise LocalizerError("scan points must be finite")
+    pts = points.decimate(config.bnb_points)
+    n_min = heading_count(pts, resolution)
+    n_headings, top_j = heading_levels(n_min, config.bnb_depth)
+    pts = pts.inflated(resolution / 2, math.pi / n_headings)
+    order = np.argsort((np.arange(len(pts)) * GOLDEN) % 1.0, kind="stable")
+    return pts.subset(order), n_headings, top_j
+
+
+def _max_cost(model: ModelConfig, pts: ScanPoints) -> float:
+    """An upper bound of J for any pose (inf for the Gaussian loss)."""
+    if model.loss == "truncated":
+        return 0.5 * model.truncation**2 * len(pts)
+    if model.loss == "mixture":
+        return -math.log(model.random_weight) * len(pts)
+    return math.inf
+
+
+def _distinct(poses: np.ndarray, cost: np.ndarray, config: SearchConfig, k: int) -> tuple[np.ndarray, float]:
+    keep = non_maximum_suppression(poses, cost, config.nms_radius, config.nms_yaw, k)
+    tau = float(cost[keep[-1]]) if len(keep) >= k else math.inf
+    return keep, tau
+
+
+def bnb_search(
+    field: DistanceField,
+    points: ScanPoints,
+    model: ModelConfig,
+    config: SearchConfig,
+    progress: Progress | None = None,
+) -> SearchResult:
+    """Top-K distinct poses of lowest J over all free cells and 360°, then refined.
+
+    Parameters
+    ----------
+    field : the distance field; its pyramid is built on first use and cached.
+    points : base-frame scan points; ``config.bnb_points`` of them drive the search.
+    model : the observation model (loss, σ²).
+    config : search parameters (``method`` is not read here).
+    progress : ``progress(fraction, stage)``; returning ``False`` cancels.
+
+    Returns
+    -------
+    SearchResult with map-frame poses best first. Its ``timing`` has ``pyramid_s``
+    (0 when cached), ``coarse_s`` (the branch and bound), ``refine_s``, ``search_s``
+    and the counters ``bnb_headings``, ``bnb_roots``, ``bnb_nodes``, ``bnb_leaves``.
+    """
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    depth = _depth(field, config)
+    pyramid, built = _pyramid_for(field, depth)
+    allowed = _allowed_mask(field, config.region)
+    freep, foff, fw, fh = free_pyramid(allowed, depth)
+    timing["pyramid_s"] = time.perf_counter() - t0 if built else 0.0
+
+    t1 = time.perf_counter()
+    res = field.resolution
+    pts, n_t, top_j = search_points(points, config, res)
+    tables = heading_tables(pts.xy[:, 0], pts.xy[:, 1], res, n_t, top_j)
+    w2 = np.ascontiguousarray(0.5 / pts.sigma2)
+    top = freep[foff[depth] : foff[depth] + fh[depth] * fw[depth]].reshape(fh[depth], fw[depth])
+    br, bc = np.nonzero(top)
+    n_ang = n_t >> top_j
+    root_r = np.ascontiguousarray(np.repeat(br.astype(np.int64) << depth, n_ang))
+    root_c = np.ascontiguousarray(np.repeat(bc.astype(np.int64) << depth, n_ang))
+    root_u = np.ascontiguousarray(np.tile(np.arange(n_ang, dtype=np.int64), len(br)))
+    field_args = (pyramid.levels, field.distance, field.pad, field.n_rows, field.n_cols, field.outside,
+                  pyramid.outside, tables.offsets, tables.lo_r, tables.lo_c, tables.span, tables.fr,
+                  tables.fc, w2, model.loss_id, float(model.loss_param), freep, foff, fw, fh, depth, top_j,
+                  root_r, root_c, root_u)
+    # bounds of all roots, and greedy dives from a spread of them: their leaves fill the
+    # runners-up when fewer than K distinct poses lie below the threshold
+    n_roots = len(root_r)
+    dive = np.zeros(n_roots, np.bool_)
+    dive[np.unique(np.linspace(0, n_roots - 1, min(n_roots, config.bnb_dives)).astype(np.int64))] = True
+    root_bound, dive_leaf, reads = kernels._bnb_roots(*field_args, dive)
+    lookups = int(reads.sum())
+    step = tables.step
+
+    def to_poses(r: np.ndarray, c: np.ndarray, t: np.ndarray) -> np.ndarray:
+        return np.column_stack([(c + 0.5) * res, (field.n_rows - r - 0.5) * res, t * step])
+
+    k_max = config.top_k
+    margin = config.bnb_margin * len(pts)
+    cand_poses = np.empty((0, 3))
+    cand_cost = np.empty(0)
+    order = np.lexsort((np.arange(n_roots), root_bound))
+    batch = 32 * max(numba.get_num_threads(), 1)
+    n_nodes = n_leaves = searched = rounds = 0
+    per_level = np.zeros(depth + 1, np.int64)
+    rad2 = (config.nms_radius / res) ** 2
+    yaw_steps = config.nms_yaw / step
+    # J* is unknown: search with a guessed threshold and double it until a leaf lies below
+    tau = config.bnb_tau_start * len(pts)
+    worst = _max_cost(model, pts)
+    _report(progress, 0.05, "branch and bound")
+    with numba.parallel_chunksize(1):
+        while not len(cand_cost):
+            rounds += 1
+            tau_run = tau if tau < worst else math.inf
+            for start in range(0, n_roots, batch):
+                tasks = order[start : start + batch]
+                tasks = np.ascontiguousarray(tasks[root_bound[tasks] < tau_run], dtype=np.int64)
+                if len(tasks):
+                    searched += len(tasks)
+                    out_c, out_r, out_k, out_t, counters = kernels._bnb_batch(
+                        *field_args, root_bound, tasks, tau_run, margin, k_max, rad2, yaw_steps
+                    )
+                    lookups += int(counters[:, 0].sum() + counters[:, 1].sum())
+                    n_nodes += int(counters[:, 2].sum())
+                    n_leaves += int(counters[:, 3].sum())
+                    per_level += counters[:, 4:].sum(axis=0)
+                    jj, qq = np.nonzero(np.isfinite(out_c))
+                    if len(jj):
+                        new = to_poses(out_r[jj, qq], out_k[jj, qq], out_t[jj, qq])
+                        cand_poses = np.vstack([cand_poses, new])
+                        cand_cost = np.concatenate([cand_cost, out_c[jj, qq]])
+                        keep, tau_k = _distinct(cand_poses, cand_cost, config, k_max)
+                        cand_poses, cand_cost = cand_poses[keep], cand_cost[keep]
+                        tau_run = min(tau_run, tau_k, float(cand_cost[0]) + margin)
+                done = (start + batch) / n_roots
+                _report(progress, 0.05 + 0.75 * (1.0 - 0.5**rounds * (1.0 - min(done, 1.0))), "branch and bound")
+            if math.isinf(tau_run):
+                break
+            tau *= 2.0
+    timing["bnb_exact_below"] = float(tau_run)
+    n_exact = len(cand_cost)
+    found = np.nonzero(np.isfinite(dive_leaf[:, 0]))[0]
+    if len(cand_cost) < k_max and len(found):
+        extra_poses = to_poses(dive_leaf[found, 1], dive_leaf[found, 2], dive_leaf[found, 3])
+        all_poses = np.vstack([cand_poses, extra_poses])
+        all_cost = np.concatenate([cand_cost, dive_leaf[found, 0]])
+        keep, _ = _distinct(all_poses, all_cost, config, k_max)
+        cand_poses, cand_cost = all_poses[keep], all_cost[keep]
+    if not len(cand_cost):
+        raise LocalizerError("branch and bound found no pose (no free cell could be scored)")
+    timing["coarse_s"] = time.perf_counter() - t1
+    timing["bnb_headings"] = float(n_t)
+    timing["bnb_roots"] = float(n_roots)
+    timing["bnb_searched_roots"] = float(searched)
+    timing["bnb_rounds"] = float(rounds)
+    timing["bnb_exact_hypotheses"] = float(n_exact)
+    timing["bnb_nodes"] = float(n_nodes)
+    timing["bnb_leaves"] = float(n_leaves)
+    timing["bnb_best_cost"] = float(cand_cost[0])
+    timing["bnb_kth_cost"] = float(cand_cost[-1])
+    for k, count in enumerate(per_level):
+        timing[f"bnb_nodes_l{k}"] = float(count)
+
+    t2 = time.perf_counter()
+    fine = points.decimate(config.fine_points)
+    refined, n_eval = refine_grid(field, fine, model, cand_poses, res, step, config.bnb_refine_levels)
+    final_cost = costs_grid(field, fine, model, refined)
+    lookups += (n_eval + len(refined)) * len(fine)
+    _report(progress, 0.95, "refine")
+    final = non_maximum_suppression(refined, final_cost, config.nms_radius, config.nms_yaw, config.top_k)
+    timing["refine_s"] = time.perf_counter() - t2
+    timing["search_s"] = time.perf_counter() - t0
+    return SearchResult(
+        poses_to_map(field, refined[final]),
+        final_cost[final],
+        timing,
+        n_nodes + n_leaves + n_eval + len(refined),
+        lookups,
+    )
+
+
+def _report(progress: Progress | None, fraction: float, stage: str) -> None:
+    if progress is not None and progress(fraction, stage) is False:
+        raise SearchCancelled("search cancelled")
