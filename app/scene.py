@@ -27,6 +27,8 @@ SELECTED_RGB = (255, 200, 0)
 MANUAL_RGB = (200, 0, 200)
 SCAN_RGB = (0, 160, 255)
 REGION_RGB = (0, 170, 0)
+#: Width of the "large" control panel in CSS pixels, measured on screenshots.
+PANEL_PX = 420
 
 
 @dataclass(frozen=True)
@@ -125,12 +127,24 @@ def add_distance_image(
     )
 
 
-def top_down_camera(lay: MapLayout, aspect: float = 1.6) -> tuple[tuple[float, ...], ...]:
-    """Camera ``(position, look_at)`` that sees the whole map from above (fov 75°)."""
+def top_down_camera(
+    lay: MapLayout,
+    width_px: int = 1280,
+    height_px: int = 800,
+    panel_px: int = PANEL_PX,
+    fov: float = math.radians(75.0),
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Camera ``(position, look_at)`` that shows the whole map from above.
+
+    The map is fitted into the part of a ``width_px`` × ``height_px`` canvas left of the
+    control panel (``panel_px`` wide, on the right), with a 5 % margin.
+    """
     xmin, ymin, xmax, ymax = lay.bounds
-    cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
-    half = max((ymax - ymin) / 2, (xmax - xmin) / 2 / aspect) * 1.08
-    h = half / math.tan(math.radians(75.0) / 2)
+    free = max(width_px - panel_px, 0.4 * width_px)
+    fy = (height_px / 2) / math.tan(fov / 2)
+    h = max((ymax - ymin) / (0.95 * height_px), (xmax - xmin) / (0.95 * free)) * fy
+    cx = (xmin + xmax) / 2 + (width_px - free) / 2 * h / fy
+    cy = (ymin + ymax) / 2
     return (cx, cy - 0.01, h), (cx, cy, 0.0)
 
 

@@ -107,6 +107,7 @@ class GloblocApp:
         server.scene.set_up_direction("+z")
         self._build_gui()
         self.server.scene.on_click()(self._on_scene_click)
+        self.server.on_client_connect(self._on_connect)
         self._show_map()
         self._set_scans(self.all_scans, scan_name)
 
@@ -214,14 +215,30 @@ class GloblocApp:
         return self.all_scans[lo : hi + 1]
 
     def _reset_camera(self, clients: Sequence[viser.ClientHandle] | None = None) -> None:
-        position, look_at = draw.top_down_camera(self.layout)
-        targets = clients if clients is not None else list(self.server.get_clients().values())
+        """Top-down on the whole map: the default for new pages, and now for ``clients``."""
         if clients is None:
+            position, look_at = draw.top_down_camera(self.layout)
             cam = self.server.initial_camera
             cam.position, cam.look_at = position, look_at
             cam.far = max(1000.0, 4.0 * position[2])
-        for c in targets:
-            c.camera.position, c.camera.look_at = position, look_at
+        for c in clients if clients is not None else self.server.get_clients().values():
+            cam = c.camera
+            if cam.update_timestamp == 0.0:
+                continue  # the page has not reported its size yet; _on_connect will fit it
+            position, look_at = draw.top_down_camera(
+                self.layout, cam.image_width, cam.image_height, fov=cam.fov)
+            cam.position, cam.look_at = position, look_at
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        """Fit the map to the page once it reports its canvas size."""
+        fitted = threading.Event()
+
+        def fit(_: viser.CameraHandle) -> None:
+            if not fitted.is_set():
+                fitted.set()
+                self._reset_camera([client])
+
+        client.camera.on_update(fit)
 
     # ------------------------------------------------------------------ map
     def _show_map(self) -> None:

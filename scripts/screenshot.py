@@ -2,15 +2,14 @@
 
 1. Times ``globloc serve`` (a subprocess, as a user starts it) until the candidates are
    on screen in headless Chromium: start, page load, **Run search**, table shown.
-2. Starts the app in-process, runs the search, selects candidate #1, frames the map left
-   of the control panel and saves ``docs/screenshot.png`` (ellipses and wedges drawn ×20).
+2. Starts the app in-process, runs the search, selects candidate #1 and saves
+   ``docs/screenshot.png`` (ellipses and wedges drawn ×20).
 
 Needs Debian's chromium at ``/usr/bin/chromium``. Run: ``.venv/bin/python scripts/screenshot.py``.
 """
 
 from __future__ import annotations
 
-import math
 import re
 import subprocess
 import sys
@@ -29,7 +28,6 @@ CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 VIEW_W, VIEW_H = 1600, 1000
-PANEL_PX = 440  # width of the "large" control panel, measured on screenshots
 OUT = ROOT / "docs" / "screenshot.png"
 
 
@@ -92,15 +90,6 @@ def save_screenshot() -> None:
             app.num_scale.value = 20.0
             _run_search_and_wait(page)
             app.select(0)
-            client = next(iter(app.server.get_clients().values()))
-            xmin, ymin, xmax, ymax = app.layout.bounds
-            fy = (VIEW_H / 2) / math.tan(client.camera.fov / 2)
-            h = max((ymax - ymin) * fy / (0.95 * VIEW_H),
-                    (xmax - xmin) * fy / (0.95 * (VIEW_W - PANEL_PX)))
-            cx = (xmin + xmax) / 2 + (PANEL_PX / 2) * h / fy
-            cy = (ymin + ymax) / 2
-            client.camera.position = (cx, cy - 0.01, h)
-            client.camera.look_at = (cx, cy, 0.0)
             page.get_by_text("▶#1").scroll_into_view_if_needed()
             time.sleep(3.0)
             OUT.parent.mkdir(parents=True, exist_ok=True)

@@ -77,13 +77,19 @@ def test_map_image_puts_every_cell_on_its_world_point(yaw: float) -> None:
     np.testing.assert_allclose(world, cell_to_world(grid, rows, cols), atol=1e-9)
 
 
-def test_top_down_camera_sees_the_whole_map() -> None:
-    lay = scene.map_layout(room())
-    (x, y, h), look_at = scene.top_down_camera(lay)
+@pytest.mark.parametrize("size", [(1200, 800), (1600, 1000), (800, 900)])
+def test_top_down_camera_fits_the_map_left_of_the_panel(size: tuple[int, int]) -> None:
+    width, height = size
+    lay = scene.map_layout(room(0.7))
+    (x, y, h), look_at = scene.top_down_camera(lay, width, height)
+    assert look_at == (x, y + 0.01, 0.0) and h > 0
+    fy = (height / 2) / math.tan(math.radians(37.5))
     xmin, ymin, xmax, ymax = lay.bounds
-    assert look_at[2] == 0.0 and h > 0
-    assert math.isclose(x, (xmin + xmax) / 2) and abs(y - (ymin + ymax) / 2) < 0.02
-    assert h * math.tan(math.radians(37.5)) >= (ymax - ymin) / 2
+    u = width / 2 + fy * (np.array([xmin, xmax]) - x) / h
+    v = height / 2 - fy * (np.array([ymin, ymax]) - look_at[1]) / h
+    right = max(width - scene.PANEL_PX, 0.4 * width)
+    assert u.min() >= 0 and u.max() <= right + 1e-6
+    assert v.min() >= 0 and v.max() <= height
 
 
 def test_ellipse_is_the_95_percent_contour() -> None:
