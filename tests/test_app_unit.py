@@ -236,6 +236,17 @@ def test_run_is_guarded_and_cancel_stops_the_search(
     assert app.candidates is before
 
 
+def test_ambiguous_result_shows_a_warning(app: GloblocApp) -> None:
+    from localizer import Hypotheses
+
+    cands, hyps = app.candidates, app.hyps
+    note = "candidate #2 is 80% as likely as #1: check the candidates before you choose"
+    app._set_candidates(list(cands), Hypotheses(list(cands), True, note))
+    assert app.md_warn.visible and note in app.md_warn.content
+    app._set_candidates(list(cands), hyps)
+    assert not app.md_warn.visible
+
+
 # Uploads change the map and scans: these tests run last on the shared app.
 
 STATA = Path(__file__).resolve().parents[2] / "shared/data/maps/mit_stata_basement"
