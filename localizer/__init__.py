@@ -9,12 +9,23 @@ from .errors import ConfigError, ExportError, LocalizerError, MapError, ScanErro
 from .field import DistanceField, build_field
 from .geometry import Pose
 from .hypotheses import Candidate, Hypotheses
-from .maps import OccupancyMap, cell_to_world, load_map, map_from_bytes, save_map, world_to_cell
-from .model import ModelConfig, ScanPoints, scan_points
+from .maps import (
+    OccupancyMap,
+    cell_to_world,
+    decode_image,
+    load_map,
+    map_from_bytes,
+    parse_map_yaml,
+    save_map,
+    world_to_cell,
+)
+from .model import LOSSES, ModelConfig, ScanPoints, scan_points
 from .scans import LaserScan
-from .search import SearchCancelled, SearchConfig
+from .search import METHODS, SearchCancelled, SearchConfig
 
 __all__ = [
+    "LOSSES",
+    "METHODS",
     "Candidate",
     "ConfigError",
     "DistanceField",
@@ -32,9 +43,11 @@ __all__ = [
     "SearchConfig",
     "build_field",
     "cell_to_world",
+    "decode_image",
     "load_map",
     "localize",
     "map_from_bytes",
+    "parse_map_yaml",
     "refine_pose",
     "save_map",
     "scan_endpoints_in_map",
