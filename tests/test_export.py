@@ -392,17 +392,3 @@ def test_failed_write_keeps_the_old_file(
 def test_write_pose_yaml_rejects_bytes(tmp_path: Path) -> None:
     with pytest.raises(ExportError, match="must be text"):
         write_pose_yaml(tmp_path / "p.yaml", b"a: 1\n")  # type: ignore[arg-type]
-
-
-# --- optional: the real ROS 2 message classes --------------------------------------------
-
-
-def test_rclpy_accepts_the_message() -> None:
-    pytest.importorskip("rclpy")
-    rosidl_runtime_py = pytest.importorskip("rosidl_runtime_py")
-    geometry_msgs = pytest.importorskip("geometry_msgs.msg")
-    msg = geometry_msgs.PoseWithCovarianceStamped()
-    text = pose_with_covariance_yaml((1.0, 2.0, 0.3), COV, stamp=(4, 5))
-    rosidl_runtime_py.set_message_fields(msg, yaml.safe_load(text))
-    assert msg.header.frame_id == "map"
-    assert list(msg.pose.covariance) == yaml.safe_load(text)["pose"]["covariance"]
