@@ -134,19 +134,19 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     scans = [s for path in args.scan for s in read_scans(path, topic=args.topic)]
     lidar = tuple(args.lidar_pose) if args.lidar_pose else None
     hyps = localize(grid, scans, model, search, T_base_lidar=lidar)  # type: ignore[arg-type]
+    if args.json:
+        print(json.dumps(hyps.to_dict()))
+    else:
+        _print_human(hyps)
     if args.out:
         best = hyps.best
         if best.covariance is None:
-            raise LocalizerError(f"cannot write {args.out}: {best.covariance_note}")
+            raise LocalizerError(f"not writing {args.out}: candidate #1 has no covariance ({best.covariance_note})")
         write_pose_yaml(args.out, pose_with_covariance_yaml(best.pose, best.covariance))
-    if args.json:
-        out = hyps.to_dict()
-        out["timing"] = {k: v for k, v in hyps.timing.items()}
-        print(json.dumps(out))
-    else:
-        _print_human(hyps)
-        if args.out:
-            print(f"wrote {args.out}")
+        if not args.json:
+            print(f"wrote {args.out}; publish it with:")
+            msg_type = "geometry_msgs/msg/PoseWithCovarianceStamped"
+            print(f'  ros2 topic pub --once /initialpose {msg_type} "$(cat {args.out})"')
     return 0
 
 
