@@ -71,6 +71,8 @@ __all__ = [
 ]
 
 GOLDEN = 0.6180339887498949
+CALLS_PER_ROUND = 4
+QUANTA_PER_CELL = 8  # pooled distances are stored as uint8 multiples of res/8 (capped at 255)
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,7 @@ class Pyramid:
 
     levels: np.ndarray
     outside: float
+    quantum: float = 1.0
 
     @property
     def depth(self) -> int:
@@ -118,17 +121,18 @@ def build_pyramid(field: DistanceField, depth: int) -> Pyramid:
     if depth < 1:
         raise LocalizerError(f"pyramid depth must be >= 1, got {depth}")
     h, w = field.distance.shape
-    base = np.empty((h, w), np.float32)
-    kernels._round_down_f32(field.distance, base)
-    levels = np.empty((depth, h, w), np.float32)
-    tmp = np.empty((h, w), np.float32)
+    quantum = field.resolution / QUANTA_PER_CELL
+    base = np.empty((h, w), np.uint8)
+    kernels._quantize_down(field.distance, base, 1.0 / quantum, 255)
+    levels = np.empty((depth, h, w), np.uint8)
+    tmp = np.empty((h, w), np.uint8)
     for k in range(1, depth + 1):
         window = (1 << k) + 1
         kernels._sliding_min_rows(base, tmp, window)
         kernels._sliding_min_cols(tmp, levels[k - 1], window)
-    out32 = np.empty((1, 1), np.float32)
-    kernels._round_down_f32(np.array([[field.outside]]), out32)
-    return Pyramid(levels, float(out32[0, 0]))
+    out_q = np.empty((1, 1), np.uint8)
+    kernels._quantize_down(np.array([[field.outside]]), out_q, 1.0 / quantum, 255)
+    return Pyramid(levels, float(out_q[0, 0]), quantum)
 
 
 def free_pyramid(allowed: np.ndarray, depth: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -338,7 +342,7 @@ def bnb_search(
     n_roots = len(root_r)
     dive = np.zeros(n_roots, np.bool_)
     dive[np.unique(np.linspace(0, n_roots - 1, min(n_roots, config.bnb_dives)).astype(np.int64))] = True
-    root_bound, dive_leaf, reads = kernels._bnb_roots(*field_args, dive)
+    root_bound, dive_leaf, reads = kernels._bnb_roots(*field_args, dive, pyramid.quantum)
     lookups = int(reads.sum())
     step = tables.step
 
@@ -350,7 +354,6 @@ def bnb_search(
     cand_poses = np.empty((0, 3))
     cand_cost = np.empty(0)
     order = np.lexsort((np.arange(n_roots), root_bound))
-    batch = 32 * max(numba.get_num_threads(), 1)
     n_nodes = n_leaves = searched = rounds = 0
     per_level = np.zeros(depth + 1, np.int64)
     rad2 = (config.nms_radius / res) ** 2
@@ -363,13 +366,15 @@ def bnb_search(
         while not len(cand_cost):
             rounds += 1
             tau_run = tau if tau < worst else math.inf
-            for start in range(0, n_roots, batch):
-                tasks = order[start : start + batch]
+            live = order[root_bound[order] < tau_run]
+            # a few calls per round, for progress and cancel; the threshold is shared
+            # between calls only, so the result does not depend on the thread schedule
+            for n_call, tasks in enumerate(np.array_split(live, CALLS_PER_ROUND)):
                 tasks = np.ascontiguousarray(tasks[root_bound[tasks] < tau_run], dtype=np.int64)
                 if len(tasks):
                     searched += len(tasks)
                     out_c, out_r, out_k, out_t, counters = kernels._bnb_batch(
-                        *field_args, root_bound, tasks, tau_run, margin, k_max, rad2, yaw_steps
+                        *field_args, root_bound, tasks, tau_run, margin, k_max, rad2, yaw_steps, pyramid.quantum
                     )
                     lookups += int(counters[:, 0].sum() + counters[:, 1].sum())
                     n_nodes += int(counters[:, 2].sum())
@@ -383,8 +388,8 @@ def bnb_search(
                         keep, tau_k = _distinct(cand_poses, cand_cost, config, k_max)
                         cand_poses, cand_cost = cand_poses[keep], cand_cost[keep]
                         tau_run = min(tau_run, tau_k, float(cand_cost[0]) + margin)
-                done = (start + batch) / n_roots
-                _report(progress, 0.05 + 0.75 * (1.0 - 0.5**rounds * (1.0 - min(done, 1.0))), "branch and bound")
+                done = (n_call + 1) / CALLS_PER_ROUND
+                _report(progress, 0.05 + 0.75 * (1.0 - 0.5**rounds * (1.0 - done)), "branch and bound")
             if math.isinf(tau_run):
                 break
             tau *= 2.0

@@ -167,9 +167,10 @@ def _raycast_counts(hits, passes, res, n_rows, ox, oy, ex, ey, valid):  # type: 
 #
 # Conventions of this block
 # -------------------------
-# ``pyr`` (L, H, W) float32 holds the min-pooled levels p = 1..L of the padded field
-# (``pyr[p - 1]``), rounded *down*: ``pyr[p-1, a, b] = min dist[a:a+2^p+1, b:b+2^p+1]``
-# (windows truncated at the bottom/right edge).
+# ``pyr`` (L, H, W) uint8 holds the min-pooled levels p = 1..L of the padded field
+# (``pyr[p - 1]``) in multiples of ``quantum`` metres, rounded *down* and capped at 255:
+# ``pyr[p-1, a, b] * quantum <= min dist[a:a+2^p+1, b:b+2^p+1]`` (windows truncated at
+# the bottom/right edge). ``outside32`` is ``outside`` in the same units.
 #
 # Headings are ``t * dtheta``, t = 0..T-1, with T a multiple of 2^J. A node is
 # (k, j, r0, c0, u): the 2^k x 2^k map cells from (r0, c0) (multiples of 2^k) times the
@@ -208,20 +209,20 @@ def _loss_z(z, loss_id, param):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, parallel=True)
-def _round_down_f32(src, out):  # type: ignore[no-untyped-def]
-    """``out`` (float32) <= ``src`` (float64) element-wise; NaN becomes 0; JIT-compiled.
+def _quantize_down(src, out, inv_quantum, cap):  # type: ignore[no-untyped-def]
+    """``out = min(cap, floor(src * inv_quantum))`` (an integer array); NaN becomes 0; JIT-compiled.
 
-    Scaling by 1 - 1e-6 before the cast absorbs float32 rounding (2^-24 relative), so
-    a pooled value is never above the float64 distance it bounds.
+    ``out * quantum`` is then never above ``src``: every pooled value stays a lower bound.
     """
     h, w = src.shape
     for r in prange(h):
         for c in range(w):
             v = src[r, c]
             if v != v or v <= 0.0:
-                out[r, c] = 0.0
+                out[r, c] = 0
             else:
-                out[r, c] = np.float32(v * (1.0 - 1e-6))
+                q = math.floor(v * inv_quantum * (1.0 - 1e-12))
+                out[r, c] = cap if q >= cap else q
 
 
 @njit(cache=True, parallel=True)
@@ -338,7 +339,7 @@ def _heading_tables(px, py, res, dtheta, toff, lo_r, lo_c, span, fr, fc):  # typ
 
 
 @njit(cache=True, inline="always")
-def _joint_bound(pyr, k, r0, c0, pad, lo_r, lo_c, span, w2, loss_id, param, outside32, tau):  # type: ignore[no-untyped-def]
+def _joint_bound(pyr, k, r0, c0, pad, lo_r, lo_c, span, w2, loss_id, param, outside32, tau, quantum):  # type: ignore[no-untyped-def]
     """Lower bound of J over a node from its heading-table row; stops at ``tau``.
 
     ``lo_r``, ``lo_c``, ``span`` are the (N,) rows of the node's heading node. Returns
@@ -362,9 +363,9 @@ def _joint_bound(pyr, k, r0, c0, pad, lo_r, lo_c, span, w2, loss_id, param, outs
         a = r0 + pad + lo_r[i]
         b = c0 + pad + lo_c[i]
         if a >= h or b >= w or a < -size or b < -size:
-            d = np.float64(outside32)
+            d = np.float64(outside32) * quantum
         else:
-            d = np.float64(pyr[lvl - 1, max(a, 0), max(b, 0)])
+            d = np.float64(pyr[lvl - 1, max(a, 0), max(b, 0)]) * quantum
         reads += 1
         total += _loss_z(d * d * w2[i], loss_id, param)
         if total >= tau:
@@ -412,7 +413,7 @@ def _has_free(freep, foff, fw, fh, level, r0, c0):  # type: ignore[no-untyped-de
 
 @njit(cache=True)
 def _node_value(pyr, dist, pad, outside, outside32, toff, lo_r, lo_c, span, fr, fc, w2, loss_id, param,
-                k, j, r0, c0, u):  # type: ignore[no-untyped-def]
+                k, j, r0, c0, u, quantum):  # type: ignore[no-untyped-def]
     """The full bound of node (k, j, r0, c0, u), or the exact J when it is a leaf; JIT-compiled."""
     row = toff[j] + u
     if k == 0 and j == 0:
@@ -420,7 +421,7 @@ def _node_value(pyr, dist, pad, outside, outside32, toff, lo_r, lo_c, span, fr, 
                           outside, np.inf)
         return v
     v, _ = _joint_bound(pyr, k, r0, c0, pad, lo_r[row], lo_c[row], span[row], w2, loss_id, param,
-                        outside32, np.inf)
+                        outside32, np.inf, quantum)
     return v
 
 
@@ -452,7 +453,7 @@ def _children(k, j, r0, c0, u, n_rows, n_cols, freep, foff, fw, fh, ck, cj, cr, 
 
 @njit(cache=True, parallel=True)
 def _bnb_roots(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, lo_c, span, fr, fc, w2,
-               loss_id, param, freep, foff, fw, fh, top_k, top_j, root_r, root_c, root_u, dive):  # type: ignore[no-untyped-def]
+               loss_id, param, freep, foff, fw, fh, top_k, top_j, root_r, root_c, root_u, dive, quantum):  # type: ignore[no-untyped-def]
     """Bounds of the roots, and greedy dives from the roots flagged in ``dive``.
 
     Root m is node ``(top_k, top_j, root_r[m], root_c[m], root_u[m])``. A dive descends
@@ -469,7 +470,7 @@ def _bnb_roots(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, l
     for m in prange(n_m):
         row = toff[top_j] + root_u[m]
         b, nl = _joint_bound(pyr, top_k, root_r[m], root_c[m], pad, lo_r[row], lo_c[row], span[row], w2,
-                             loss_id, param, outside32, np.inf)
+                             loss_id, param, outside32, np.inf, quantum)
         bounds[m] = b
         count = nl
         if dive[m]:
@@ -493,7 +494,7 @@ def _bnb_roots(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, l
                                            w2, loss_id, param, outside, np.inf)
                     else:
                         v, nl = _joint_bound(pyr, ck[q], cr[q], cc[q], pad, lo_r[row], lo_c[row], span[row],
-                                             w2, loss_id, param, outside32, np.inf)
+                                             w2, loss_id, param, outside32, np.inf, quantum)
                     count += nl
                     if q == 0 or v < best:
                         best = v
@@ -559,7 +560,7 @@ def _topk_insert(cost, r, c, t, kc, kr, kk, kt, n, k_max, rad2, yaw_steps, n_t):
 @njit(cache=True, parallel=True)
 def _bnb_batch(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, lo_c, span, fr, fc, w2,
                loss_id, param, freep, foff, fw, fh, top_k, top_j, root_r, root_c, root_u, root_bound, tasks,
-               tau0, margin, k_max, rad2, yaw_steps):  # type: ignore[no-untyped-def]
+               tau0, margin, k_max, rad2, yaw_steps, quantum):  # type: ignore[no-untyped-def]
     """Depth-first branch and bound below the roots ``tasks``, each on its own.
 
     Children are expanded best first; a node is pruned when its bound reaches ``tau`` =
@@ -637,7 +638,7 @@ def _bnb_batch(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, l
                             tau = min(tau, worst)
                 else:
                     v, nl = _joint_bound(pyr, ck[q], cr[q], cc[q], pad, lo_r[row], lo_c[row], span[row], w2,
-                                         loss_id, param, outside32, tau)
+                                         loss_id, param, outside32, tau, quantum)
                     n_pool += nl
                     n_nodes += 1
                     counters[jb, 4 + ck[q]] += 1
