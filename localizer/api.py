@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .bnb import bnb_search
 from .covariance import pose_covariance
 from .field import DistanceField, build_field
 from .geometry import Pose
@@ -79,7 +80,10 @@ def localize(
         field = build_field(grid)
     t_edt = time.perf_counter() - t0
     points = scan_points(scans, model, T_base_lidar)
-    result = grid_search(field, points, model, search, progress)
+    if search.method == "bnb":
+        result = bnb_search(field, points, model, search, progress)
+    else:
+        result = grid_search(field, points, model, search, progress)
     t2 = time.perf_counter()
     fine = points.decimate(search.fine_points)
     probs = probabilities(result.cost, len(fine), search.effective_points)
@@ -95,6 +99,7 @@ def localize(
         "covariance_s": t_cov,
         "total_s": time.perf_counter() - t0,
         "evaluations": float(result.evaluations),
+        "lookups": float(result.lookups),
     }
     if progress is not None:
         progress(1.0, "done")

@@ -39,7 +39,8 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--sigma-map", type=float, default=None, help="map uncertainty [m] (0.05)")
     g.add_argument("--loss", choices=("truncated", "gaussian", "mixture"), default=None)
     s = p.add_argument_group("search")
-    s.add_argument("--method", choices=("grid",), default=None, help="search method (grid)")
+    s.add_argument("--method", choices=("bnb", "grid"), default=None,
+                   help="search method: bnb (exact branch and bound, default) or grid (coarse grid + refinement)")
     s.add_argument("--region", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"))
     s.add_argument("--top-k", type=int, default=None, help="hypotheses to return (5)")
     s.add_argument("--levels", type=int, default=None, help="refinement levels (5)")
