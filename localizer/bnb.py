@@ -59,9 +59,11 @@ from .model import ModelConfig, ScanPoints, costs_grid, poses_to_map
 from .search import Progress, SearchCancelled, SearchConfig, SearchResult, refine_grid
 
 __all__ = [
+    "BnbResult",
     "HeadingTables",
     "Pyramid",
     "bnb_search",
+    "branch_and_bound",
     "build_pyramid",
     "free_pyramid",
     "heading_count",
@@ -123,7 +125,7 @@ def build_pyramid(field: DistanceField, depth: int) -> Pyramid:
     h, w = field.distance.shape
     quantum = field.resolution / QUANTA_PER_CELL
     base = np.empty((h, w), np.uint8)
-    kernels._quantize_down(field.distance, base, 1.0 / quantum, 255)
+    kernels._quantize_down(field.distance, base, quantum, 255)
     levels = np.empty((depth, h, w), np.uint8)
     tmp = np.empty((h, w), np.uint8)
     for k in range(1, depth + 1):
@@ -131,7 +133,7 @@ def build_pyramid(field: DistanceField, depth: int) -> Pyramid:
         kernels._sliding_min_rows(base, tmp, window)
         kernels._sliding_min_cols(tmp, levels[k - 1], window)
     out_q = np.empty((1, 1), np.uint8)
-    kernels._quantize_down(np.array([[field.outside]]), out_q, 1.0 / quantum, 255)
+    kernels._quantize_down(np.array([[field.outside]]), out_q, quantum, 255)
     return Pyramid(levels, float(out_q[0, 0]), quantum)
 
 
@@ -291,28 +293,42 @@ def _distinct(poses: np.ndarray, cost: np.ndarray, config: SearchConfig, k: int)
     return keep, tau
 
 
-def bnb_search(
+@dataclass(frozen=True)
+class BnbResult:
+    """The leaves that the branch and bound found, before refinement.
+
+    Attributes
+    ----------
+    poses : (K, 3) grid-frame poses (cell centres, headings ``t * step``), best first.
+    cost : (K,) J of each at the search points.
+    step : the heading step [rad].
+    n_exact : how many of the first poses are exact (the rest come from dives).
+    exact_below : every distinct pose with J below this was searched exactly.
+    lookups : pooled reads plus point samples.
+    timing : ``pyramid_s``, ``coarse_s`` and the ``bnb_*`` counters.
+    """
+
+    poses: np.ndarray
+    cost: np.ndarray
+    step: float
+    n_exact: int
+    exact_below: float
+    lookups: int
+    timing: dict[str, float]
+
+
+def branch_and_bound(
     field: DistanceField,
     points: ScanPoints,
     model: ModelConfig,
     config: SearchConfig,
     progress: Progress | None = None,
-) -> SearchResult:
-    """Top-K distinct poses of lowest J over all free cells and 360°, then refined.
+) -> BnbResult:
+    """Up to ``top_k`` distinct leaves of lowest J, over all free cells and 360°.
 
-    Parameters
-    ----------
-    field : the distance field; its pyramid is built on first use and cached.
-    points : base-frame scan points; ``config.bnb_points`` of them drive the search.
-    model : the observation model (loss, σ²).
-    config : search parameters (``method`` is not read here).
-    progress : ``progress(fraction, stage)``; returning ``False`` cancels.
-
-    Returns
-    -------
-    SearchResult with map-frame poses best first. Its ``timing`` has ``pyramid_s``
-    (0 when cached), ``coarse_s`` (the branch and bound), ``refine_s``, ``search_s``
-    and the counters ``bnb_headings``, ``bnb_roots``, ``bnb_nodes``, ``bnb_leaves``.
+    The best leaf is the exact minimum of J (at the `search_points`) over every allowed
+    cell centre and the T headings; the runners-up are exact below
+    ``BnbResult.exact_below``. See the module notes.
     """
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -350,7 +366,10 @@ def bnb_search(
         return np.column_stack([(c + 0.5) * res, (field.n_rows - r - 0.5) * res, t * step])
 
     k_max = config.top_k
-    margin = config.bnb_margin * len(pts)
+    per_point = config.bnb_margin
+    if per_point is None:
+        per_point = -math.log(config.ambiguity_ratio) / config.effective_points
+    margin = per_point * len(pts)
     cand_poses = np.empty((0, 3))
     cand_cost = np.empty(0)
     order = np.lexsort((np.arange(n_roots), root_bound))
@@ -363,7 +382,7 @@ def bnb_search(
     worst = _max_cost(model, pts)
     _report(progress, 0.05, "branch and bound")
     with numba.parallel_chunksize(1):
-        while not len(cand_cost):
+        while True:
             rounds += 1
             tau_run = tau if tau < worst else math.inf
             live = order[root_bound[order] < tau_run]
@@ -392,7 +411,14 @@ def bnb_search(
                 _report(progress, 0.05 + 0.75 * (1.0 - 0.5**rounds * (1.0 - done)), "branch and bound")
             if math.isinf(tau_run):
                 break
-            tau *= 2.0
+            if not len(cand_cost):
+                tau *= 2.0  # J* lies above this round's threshold
+                continue
+            goal = min(float(cand_cost[0]) + margin, worst)
+            full = len(cand_cost) >= k_max and cand_cost[k_max - 1] <= tau_run
+            if full or tau_run >= goal:
+                break
+            tau = goal  # runners-up up to J* + margin were cut by this round's threshold
     timing["bnb_exact_below"] = float(tau_run)
     n_exact = len(cand_cost)
     found = np.nonzero(np.isfinite(dive_leaf[:, 0]))[0]
@@ -417,11 +443,42 @@ def bnb_search(
     for k, count in enumerate(per_level):
         timing[f"bnb_nodes_l{k}"] = float(count)
 
+    return BnbResult(cand_poses, cand_cost, step, n_exact, float(tau_run), lookups, timing)
+
+
+def bnb_search(
+    field: DistanceField,
+    points: ScanPoints,
+    model: ModelConfig,
+    config: SearchConfig,
+    progress: Progress | None = None,
+) -> SearchResult:
+    """Top-K distinct poses of lowest J over all free cells and 360°, then refined.
+
+    Parameters
+    ----------
+    field : the distance field; its pyramid is built on first use and cached.
+    points : base-frame scan points; ``config.bnb_points`` of them drive the search.
+    model : the observation model (loss, σ²).
+    config : search parameters (``method`` is not read here).
+    progress : ``progress(fraction, stage)``; returning ``False`` cancels.
+
+    Returns
+    -------
+    SearchResult with map-frame poses best first. Its ``timing`` has ``pyramid_s``
+    (0 when cached), ``coarse_s`` (the branch and bound), ``refine_s``, ``search_s``
+    and the counters ``bnb_headings``, ``bnb_roots``, ``bnb_nodes``, ``bnb_leaves``.
+    """
+    t0 = time.perf_counter()
+    found = branch_and_bound(field, points, model, config, progress)
+    timing = dict(found.timing)
     t2 = time.perf_counter()
     fine = points.decimate(config.fine_points)
-    refined, n_eval = refine_grid(field, fine, model, cand_poses, res, step, config.bnb_refine_levels)
+    refined, n_eval = refine_grid(
+        field, fine, model, found.poses, field.resolution, found.step, config.bnb_refine_levels
+    )
     final_cost = costs_grid(field, fine, model, refined)
-    lookups += (n_eval + len(refined)) * len(fine)
+    lookups = found.lookups + (n_eval + len(refined)) * len(fine)
     _report(progress, 0.95, "refine")
     final = non_maximum_suppression(refined, final_cost, config.nms_radius, config.nms_yaw, config.top_k)
     timing["refine_s"] = time.perf_counter() - t2
@@ -430,7 +487,7 @@ def bnb_search(
         poses_to_map(field, refined[final]),
         final_cost[final],
         timing,
-        n_nodes + n_leaves + n_eval + len(refined),
+        int(timing["bnb_nodes"] + timing["bnb_leaves"]) + n_eval + len(refined),
         lookups,
     )
 

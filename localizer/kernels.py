@@ -209,10 +209,11 @@ def _loss_z(z, loss_id, param):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, parallel=True)
-def _quantize_down(src, out, inv_quantum, cap):  # type: ignore[no-untyped-def]
-    """``out = min(cap, floor(src * inv_quantum))`` (an integer array); NaN becomes 0; JIT-compiled.
+def _quantize_down(src, out, quantum, cap):  # type: ignore[no-untyped-def]
+    """``out`` = the largest integer q <= ``cap`` with ``q * quantum <= src``; JIT-compiled.
 
-    ``out * quantum`` is then never above ``src``: every pooled value stays a lower bound.
+    NaN and values <= 0 become 0, +inf becomes ``cap``: ``out * quantum`` is never above
+    ``src``, so every pooled value stays a lower bound.
     """
     h, w = src.shape
     for r in prange(h):
@@ -220,9 +221,13 @@ def _quantize_down(src, out, inv_quantum, cap):  # type: ignore[no-untyped-def]
             v = src[r, c]
             if v != v or v <= 0.0:
                 out[r, c] = 0
+            elif v >= cap * quantum:
+                out[r, c] = cap
             else:
-                q = math.floor(v * inv_quantum * (1.0 - 1e-12))
-                out[r, c] = cap if q >= cap else q
+                q = int(math.floor(v / quantum))
+                while q > 0 and q * quantum > v:
+                    q -= 1
+                out[r, c] = q
 
 
 @njit(cache=True, parallel=True)

@@ -50,10 +50,10 @@ class SearchConfig:
     bnb_depth : most pooled levels of the branch and bound (roots of ``2^depth`` cells).
     bnb_refine_levels : refinement levels after the branch and bound, from one cell and
         one heading step.
-    bnb_margin : per search point, how far above the best J the branch and bound still
-        searches runners-up exactly; beyond it (relative probability about
-        ``exp(-bnb_margin * effective_points)``) runners-up are the best found, not
-        guaranteed. ``inf`` searches the top-K exactly.
+    bnb_margin : per search point, how far above the best J the branch and bound
+        searches runners-up exactly (beyond it, runners-up are the best found, not
+        guaranteed); ``None`` = ``-ln(ambiguity_ratio) / effective_points``, just what
+        the ambiguity check needs; ``inf`` searches the whole top-K exactly.
     bnb_tau_start : the first pruning threshold per search point; doubled until a pose
         lies below it (J* is then exact).
     bnb_dives : greedy dives from a spread of roots; their leaves fill the runners-up
@@ -77,7 +77,7 @@ class SearchConfig:
     bnb_points: int = 200
     bnb_depth: int = 6
     bnb_refine_levels: int = 2
-    bnb_margin: float = 0.1
+    bnb_margin: float | None = None
     bnb_tau_start: float = 0.1
     bnb_dives: int = 64
 
@@ -94,7 +94,7 @@ class SearchConfig:
                 raise ConfigError(f"{name} must lie in 0..12, got {getattr(self, name)}")
         if not 1 <= self.bnb_depth <= 12:
             raise ConfigError(f"bnb_depth must lie in 1..12, got {self.bnb_depth}")
-        if not (self.bnb_margin >= 0 and not math.isnan(self.bnb_margin)):
+        if self.bnb_margin is not None and not (self.bnb_margin >= 0 and not math.isnan(self.bnb_margin)):
             raise ConfigError(f"bnb_margin must be >= 0 (inf allowed), got {self.bnb_margin}")
         if not (math.isfinite(self.bnb_tau_start) and self.bnb_tau_start > 0):
             raise ConfigError(f"bnb_tau_start must be > 0, got {self.bnb_tau_start}")

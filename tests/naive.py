@@ -1,0 +1,122 @@
+"""Plain NumPy references for the branch-and-bound kernels (slow, written for clarity).
+
+Each function restates a definition from `localizer.kernels` / `localizer.bnb` without
+the tricks the kernels use (van Herk blocks, heading tables, early exits): the tests
+compare the kernels against these on seeded random inputs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+
+def windowed_min(a: np.ndarray, window: int) -> np.ndarray:
+    """``out[r, c] = min(a[r:r+window, c:c+window])``, windows cut at the far edges."""
+    out = np.empty_like(a)
+    h, w = a.shape
+    for r in range(h):
+        for c in range(w):
+            out[r, c] = a[r : r + window, c : c + window].min()
+    return out
+
+
+def quantize_down(d: np.ndarray, quantum: float, cap: int = 255) -> np.ndarray:
+    """The largest integer q <= cap with ``q * quantum <= d``, as uint8; NaN and d <= 0 give 0."""
+    d = np.where(np.isnan(d), 0.0, d)
+    q = np.floor(np.minimum(d, cap * quantum) / quantum)
+    q = np.where(q * quantum > d, q - 1, q)
+    return np.clip(q, 0, cap).astype(np.uint8)
+
+
+def pyramid_levels(distance: np.ndarray, quantum: float, depth: int) -> np.ndarray:
+    """Level p = 1..depth: minimum over windows of 2^p + 1 cells of the quantized field."""
+    base = quantize_down(distance, quantum)
+    return np.stack([windowed_min(base, (1 << p) + 1) for p in range(1, depth + 1)])
+
+
+def rotated_cells(px: np.ndarray, py: np.ndarray, res: float, theta: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cell offsets (rows down, columns right) of the points rotated by ``theta``."""
+    c, s = math.cos(theta), math.sin(theta)
+    return -(s * px + c * py) / res, (c * px - s * py) / res
+
+
+def node_bound(
+    levels: np.ndarray,
+    quantum: float,
+    outside_q: int,
+    pad: int,
+    px: np.ndarray,
+    py: np.ndarray,
+    w2: np.ndarray,
+    loss: str,
+    param: float,
+    res: float,
+    n_headings: int,
+    k: int,
+    j: int,
+    r0: int,
+    c0: int,
+    u: int,
+) -> float:
+    """The lower bound of J over node (k, j, r0, c0, u), from its definition."""
+    step = 2 * math.pi / n_headings
+    width = 1 << j
+    mid = (u * width + 0.5 * (width - 1)) * step
+    alpha = 0.5 * (width - 1) * step
+    gr, gc = rotated_cells(px, py, res, mid)
+    m = np.hypot(px, py) * alpha / res * (1 + 1e-9) + 1e-9 if j > 0 else np.zeros(len(px))
+    lo_r, lo_c = np.floor(gr - m), np.floor(gc - m)
+    span = np.maximum(np.floor(gr + m) - lo_r, np.floor(gc + m) - lo_c)
+    need = (1 << k) + span
+    lvl = np.maximum(max(k, 1), np.ceil(np.log2(need))).astype(int)
+    n_lvl, h, w = levels.shape
+    total = 0.0
+    for i in range(len(px)):
+        if lvl[i] > n_lvl:
+            continue
+        size = 1 << lvl[i]
+        a = int(r0 + pad + lo_r[i])
+        b = int(c0 + pad + lo_c[i])
+        q = outside_q if a >= h or b >= w or a < -size or b < -size else levels[lvl[i] - 1, max(a, 0), max(b, 0)]
+        total += point_loss(float(q) * quantum, w2[i], loss, param)
+    return total
+
+
+def point_loss(d: float | np.ndarray, w2: float | np.ndarray, loss: str, param: float) -> np.ndarray:
+    """ρ(d² w2) for the named loss (`model.ModelConfig.loss`)."""
+    z = np.asarray(d, dtype=np.float64) ** 2 * w2
+    if loss == "gaussian":
+        return z
+    if loss == "truncated":
+        return np.minimum(z, 0.5 * param**2)
+    return -np.log((1 - param) * np.exp(-z) + param)
+
+
+def pose_costs(distance: np.ndarray, pad: int, n_rows: int, res: float, outside: float,
+               px: np.ndarray, py: np.ndarray, sigma2: np.ndarray, loss: str, param: float,
+               poses_grid: np.ndarray) -> np.ndarray:
+    """J at grid-frame poses: rotate, translate, bilinear sample (scipy), sum the losses."""
+    out = []
+    h, w = distance.shape
+    for x, y, th in poses_grid:
+        c, s = math.cos(th), math.sin(th)
+        u = x + c * px - s * py
+        v = y + s * px + c * py
+        col = u / res - 0.5 + pad
+        row = n_rows - 0.5 - v / res + pad
+        inside = (col >= 0) & (row >= 0) & (col <= w - 1) & (row <= h - 1)
+        d = np.full(len(u), outside)
+        d[inside] = map_coordinates(distance, [row[inside], col[inside]], order=1)
+        out.append(point_loss(d, 0.5 / sigma2, loss, param).sum())
+    return np.array(out)
+
+
+def cell_poses(n_rows: int, res: float, rows: np.ndarray, cols: np.ndarray, thetas: np.ndarray) -> np.ndarray:
+    """Grid-frame poses at the centres of cells (rows, cols) for every heading in ``thetas``."""
+    u = (np.asarray(cols) + 0.5) * res
+    v = (n_rows - np.asarray(rows) - 0.5) * res
+    uu, tt = np.meshgrid(np.arange(len(u)), thetas, indexing="ij")
+    return np.column_stack([u[uu.ravel()], v[uu.ravel()], tt.ravel()])
