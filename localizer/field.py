@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .errors import MapError
+from .errors import ConfigError, MapError
 from .geometry import Pose
-from .maps import OccupancyMap
+from .maps import MAX_CELLS, OccupancyMap
 
 DEFAULT_PAD_M = 2.0
 
@@ -62,11 +62,17 @@ def build_field(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> DistanceFie
     2.0
     """
     if not math.isfinite(pad_m) or pad_m < 0:
-        raise MapError(f"pad_m must be a finite distance >= 0, got {pad_m}")
+        raise ConfigError(f"pad_m must be a finite distance >= 0, got {pad_m}")
     occupied = grid.occupied
     if not occupied.any():
         raise MapError(f"{grid.source}: map has no occupied cells, nothing to match a scan against")
     pad = int(math.ceil(pad_m / grid.resolution))
+    rows, cols = grid.shape
+    if (rows + 2 * pad) * (cols + 2 * pad) > MAX_CELLS:
+        raise MapError(
+            f"{grid.source}: {cols}x{rows} cells at resolution {grid.resolution} m plus {pad_m} m of "
+            f"padding is too large a distance field; is the resolution right?"
+        )
     not_obstacle = np.pad(~occupied, pad, constant_values=True).astype(np.uint8)
     dist_cells = cv2.distanceTransform(not_obstacle, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     distance = np.ascontiguousarray(dist_cells, dtype=np.float64) * grid.resolution

@@ -7,6 +7,15 @@ import tempfile
 from pathlib import Path
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()  # read once: os.umask is process-wide, so never toggle it in threads
+
+
 def atomic_write(path: str | os.PathLike[str], content: bytes) -> Path:
     """Write ``content`` to ``path`` so that readers see the old file or the new one, never half.
 
@@ -16,10 +25,8 @@ def atomic_write(path: str | os.PathLike[str], content: bytes) -> Path:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
-    umask = os.umask(0)
-    os.umask(umask)
     try:
-        os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a saved map should read like any file
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; a saved map should read like any file
         with os.fdopen(fd, "wb") as tmp:
             tmp.write(content)
             tmp.flush()

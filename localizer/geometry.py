@@ -19,6 +19,12 @@ def wrap_angle(theta: float) -> float:
     return math.pi if wrapped == -math.pi else wrapped
 
 
+def wrap_angles(theta: np.ndarray | float) -> np.ndarray:
+    """Wrap angles (any shape) to (-pi, pi]."""
+    wrapped = np.pi - np.remainder(np.pi - np.asarray(theta, dtype=np.float64), 2.0 * np.pi)
+    return wrapped
+
+
 def compose(T_a_b: Pose, T_b_c: Pose) -> Pose:
     """Return ``T_a_c = T_a_b * T_b_c``."""
     x, y, th = T_a_b

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .geometry import Pose
+from .geometry import Pose, wrap_angles
 
 
 @dataclass(frozen=True)
@@ -84,7 +83,7 @@ class Hypotheses:
 
 def angle_diff(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
     """Smallest signed difference ``a - b`` of angles, in (-π, π]."""
-    return np.remainder(np.asarray(a) - np.asarray(b) + math.pi, 2.0 * math.pi) - math.pi
+    return wrap_angles(np.asarray(a) - np.asarray(b))
 
 
 def non_maximum_suppression(

@@ -60,6 +60,5 @@ def build_map(
         data=data,
         resolution=float(resolution),
         origin=(float(lo[0]), float(lo[1]), 0.0),
-        free_thresh=0.25,
         source="<built from log>",
     )

@@ -131,8 +131,8 @@ def _as_float(value: Any, key: str, where: str) -> float:
         raise MapError(f"{where}: '{key}' must be a number, got {value!r}")
     try:
         out = float(value)
-    except (TypeError, ValueError) as err:
-        raise MapError(f"{where}: '{key}' must be a number, got {value!r}") from err
+    except (TypeError, ValueError, OverflowError) as err:
+        raise MapError(f"{where}: '{key}' must be a number, got {str(value)[:40]!r}") from err
     if not math.isfinite(out):
         raise MapError(f"{where}: '{key}' must be finite, got {value!r}")
     return out
@@ -205,11 +205,13 @@ def decode_image(content: bytes, where: str) -> np.ndarray:
         raise MapError(f"{where}: image has no pixels")
     if img.shape[0] * img.shape[1] > MAX_CELLS:
         raise MapError(f"{where}: image of {img.shape[1]}x{img.shape[0]} pixels is too large")
-    maxval = _pgm_maxval(content)
-    if maxval is not None and maxval not in (255, 65535):
-        # OpenCV keeps raw sample values; map_server (GraphicsMagick) scales them to full range.
+    maxval = _pgm_maxval(content) if content[:2] == b"P5" else None
+    if maxval is not None and maxval not in (255, 65535) and maxval > 0:
+        # OpenCV keeps raw binary-PGM samples (it scales ASCII P2 itself); map_server
+        # (GraphicsMagick) scales them to the full range.
         full = 255 if maxval < 256 else 65535
-        img = np.round(img.astype(np.float64) * (full / maxval)).astype(np.uint8 if full == 255 else np.uint16)
+        scaled = np.clip(np.round(img.astype(np.float64) * (full / maxval)), 0, full)
+        img = scaled.astype(np.uint8 if full == 255 else np.uint16)
     return img
 
 
@@ -259,8 +261,6 @@ def occupancy_from_image(
         span = occupied_thresh - free_thresh
         scaled = np.rint((occ - free_thresh) / span * 100.0) if span > 0 else np.zeros_like(occ)
         out = np.clip(scaled, 0, 100).astype(np.int16)
-        if alpha is not None:
-            out[alpha < full] = UNKNOWN
     out[occ > occupied_thresh] = OCCUPIED
     out[occ < free_thresh] = FREE
     if mode == "scale" and alpha is not None:

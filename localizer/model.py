@@ -25,7 +25,7 @@ import numpy as np
 from . import kernels
 from .errors import ConfigError, ScanError
 from .field import DistanceField
-from .geometry import Pose, transform_points
+from .geometry import Pose, transform_points, wrap_angles
 from .scans import LaserScan
 
 LOSSES = {"gaussian": kernels.GAUSSIAN, "truncated": kernels.TRUNCATED, "mixture": kernels.MIXTURE}
@@ -137,6 +137,10 @@ def scan_points(
     """
     if not scans:
         raise ScanError("no scans given")
+    if T_base_lidar is not None and (
+        len(T_base_lidar) != 3 or not all(math.isfinite(float(v)) for v in T_base_lidar)
+    ):
+        raise ConfigError(f"lidar pose must be three finite numbers x y yaw, got {tuple(T_base_lidar)}")
     xy_parts, r_parts = [], []
     for scan in scans:
         mount = T_base_lidar or scan.T_base_lidar or (0.0, 0.0, 0.0)
@@ -175,8 +179,7 @@ def poses_to_map(field: DistanceField, poses_grid: np.ndarray) -> np.ndarray:
     out = np.empty_like(p)
     out[:, 0] = ox + c * p[:, 0] - s * p[:, 1]
     out[:, 1] = oy + s * p[:, 0] + c * p[:, 1]
-    yaw = np.remainder(p[:, 2] + oyaw + math.pi, 2.0 * math.pi) - math.pi
-    out[:, 2] = np.where(yaw == -math.pi, math.pi, yaw)
+    out[:, 2] = wrap_angles(p[:, 2] + oyaw)
     return out
 
 

@@ -5,7 +5,7 @@ import pytest
 import scipy.ndimage as ndi
 
 from localizer import kernels
-from localizer.errors import MapError
+from localizer.errors import ConfigError, MapError
 from localizer.field import build_field
 from localizer.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap, cell_to_world
 
@@ -54,5 +54,12 @@ def test_map_without_obstacles_is_rejected():
 def test_bad_padding_is_rejected():
     data = np.zeros((4, 4), np.int8)
     data[0, 0] = OCCUPIED
-    with pytest.raises(MapError, match="pad_m"):
+    with pytest.raises(ConfigError, match="pad_m"):
         build_field(OccupancyMap(data, 0.05, (0, 0, 0)), pad_m=math.nan)
+
+
+def test_tiny_resolution_cannot_blow_up_the_padding():
+    data = np.zeros((4, 4), np.int8)
+    data[0, 0] = OCCUPIED
+    with pytest.raises(MapError, match="tiny.yaml: .*too large a distance field"):
+        build_field(OccupancyMap(data, 1e-4, (0, 0, 0), source="tiny.yaml"))

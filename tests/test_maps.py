@@ -632,3 +632,20 @@ def test_image_path_is_a_directory(map_dir: Path) -> None:
 
 def test_map_error_is_a_localizer_error() -> None:
     assert issubclass(MapError, LocalizerError)
+
+
+def test_ascii_pgm_with_low_maxval_is_scaled_once(tmp_path: Path) -> None:
+    (tmp_path / "m.pgm").write_bytes(b"P2\n3 1\n100\n0 50 100\n")
+    (tmp_path / "m.yaml").write_text(
+        "image: m.pgm\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    )
+    assert load_map(tmp_path / "m.yaml").data.tolist() == [[100, -1, 0]]
+
+
+def test_integer_too_big_for_a_float_is_a_map_error(tmp_path: Path) -> None:
+    (tmp_path / "m.yaml").write_text(
+        "image: m.pgm\nresolution: " + "9" * 400 + "\norigin: [0, 0, 0]\nnegate: 0\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    )
+    with pytest.raises(MapError, match="m.yaml: 'resolution' must be a number"):
+        load_map(tmp_path / "m.yaml")

@@ -145,3 +145,10 @@ def test_decimate_and_inflate():
 def test_bad_model_config(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         ModelConfig(**kwargs)
+
+
+@pytest.mark.parametrize("mount", [(math.nan, 0.0, 0.0), (0.0, math.inf, 0.0), (0.0, 0.0)])
+def test_bad_lidar_pose_is_rejected(mount):
+    scan = LaserScan(np.array([1.0]), 0.0, 0.1, 0.0, 10.0)
+    with pytest.raises(ConfigError, match="lidar pose"):
+        scan_points([scan], ModelConfig(), T_base_lidar=mount)
