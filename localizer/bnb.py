@@ -43,6 +43,7 @@ integer cell offset of rotated point i.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import weakref
@@ -74,6 +75,7 @@ __all__ = [
 
 GOLDEN = 0.6180339887498949
 CALLS_PER_ROUND = 4
+SUB_POINTS_MIN = 24
 QUANTA_PER_CELL = 8  # pooled distances are stored as uint8 multiples of res/8 (capped at 255)
 
 
@@ -83,10 +85,11 @@ class Pyramid:
 
     Attributes
     ----------
-    levels : (L, H, W) float32; ``levels[k-1, a, b]`` is the minimum of the padded field
-        over rows ``a..a+2^k`` and columns ``b..b+2^k`` (truncated at the far edges),
-        rounded down.
-    outside : ``field.outside`` rounded down to float32.
+    levels : (L, H, W) uint8; ``levels[k-1, a, b] * quantum`` is the minimum of the
+        padded field over rows ``a..a+2^k`` and columns ``b..b+2^k`` (truncated at the
+        far edges), rounded down to a multiple of ``quantum`` and capped at 255 of them.
+    outside : ``field.outside`` in the same units.
+    quantum : metres per unit, ``resolution / QUANTA_PER_CELL``.
     """
 
     levels: np.ndarray
@@ -107,8 +110,10 @@ class Pyramid:
 def build_pyramid(field: DistanceField, depth: int) -> Pyramid:
     """Min-pool ``field.distance`` over windows of ``2^k + 1`` cells, k = 1..depth.
 
-    Each level is two separable van Herk / Gil-Werman passes over the rounded-down
-    float32 field, O(cells) whatever the window.
+    Each level is two separable van Herk / Gil-Werman passes over the field quantized
+    down to uint8, O(cells) whatever the window. Rounding down keeps every pooled value a
+    lower bound of the distances it pools; the cap (32 cells at 8 per cell) only loosens
+    the bound of points farther than that from any wall.
 
     Examples
     --------
@@ -117,8 +122,8 @@ def build_pyramid(field: DistanceField, depth: int) -> Pyramid:
     >>> from localizer.maps import OccupancyMap
     >>> data = np.zeros((5, 5), np.int8); data[2, 2] = 100
     >>> p = build_pyramid(build_field(OccupancyMap(data, 1.0, (0.0, 0.0, 0.0)), pad_m=0.0), 1)
-    >>> p.levels[0].round(3).tolist()[0]
-    [1.414, 1.0, 0.0, 0.0, 1.0]
+    >>> (p.levels[0, 0] * p.quantum).tolist()  # min over 3x3 windows from row 0
+    [0.0, 0.0, 0.0, 1.0, 2.0]
     """
     if depth < 1:
         raise LocalizerError(f"pyramid depth must be >= 1, got {depth}")
@@ -317,6 +322,90 @@ class BnbResult:
     timing: dict[str, float]
 
 
+@dataclass
+class _Stats:
+    lookups: int = 0
+    nodes: int = 0
+    leaves: int = 0
+    searched: int = 0
+    rounds: int = 0
+    per_level: np.ndarray | None = None
+
+    def add(self, counters: np.ndarray) -> None:
+        self.lookups += int(counters[:, 0].sum() + counters[:, 1].sum())
+        self.nodes += int(counters[:, 2].sum())
+        self.leaves += int(counters[:, 3].sum())
+        level = counters[:, 4:].sum(axis=0)
+        self.per_level = level if self.per_level is None else self.per_level + level
+
+
+def _kernel_args(field: DistanceField, pyramid: Pyramid, tables: HeadingTables, pts: ScanPoints,
+                 model: ModelConfig, free: tuple[np.ndarray, ...], depth: int,
+                 roots: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[object, ...]:
+    return (pyramid.levels, field.distance, field.pad, field.n_rows, field.n_cols, field.outside,
+            pyramid.outside, tables.offsets, tables.lo_r, tables.lo_c, tables.span, tables.fr, tables.fc,
+            np.ascontiguousarray(0.5 / pts.sigma2), model.loss_id, float(model.loss_param), *free, depth,
+            tables.top, *roots)
+
+
+def _rounds(
+    args: tuple[object, ...], quantum: float, root_bound: np.ndarray, tau: float, schedule: bool, margin: float,
+    worst: float, config: SearchConfig, nms_cells: tuple[float, float], to_poses: object, stats: _Stats,
+    progress: Progress | None, span: tuple[float, float],
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Search rounds below every root: ``(poses, cost, exact_below)`` of distinct leaves.
+
+    With ``schedule``, a round that finds no leaf doubles ``tau`` (J* lay above it);
+    without, ``tau`` must already be >= J*. A round whose threshold cut runners-up within
+    ``margin`` of the best is followed by one more up to there.
+    """
+    n_roots = len(root_bound)
+    order = np.lexsort((np.arange(n_roots), root_bound))
+    res_rad2, yaw_steps = nms_cells
+    k_max = config.top_k
+    cand_poses = np.empty((0, 3))
+    cand_cost = np.empty(0)
+    rounds = 0
+    while True:
+        rounds += 1
+        stats.rounds += 1
+        tau_run = tau if tau < worst else math.inf
+        live = order[root_bound[order] < tau_run]
+        # a few calls per round, for progress and cancel; the threshold is shared between
+        # calls only, so the result does not depend on the thread schedule
+        for n_call, tasks in enumerate(np.array_split(live, CALLS_PER_ROUND)):
+            tasks = np.ascontiguousarray(tasks[root_bound[tasks] < tau_run], dtype=np.int64)
+            if len(tasks):
+                stats.searched += len(tasks)
+                out_c, out_r, out_k, out_t, counters = kernels._bnb_batch(
+                    *args, root_bound, tasks, tau_run, margin, k_max, res_rad2, yaw_steps, quantum
+                )
+                stats.add(counters)
+                jj, qq = np.nonzero(np.isfinite(out_c))
+                if len(jj):
+                    new = to_poses(out_r[jj, qq], out_k[jj, qq], out_t[jj, qq])  # type: ignore[operator]
+                    cand_poses = np.vstack([cand_poses, new])
+                    cand_cost = np.concatenate([cand_cost, out_c[jj, qq]])
+                    keep, tau_k = _distinct(cand_poses, cand_cost, config, k_max)
+                    cand_poses, cand_cost = cand_poses[keep], cand_cost[keep]
+                    tau_run = min(tau_run, tau_k, float(cand_cost[0]) + margin)
+            done = 1.0 - 0.5**rounds * (1.0 - (n_call + 1) / CALLS_PER_ROUND)
+            _report(progress, span[0] + (span[1] - span[0]) * done, "branch and bound")
+        if math.isinf(tau_run):
+            break
+        if not len(cand_cost):
+            if not schedule:
+                break
+            tau *= 2.0  # J* lies above this round's threshold
+            continue
+        goal = min(float(cand_cost[0]) + margin, worst)
+        full = len(cand_cost) >= k_max and cand_cost[k_max - 1] <= tau_run
+        if full or tau_run >= goal:
+            break
+        tau = goal  # runners-up up to J* + margin were cut by this round's threshold
+    return cand_poses, cand_cost, float(tau_run)
+
+
 def branch_and_bound(
     field: DistanceField,
     points: ScanPoints,
@@ -329,121 +418,117 @@ def branch_and_bound(
     The best leaf is the exact minimum of J (at the `search_points`) over every allowed
     cell centre and the T headings; the runners-up are exact below
     ``BnbResult.exact_below``. See the module notes.
+
+    J* is unknown before the search, and the work grows with the threshold. A first
+    search on a quarter of the points (a spread prefix of their order), with a
+    threshold doubled until a leaf lies below it, finds poses whose full J is an upper
+    bound of J*; the full search then runs once, pruning at that bound plus the margin.
     """
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     depth = _depth(field, config)
     pyramid, built = _pyramid_for(field, depth)
     allowed = _allowed_mask(field, config.region)
-    freep, foff, fw, fh = free_pyramid(allowed, depth)
+    free = free_pyramid(allowed, depth)
+    freep, foff, fw, fh = free
     timing["pyramid_s"] = time.perf_counter() - t0 if built else 0.0
 
     t1 = time.perf_counter()
     res = field.resolution
     pts, n_t, top_j = search_points(points, config, res)
     tables = heading_tables(pts.xy[:, 0], pts.xy[:, 1], res, n_t, top_j)
-    w2 = np.ascontiguousarray(0.5 / pts.sigma2)
     top = freep[foff[depth] : foff[depth] + fh[depth] * fw[depth]].reshape(fh[depth], fw[depth])
     br, bc = np.nonzero(top)
     n_ang = n_t >> top_j
-    root_r = np.ascontiguousarray(np.repeat(br.astype(np.int64) << depth, n_ang))
-    root_c = np.ascontiguousarray(np.repeat(bc.astype(np.int64) << depth, n_ang))
-    root_u = np.ascontiguousarray(np.tile(np.arange(n_ang, dtype=np.int64), len(br)))
-    field_args = (pyramid.levels, field.distance, field.pad, field.n_rows, field.n_cols, field.outside,
-                  pyramid.outside, tables.offsets, tables.lo_r, tables.lo_c, tables.span, tables.fr,
-                  tables.fc, w2, model.loss_id, float(model.loss_param), freep, foff, fw, fh, depth, top_j,
-                  root_r, root_c, root_u)
-    # bounds of all roots, and greedy dives from a spread of them: their leaves fill the
-    # runners-up when fewer than K distinct poses lie below the threshold
-    n_roots = len(root_r)
-    dive = np.zeros(n_roots, np.bool_)
-    dive[np.unique(np.linspace(0, n_roots - 1, min(n_roots, config.bnb_dives)).astype(np.int64))] = True
-    root_bound, dive_leaf, reads = kernels._bnb_roots(*field_args, dive, pyramid.quantum)
-    lookups = int(reads.sum())
+    roots = (
+        np.ascontiguousarray(np.repeat(br.astype(np.int64) << depth, n_ang)),
+        np.ascontiguousarray(np.repeat(bc.astype(np.int64) << depth, n_ang)),
+        np.ascontiguousarray(np.tile(np.arange(n_ang, dtype=np.int64), len(br))),
+    )
+    n_roots = len(roots[0])
     step = tables.step
+    stats = _Stats()
 
     def to_poses(r: np.ndarray, c: np.ndarray, t: np.ndarray) -> np.ndarray:
         return np.column_stack([(c + 0.5) * res, (field.n_rows - r - 0.5) * res, t * step])
 
-    k_max = config.top_k
     per_point = config.bnb_margin
     if per_point is None:
         per_point = -math.log(config.ambiguity_ratio) / config.effective_points
-    margin = per_point * len(pts)
-    cand_poses = np.empty((0, 3))
-    cand_cost = np.empty(0)
-    order = np.lexsort((np.arange(n_roots), root_bound))
-    n_nodes = n_leaves = searched = rounds = 0
-    per_level = np.zeros(depth + 1, np.int64)
-    rad2 = (config.nms_radius / res) ** 2
-    yaw_steps = config.nms_yaw / step
-    # J* is unknown: search with a guessed threshold and double it until a leaf lies below
-    tau = config.bnb_tau_start * len(pts)
-    worst = _max_cost(model, pts)
-    _report(progress, 0.05, "branch and bound")
+    nms = ((config.nms_radius / res) ** 2, config.nms_yaw / step)
+    _report(progress, 0.02, "branch and bound")
+
+    # 1. a quarter of the points: cheap rounds that find a pose near J*
+    n_sub = min(len(pts), max(SUB_POINTS_MIN, len(pts) // 4))
+    sub = pts.subset(np.arange(n_sub))
+    sub_tables = dataclasses.replace(
+        tables, lo_r=np.ascontiguousarray(tables.lo_r[:, :n_sub]), lo_c=np.ascontiguousarray(tables.lo_c[:, :n_sub]),
+        span=np.ascontiguousarray(tables.span[:, :n_sub]), fr=np.ascontiguousarray(tables.fr[:, :n_sub]),
+        fc=np.ascontiguousarray(tables.fc[:, :n_sub]),
+    )
+    sub_args = _kernel_args(field, pyramid, sub_tables, sub, model, free, depth, roots)
+    no_dives = np.zeros(n_roots, np.bool_)
+    sub_bound, _, reads = kernels._bnb_roots(*sub_args, no_dives, pyramid.quantum)
+    stats.lookups += int(reads.sum())
     with numba.parallel_chunksize(1):
-        while True:
-            rounds += 1
-            tau_run = tau if tau < worst else math.inf
-            live = order[root_bound[order] < tau_run]
-            # a few calls per round, for progress and cancel; the threshold is shared
-            # between calls only, so the result does not depend on the thread schedule
-            for n_call, tasks in enumerate(np.array_split(live, CALLS_PER_ROUND)):
-                tasks = np.ascontiguousarray(tasks[root_bound[tasks] < tau_run], dtype=np.int64)
-                if len(tasks):
-                    searched += len(tasks)
-                    out_c, out_r, out_k, out_t, counters = kernels._bnb_batch(
-                        *field_args, root_bound, tasks, tau_run, margin, k_max, rad2, yaw_steps, pyramid.quantum
-                    )
-                    lookups += int(counters[:, 0].sum() + counters[:, 1].sum())
-                    n_nodes += int(counters[:, 2].sum())
-                    n_leaves += int(counters[:, 3].sum())
-                    per_level += counters[:, 4:].sum(axis=0)
-                    jj, qq = np.nonzero(np.isfinite(out_c))
-                    if len(jj):
-                        new = to_poses(out_r[jj, qq], out_k[jj, qq], out_t[jj, qq])
-                        cand_poses = np.vstack([cand_poses, new])
-                        cand_cost = np.concatenate([cand_cost, out_c[jj, qq]])
-                        keep, tau_k = _distinct(cand_poses, cand_cost, config, k_max)
-                        cand_poses, cand_cost = cand_poses[keep], cand_cost[keep]
-                        tau_run = min(tau_run, tau_k, float(cand_cost[0]) + margin)
-                done = (n_call + 1) / CALLS_PER_ROUND
-                _report(progress, 0.05 + 0.75 * (1.0 - 0.5**rounds * (1.0 - done)), "branch and bound")
-            if math.isinf(tau_run):
-                break
-            if not len(cand_cost):
-                tau *= 2.0  # J* lies above this round's threshold
-                continue
-            goal = min(float(cand_cost[0]) + margin, worst)
-            full = len(cand_cost) >= k_max and cand_cost[k_max - 1] <= tau_run
-            if full or tau_run >= goal:
-                break
-            tau = goal  # runners-up up to J* + margin were cut by this round's threshold
-    timing["bnb_exact_below"] = float(tau_run)
+        sub_poses, _, _ = _rounds(
+            sub_args, pyramid.quantum, sub_bound, config.bnb_tau_start * n_sub, True,
+            per_point * n_sub, _max_cost(model, sub), config, nms, to_poses, stats, progress, (0.02, 0.3),
+        )
+    timing["bnb_sub_rounds"] = float(stats.rounds)
+    timing["bnb_sub_lookups"] = float(stats.lookups)
+
+    # 2. the full J of those poses bounds J*: one full search from there
+    args = _kernel_args(field, pyramid, tables, pts, model, free, depth, roots)
+    dive = np.zeros(n_roots, np.bool_)
+    dive[np.unique(np.linspace(0, n_roots - 1, min(n_roots, config.bnb_dives)).astype(np.int64))] = True
+    root_bound, dive_leaf, reads = kernels._bnb_roots(*args, dive, pyramid.quantum)
+    stats.lookups += int(reads.sum())
+    incumbent = math.inf
+    for pose in sub_poses:
+        r = int(round(field.n_rows - pose[1] / res - 0.5))
+        c = int(round(pose[0] / res - 0.5))
+        t = int(round(pose[2] / step)) % n_t
+        value = kernels._node_value(
+            pyramid.levels, field.distance, field.pad, field.outside, pyramid.outside, tables.offsets,
+            tables.lo_r, tables.lo_c, tables.span, tables.fr, tables.fc, args[13], model.loss_id,
+            float(model.loss_param), 0, 0, r, c, t, pyramid.quantum,
+        )
+        incumbent = min(incumbent, float(value))
+    stats.lookups += len(sub_poses) * len(pts)
+    margin = per_point * len(pts)
+    worst = _max_cost(model, pts)
+    with numba.parallel_chunksize(1):
+        cand_poses, cand_cost, exact_below = _rounds(
+            args, pyramid.quantum, root_bound, (incumbent + margin) * (1 + 1e-12) + 1e-12, True, margin, worst,
+            config, nms, to_poses,
+            stats, progress, (0.3, 0.8),
+        )
     n_exact = len(cand_cost)
     found = np.nonzero(np.isfinite(dive_leaf[:, 0]))[0]
-    if len(cand_cost) < k_max and len(found):
+    if len(cand_cost) < config.top_k and len(found):
         extra_poses = to_poses(dive_leaf[found, 1], dive_leaf[found, 2], dive_leaf[found, 3])
         all_poses = np.vstack([cand_poses, extra_poses])
         all_cost = np.concatenate([cand_cost, dive_leaf[found, 0]])
-        keep, _ = _distinct(all_poses, all_cost, config, k_max)
+        keep, _ = _distinct(all_poses, all_cost, config, config.top_k)
         cand_poses, cand_cost = all_poses[keep], all_cost[keep]
     if not len(cand_cost):
         raise LocalizerError("branch and bound found no pose (no free cell could be scored)")
     timing["coarse_s"] = time.perf_counter() - t1
+    timing["bnb_exact_below"] = exact_below
+    timing["bnb_incumbent"] = incumbent
     timing["bnb_headings"] = float(n_t)
     timing["bnb_roots"] = float(n_roots)
-    timing["bnb_searched_roots"] = float(searched)
-    timing["bnb_rounds"] = float(rounds)
+    timing["bnb_searched_roots"] = float(stats.searched)
+    timing["bnb_rounds"] = float(stats.rounds)
     timing["bnb_exact_hypotheses"] = float(n_exact)
-    timing["bnb_nodes"] = float(n_nodes)
-    timing["bnb_leaves"] = float(n_leaves)
+    timing["bnb_nodes"] = float(stats.nodes)
+    timing["bnb_leaves"] = float(stats.leaves)
     timing["bnb_best_cost"] = float(cand_cost[0])
-    timing["bnb_kth_cost"] = float(cand_cost[-1])
-    for k, count in enumerate(per_level):
-        timing[f"bnb_nodes_l{k}"] = float(count)
-
-    return BnbResult(cand_poses, cand_cost, step, n_exact, float(tau_run), lookups, timing)
+    if stats.per_level is not None:
+        for k, count in enumerate(stats.per_level):
+            timing[f"bnb_nodes_l{k}"] = float(count)
+    return BnbResult(cand_poses, cand_cost, step, n_exact, exact_below, stats.lookups, timing)
 
 
 def bnb_search(
