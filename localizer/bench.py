@@ -3,10 +3,17 @@
 For each log, the map is built from the even-index scans at their logged poses and saved
 as map_server YAML+PGM; then a seeded random sample of odd-index scans is written out as
 ``ros2 topic echo`` YAML and localized through the same calls as ``globloc localize``.
+
+Shared maps without logs (``--sim-map``) get scans ray-cast at random free poses
+(`simulate`: noise, missing returns, unmapped obstacles). ``--compare`` runs every case
+with both search methods and reports their times, EDT lookups and whether they agree;
+``--exhaustive N`` also scores every leaf of the branch and bound for the first N cases
+of each map, which checks that its best leaf is the exact minimum.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tempfile
 import time
@@ -17,14 +24,17 @@ from pathlib import Path
 import numpy as np
 
 from .api import localize
+from .bnb import exhaustive_leaves
 from .errors import LocalizerError
-from .field import build_field
+from .field import DistanceField, build_field
 from .hypotheses import angle_diff
 from .mapping import build_map
-from .maps import load_map, save_map
+from .maps import OccupancyMap, load_map, save_map
 from .model import ModelConfig, scan_points
 from .readers import read_scans
+from .scans import LaserScan
 from .search import SearchConfig, local_refine
+from .simulate import random_free_poses, simulate_scan
 
 SUCCESS_M = 0.25
 SUCCESS_YAW = math.radians(3.0)
@@ -44,6 +54,7 @@ class CaseResult:
     ambiguous: bool
     timing: dict[str, float]
     best: tuple[float, float, float]
+    compare: dict[str, float] | None = None
 
 
 @dataclass
@@ -103,6 +114,8 @@ def bench_log(
     model: ModelConfig | None = None,
     search: SearchConfig | None = None,
     echo: bool = True,
+    compare: bool = False,
+    exhaustive: int = 0,
 ) -> BuildingResult:
     """Build the map from even scans, then localize ``n_cases`` random odd scans."""
     model = model or ModelConfig()
@@ -121,43 +134,197 @@ def bench_log(
     rng = np.random.default_rng(seed)
     picks = np.sort(rng.choice(len(odd), size=min(n_cases, len(odd)), replace=False))
     with tempfile.TemporaryDirectory() as tmp:
-        for i in picks:
-            scan = odd[int(i)]
-            truth: tuple[float, float, float] = scan.reference_pose  # type: ignore[assignment]
-            scan_file = Path(tmp) / f"scan_{i}.yaml"
-            scan_file.write_text(scan.to_echo_yaml())
-            user_scans = read_scans(scan_file)
-            hyps = localize(
-                grid, user_scans, model, search, field=field_, T_base_lidar=scan.T_base_lidar
-            )
-            points = scan_points(user_scans, model, scan.T_base_lidar).decimate(search.fine_points)
-            settled, _ = local_refine(field_, points, model, truth)
-            noise = not (
-                math.hypot(settled[0] - truth[0], settled[1] - truth[1]) <= LABEL_NOISE_M
-                and abs(float(angle_diff(settled[2], truth[2]))) <= LABEL_NOISE_YAW
-            )
-            poses = [c.pose for c in hyps.candidates]
-            case = CaseResult(
-                index=int(2 * i + 1),
-                truth=truth,
-                label_noise=noise,
-                top1=_close(poses[0], truth),
-                top5=any(_close(p, truth) for p in poses[:5]),
-                ambiguous=hyps.ambiguous,
-                timing=hyps.timing,
-                best=poses[0],
+        for n, i in enumerate(picks):
+            case = _run_case(
+                grid, field_, odd[int(i)], int(2 * i + 1), Path(tmp), model, search, compare, n < exhaustive
             )
             result.cases.append(case)
             if echo:
-                mark = "label-noise" if noise else ("ok" if case.top1 else "MISS")
-                print(
-                    f"  {name} scan {case.index:5d}: {mark:11s} "
-                    f"best=({poses[0][0]:.2f}, {poses[0][1]:.2f}, {math.degrees(poses[0][2]):.1f}°) "
-                    f"truth=({truth[0]:.2f}, {truth[1]:.2f}, {math.degrees(truth[2]):.1f}°) "
-                    f"{hyps.timing['total_s']:.2f}s{' AMBIGUOUS' if hyps.ambiguous else ''}",
-                    flush=True,
-                )
+                _echo(name, case)
     return result
+
+
+def bench_map(
+    map_path: Path,
+    n_cases: int = 20,
+    seed: int = 0,
+    model: ModelConfig | None = None,
+    search: SearchConfig | None = None,
+    echo: bool = True,
+    compare: bool = False,
+    exhaustive: int = 0,
+) -> BuildingResult:
+    """Localize ``n_cases`` scans ray-cast at seeded random free poses of a map."""
+    model = model or ModelConfig()
+    search = search or SearchConfig()
+    grid = load_map(map_path)
+    t_edt = time.perf_counter()
+    field_ = build_field(grid)
+    name = f"{Path(map_path).stem} (sim)"
+    result = BuildingResult(name, Path(map_path), edt_s=time.perf_counter() - t_edt, map_shape=grid.shape)
+    poses = random_free_poses(grid, n_cases, seed=seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        for n, pose in enumerate(poses):
+            scan = simulate_scan(grid, pose, seed=seed * 100_003 + n)
+            case = _run_case(grid, field_, scan, n, Path(tmp), model, search, compare, n < exhaustive)
+            result.cases.append(case)
+            if echo:
+                _echo(name, case)
+    return result
+
+
+def _run_case(
+    grid: OccupancyMap,
+    field_: DistanceField,
+    scan: LaserScan,
+    index: int,
+    tmp: Path,
+    model: ModelConfig,
+    search: SearchConfig,
+    compare: bool,
+    exhaustive: bool,
+) -> CaseResult:
+    """Write the scan as echo YAML, read it back and localize it as `globloc localize` would."""
+    truth: tuple[float, float, float] = scan.reference_pose  # type: ignore[assignment]
+    scan_file = tmp / f"scan_{index}.yaml"
+    scan_file.write_text(scan.to_echo_yaml())
+    user_scans = read_scans(scan_file)
+    main = dataclasses.replace(search, method="bnb") if compare else search
+    hyps = localize(grid, user_scans, model, main, field=field_, T_base_lidar=scan.T_base_lidar)
+    points = scan_points(user_scans, model, scan.T_base_lidar).decimate(search.fine_points)
+    settled, _ = local_refine(field_, points, model, truth)
+    noise = not (
+        math.hypot(settled[0] - truth[0], settled[1] - truth[1]) <= LABEL_NOISE_M
+        and abs(float(angle_diff(settled[2], truth[2]))) <= LABEL_NOISE_YAW
+    )
+    poses = [c.pose for c in hyps.candidates]
+    extra = None
+    if compare:
+        extra = _compare(grid, field_, user_scans, scan, model, search, hyps.timing, poses[0], truth, exhaustive)
+    return CaseResult(
+        index=index,
+        truth=truth,
+        label_noise=noise,
+        top1=_close(poses[0], truth),
+        top5=any(_close(p, truth) for p in poses[:5]),
+        ambiguous=hyps.ambiguous,
+        timing=hyps.timing,
+        best=poses[0],
+        compare=extra,
+    )
+
+
+def _compare(
+    grid: OccupancyMap,
+    field_: DistanceField,
+    user_scans: list[LaserScan],
+    scan: LaserScan,
+    model: ModelConfig,
+    search: SearchConfig,
+    bnb_timing: dict[str, float],
+    bnb_best: tuple[float, float, float],
+    truth: tuple[float, float, float],
+    exhaustive: bool,
+) -> dict[str, float]:
+    """The grid method on the same case, and optionally every leaf of the branch and bound."""
+    other = localize(grid, user_scans, model, dataclasses.replace(search, method="grid"), field=field_,
+                     T_base_lidar=scan.T_base_lidar)
+    grid_best = other.best.pose
+    step = 2.0 * math.pi / bnb_timing["bnb_headings"]
+    same = (
+        math.hypot(grid_best[0] - bnb_best[0], grid_best[1] - bnb_best[1]) <= grid.resolution
+        and abs(float(angle_diff(grid_best[2], bnb_best[2]))) <= step
+    )
+    out = {
+        "bnb_s": bnb_timing["search_s"],
+        "grid_s": other.timing["search_s"],
+        "bnb_lookups": bnb_timing["lookups"],
+        "grid_lookups": other.timing["lookups"],
+        "same": float(same),
+        "grid_top1": float(_close(grid_best, truth)),
+        "step_deg": math.degrees(step),
+    }
+    if exhaustive:
+        t0 = time.perf_counter()
+        bnb_search = dataclasses.replace(search, method="bnb")
+        _, cost, lookups = exhaustive_leaves(field_, scan_points(user_scans, model, scan.T_base_lidar), model,
+                                             bnb_search)
+        out["exh_s"] = time.perf_counter() - t0
+        out["exh_lookups"] = float(lookups)
+        out["exact"] = float(abs(cost - bnb_timing["bnb_best_cost"]) <= 1e-9 * max(1.0, abs(cost)))
+    return out
+
+
+def _echo(name: str, case: CaseResult) -> None:
+    mark = "label-noise" if case.label_noise else ("ok" if case.top1 else "MISS")
+    b, truth = case.best, case.truth
+    line = (
+        f"  {name} scan {case.index:5d}: {mark:11s} "
+        f"best=({b[0]:.2f}, {b[1]:.2f}, {math.degrees(b[2]):.1f}°) "
+        f"truth=({truth[0]:.2f}, {truth[1]:.2f}, {math.degrees(truth[2]):.1f}°) "
+        f"{case.timing['total_s']:.2f}s{' AMBIGUOUS' if case.ambiguous else ''}"
+    )
+    if case.compare:
+        c = case.compare
+        line += (
+            f" | bnb {c['bnb_s']:.3f}s {c['bnb_lookups'] / 1e6:.1f}M, grid {c['grid_s']:.3f}s "
+            f"{c['grid_lookups'] / 1e6:.1f}M, {'same' if c['same'] else 'DIFFERENT'}"
+        )
+        if "exh_s" in c:
+            line += f", exhaustive {c['exh_s']:.1f}s {'exact' if c['exact'] else 'NOT EXACT'}"
+    print(line, flush=True)
+
+
+def compare_row(result: BuildingResult) -> dict[str, float | int | str] | None:
+    """Per-map medians of the method comparison, or None without one."""
+    rows = [c.compare for c in result.cases if c.compare]
+    if not rows:
+        return None
+
+    def med(key: str) -> float:
+        return float(np.median([r[key] for r in rows]))
+
+    ratio = [r["grid_s"] / max(r["bnb_s"], 1e-9) for r in rows]
+    exh = [r for r in rows if "exh_s" in r]
+    return {
+        "building": result.name,
+        "cases": len(rows),
+        "bnb_median_s": med("bnb_s"),
+        "bnb_p90_s": float(np.percentile([r["bnb_s"] for r in rows], 90)),
+        "grid_median_s": med("grid_s"),
+        "ratio": float(np.median(ratio)),
+        "bnb_lookups": med("bnb_lookups"),
+        "grid_lookups": med("grid_lookups"),
+        "same": float(np.mean([r["same"] for r in rows])),
+        "step_deg": med("step_deg"),
+        "exh_cases": len(exh),
+        "exh_ratio": float(np.median([r["exh_s"] / max(r["bnb_s"], 1e-9) for r in exh])) if exh else math.nan,
+        "exh_lookups": float(np.median([r["exh_lookups"] for r in exh])) if exh else math.nan,
+        "exact": float(np.mean([r["exact"] for r in exh])) if exh else math.nan,
+    }
+
+
+def format_compare(rows: list[dict[str, float | int | str]]) -> str:
+    """A Markdown table of the method comparison."""
+    head = (
+        "| map | cases | bnb median s | bnb p90 s | grid median s | grid/bnb (median) | bnb lookups "
+        "| grid lookups | same best pose | heading step ° | exhaustive cases | exhaustive/bnb "
+        "| exhaustive lookups | bnb = exhaustive min |\n"
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    )
+    lines = [head]
+    for r in rows:
+        exh = r["exh_cases"]
+        lines.append(
+            f"| {r['building']} | {r['cases']} | {r['bnb_median_s']:.3f} | {r['bnb_p90_s']:.3f} | "
+            f"{r['grid_median_s']:.3f} | {r['ratio']:.1f}× | {r['bnb_lookups'] / 1e6:.1f}M | "
+            f"{r['grid_lookups'] / 1e6:.1f}M | {r['same']:.0%} | {r['step_deg']:.3f} | {exh} | "
+            + (
+                f"{r['exh_ratio']:.0f}× | {r['exh_lookups'] / 1e9:.1f}G | {r['exact']:.0%} |"
+                if exh else "- | - | - |"
+            )
+        )
+    return "\n".join(lines)
 
 
 def format_table(rows: list[dict[str, float | int | str]]) -> str:
@@ -185,13 +352,26 @@ def run_bench(
     seed: int = 0,
     model: ModelConfig | None = None,
     search: SearchConfig | None = None,
+    sim_maps: Sequence[Path] = (),
+    compare: bool = False,
+    exhaustive: int = 0,
 ) -> str:
-    """Run every log and return the table; maps are saved under ``out_dir``."""
+    """Run every log and simulated map and return the table(s); maps are saved under ``out_dir``."""
     rows = []
+    compared = []
     t0 = time.perf_counter()
     for log in logs:
-        res = bench_log(Path(log), out_dir, n_cases, seed, model, search)
+        res = bench_log(Path(log), out_dir, n_cases, seed, model, search, compare=compare, exhaustive=exhaustive)
         rows.append(res.row())
+        compared.append(compare_row(res))
         print(f"  map saved: {res.map_path}", flush=True)
+    for map_path in sim_maps:
+        res = bench_map(Path(map_path), n_cases, seed, model, search, compare=compare, exhaustive=exhaustive)
+        rows.append(res.row())
+        compared.append(compare_row(res))
     table = format_table(rows)
+    done = [r for r in compared if r is not None]
+    if done:
+        table += "\n\nmethod comparison (search_s per case; bnb = branch and bound, grid = --method grid)\n\n"
+        table += format_compare(done)
     return f"{table}\n\n(total bench time {time.perf_counter() - t0:.1f} s)"

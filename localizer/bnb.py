@@ -56,7 +56,7 @@ from . import kernels
 from .errors import LocalizerError
 from .field import DistanceField
 from .hypotheses import non_maximum_suppression
-from .model import ModelConfig, ScanPoints, costs_grid, poses_to_map
+from .model import ModelConfig, ScanPoints, costs_grid, grid_costs, poses_to_map
 from .search import Progress, SearchCancelled, SearchConfig, SearchResult, refine_grid
 
 __all__ = [
@@ -66,6 +66,7 @@ __all__ = [
     "bnb_search",
     "branch_and_bound",
     "build_pyramid",
+    "exhaustive_leaves",
     "free_pyramid",
     "heading_count",
     "heading_levels",
@@ -529,6 +530,32 @@ def branch_and_bound(
         for k, count in enumerate(stats.per_level):
             timing[f"bnb_nodes_l{k}"] = float(count)
     return BnbResult(cand_poses, cand_cost, step, n_exact, exact_below, stats.lookups, timing)
+
+
+def exhaustive_leaves(
+    field: DistanceField, points: ScanPoints, model: ModelConfig, config: SearchConfig, chunk: int = 16
+) -> tuple[np.ndarray, float, int]:
+    """The reference that `branch_and_bound` must match: J at *every* leaf, the minimum kept.
+
+    Scores every allowed cell centre at every one of the T headings with the same
+    search points (`model.grid_costs`, the grid search's kernel). Returns the grid-frame
+    pose of the first minimum (heading-major order), its J, and the point samples used.
+    Slow by design: T x cells x N samples.
+    """
+    res = field.resolution
+    pts, n_t, _ = search_points(points, config, res)
+    rows, cols = np.nonzero(_allowed_mask(field, config.region))
+    positions = np.column_stack([(cols + 0.5) * res, (field.n_rows - rows - 0.5) * res])
+    thetas = np.arange(n_t) * (2.0 * math.pi / n_t)
+    best, best_pose = math.inf, np.zeros(3)
+    for start in range(0, n_t, chunk):
+        J = grid_costs(field, pts, model, positions, thetas[start : start + chunk])
+        flat = int(np.argmin(J))
+        t, m = divmod(flat, len(positions))
+        if J[t, m] < best:
+            best = float(J[t, m])
+            best_pose = np.array([positions[m, 0], positions[m, 1], thetas[start + t]])
+    return best_pose, best, int(n_t) * len(positions) * len(pts)
 
 
 def bnb_search(

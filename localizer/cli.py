@@ -19,6 +19,11 @@ DEFAULT_BENCH_LOGS = [
     SHARED_LOGS / "radish_gmapping_corrected" / f"{name}-corrected.log.gz"
     for name in ("intel", "aces", "csail", "freiburg-079")
 ]
+SHARED_MAPS = Path("../shared/data/maps")
+DEFAULT_SIM_MAPS = [
+    SHARED_MAPS / "mit_building_31" / "building_31.yaml",
+    SHARED_MAPS / "nav2_depot" / "depot.yaml",
+]
 
 
 #: ``(add_parser(subparsers), handler(args) -> exit code)`` of a command added from outside.
@@ -98,6 +103,14 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     bench.add_argument("--cases", type=int, default=20, help="random odd scans per log (20)")
     bench.add_argument("--seed", type=int, default=0)
     bench.add_argument("--out-dir", type=Path, default=Path("bench_out"), help="where maps are saved")
+    bench.add_argument("--sim-map", type=Path, action="append", default=None,
+                       help="map_server YAML to localize ray-cast scans in (repeat); "
+                            "default with --compare: MIT Building 31 and the Nav2 depot")
+    bench.add_argument("--no-logs", action="store_true", help="skip the logs (only --sim-map maps)")
+    bench.add_argument("--compare", action="store_true",
+                       help="run every case with both methods (bnb and grid): times, EDT lookups, agreement")
+    bench.add_argument("--exhaustive", type=int, default=0, metavar="N",
+                       help="with --compare, also score every leaf for the first N cases per map (slow)")
     _add_model_args(bench)
 
     for add_parser, _ in extra_commands.values():
@@ -154,14 +167,21 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import run_bench
 
-    logs = args.log or DEFAULT_BENCH_LOGS
+    logs = [] if args.no_logs else (args.log or DEFAULT_BENCH_LOGS)
+    sim_maps = args.sim_map if args.sim_map is not None else (DEFAULT_SIM_MAPS if args.compare else [])
     for log in logs:
         if not Path(log).is_file():
             raise LocalizerError(f"{log}: log not found")
+    for map_path in sim_maps:
+        if not Path(map_path).is_file():
+            raise LocalizerError(f"{map_path}: map YAML not found")
     if args.cases < 1:
         raise ConfigError(f"--cases must be >= 1, got {args.cases}")
+    if args.exhaustive < 0 or (args.exhaustive and not args.compare):
+        raise ConfigError(f"--exhaustive N needs --compare and N >= 0, got {args.exhaustive}")
     model, search = _configs(args)
-    print(run_bench(logs, args.out_dir, args.cases, args.seed, model, search))  # type: ignore[arg-type]
+    print(run_bench(logs, args.out_dir, args.cases, args.seed, model, search,  # type: ignore[arg-type]
+                    sim_maps=sim_maps, compare=args.compare, exhaustive=args.exhaustive))
     return 0
 
 

@@ -327,12 +327,13 @@ def _heading_tables(px, py, res, dtheta, toff, lo_r, lo_c, span, fr, fc):  # typ
         alpha = 0.5 * (width - 1) * dtheta
         c = math.cos(mid)
         s = math.sin(mid)
+        scale = alpha / res * (1.0 + 1e-9)
         for i in range(n):
             gr = -(s * px[i] + c * py[i]) / res
             gc = (c * px[i] - s * py[i]) / res
             m = 0.0
             if j > 0:
-                m = math.sqrt(px[i] * px[i] + py[i] * py[i]) * alpha / res * (1.0 + 1e-9) + 1e-9
+                m = math.sqrt(px[i] * px[i] + py[i] * py[i]) * scale + 1e-9
             r_lo = math.floor(gr - m)
             c_lo = math.floor(gc - m)
             lo_r[row, i] = int(r_lo)
