@@ -459,7 +459,8 @@ def branch_and_bound(
     nms = ((config.nms_radius / res) ** 2, config.nms_yaw / step)
     _report(progress, 0.02, "branch and bound")
 
-    # 1. a quarter of the points: cheap rounds that find a pose near J*
+    # 1. a quarter of the points: cheap rounds that find the pose of least J on them (no
+    #    margin: only an incumbent is wanted, the full search below is exact on its own)
     n_sub = min(len(pts), max(SUB_POINTS_MIN, len(pts) // 4))
     sub = pts.subset(np.arange(n_sub))
     sub_tables = dataclasses.replace(
@@ -474,7 +475,7 @@ def branch_and_bound(
     with numba.parallel_chunksize(1):
         sub_poses, _, _ = _rounds(
             sub_args, pyramid.quantum, sub_bound, config.bnb_tau_start * n_sub, True,
-            per_point * n_sub, _max_cost(model, sub), config, nms, to_poses, stats, progress, (0.02, 0.3),
+            0.0, _max_cost(model, sub), config, nms, to_poses, stats, progress, (0.02, 0.3),
         )
     timing["bnb_sub_rounds"] = float(stats.rounds)
     timing["bnb_sub_lookups"] = float(stats.lookups)

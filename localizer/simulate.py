@@ -43,9 +43,9 @@ class ScanSimConfig:
     range_max: float = 30.0
     sigma_r: float = 0.01
     p_missing: float = 0.03
-    n_obstacles: int = 3
-    obstacle_radius: tuple[float, float] = (0.15, 0.35)
-    obstacle_distance: tuple[float, float] = (0.8, 4.0)
+    n_obstacles: int = 2
+    obstacle_radius: tuple[float, float] = (0.1, 0.3)
+    obstacle_distance: tuple[float, float] = (1.0, 5.0)
 
     def __post_init__(self) -> None:
         if self.n_beams < 1:
@@ -98,7 +98,6 @@ def _obstacles(grid: OccupancyMap, pose: Pose, config: ScanSimConfig, rng: np.ra
     if config.n_obstacles == 0:
         return occupied
     free = grid.free
-    rows, cols = np.indices(occupied.shape)
     placed = 0
     for _ in range(50 * config.n_obstacles):
         if placed == config.n_obstacles:
@@ -111,8 +110,12 @@ def _obstacles(grid: OccupancyMap, pose: Pose, config: ScanSimConfig, rng: np.ra
         r_i, c_i = int(round(rc[0])), int(round(cc[0]))
         if not (0 <= r_i < free.shape[0] and 0 <= c_i < free.shape[1] and free[r_i, c_i]):
             continue
+        k = int(math.ceil(radius / grid.resolution)) + 1
+        r0, r1 = max(r_i - k, 0), min(r_i + k + 1, free.shape[0])
+        c0, c1 = max(c_i - k, 0), min(c_i + k + 1, free.shape[1])
+        rows, cols = np.mgrid[r0:r1, c0:c1]
         disc = (rows - rc[0]) ** 2 + (cols - cc[0]) ** 2 <= (radius / grid.resolution) ** 2
-        occupied |= disc
+        occupied[r0:r1, c0:c1] |= disc
         placed += 1
     return occupied
 
