@@ -7,8 +7,10 @@ as map_server YAML+PGM; then a seeded random sample of odd-index scans is writte
 Shared maps without logs (``--sim-map``) get scans ray-cast at random free poses
 (`simulate`: noise, missing returns, unmapped obstacles). ``--compare`` runs every case
 with both search methods and reports their times, EDT lookups and whether they agree;
-``--exhaustive N`` also scores every leaf of the branch and bound for the first N cases
-of each map, which checks that its best leaf is the exact minimum.
+``--exhaustive N`` also scores every leaf (cell centre x heading) of a 3 m box around
+the truth for the first N cases of each map, and runs the branch and bound on the same
+box: its best leaf must be the exact minimum. The whole-map exhaustive time is then
+estimated from the box's time per lookup (scoring the whole map takes minutes a case).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .api import localize
-from .bnb import exhaustive_leaves
+from .bnb import branch_and_bound, exhaustive_leaves
 from .errors import LocalizerError
 from .field import DistanceField, build_field
 from .hypotheses import angle_diff
@@ -40,6 +42,7 @@ SUCCESS_M = 0.25
 SUCCESS_YAW = math.radians(3.0)
 LABEL_NOISE_M = 0.2
 LABEL_NOISE_YAW = math.radians(2.5)
+EXHAUSTIVE_BOX_M = 3.0  # side of the box around the truth that --exhaustive scores leaf by leaf
 
 
 @dataclass
@@ -245,13 +248,25 @@ def _compare(
         "step_deg": math.degrees(step),
     }
     if exhaustive:
+        # every leaf of a box around the truth, and the branch and bound on the same box
+        half = EXHAUSTIVE_BOX_M / 2
+        box = dataclasses.replace(search, method="bnb",
+                                  region=(truth[0] - half, truth[1] - half, truth[0] + half, truth[1] + half))
+        pts = scan_points(user_scans, model, scan.T_base_lidar)
         t0 = time.perf_counter()
-        bnb_search = dataclasses.replace(search, method="bnb")
-        _, cost, lookups = exhaustive_leaves(field_, scan_points(user_scans, model, scan.T_base_lidar), model,
-                                             bnb_search)
-        out["exh_s"] = time.perf_counter() - t0
+        found = branch_and_bound(field_, pts, model, box)
+        t1 = time.perf_counter()
+        _, cost, lookups = exhaustive_leaves(field_, pts, model, box)
+        t2 = time.perf_counter()
+        n_pts = min(len(pts), search.bnb_points)
+        out["box_bnb_s"] = t1 - t0
+        out["exh_s"] = t2 - t1
         out["exh_lookups"] = float(lookups)
-        out["exact"] = float(abs(cost - bnb_timing["bnb_best_cost"]) <= 1e-9 * max(1.0, abs(cost)))
+        out["exact"] = float(abs(cost - float(found.cost[0])) <= 1e-9 * max(1.0, abs(cost)))
+        # the same exhaustive scoring over the whole map, at the box's speed per lookup
+        full = float(field_.free.sum()) * bnb_timing["bnb_headings"] * n_pts
+        out["exh_full_lookups"] = full
+        out["exh_full_s_est"] = full * (t2 - t1) / max(lookups, 1)
     return out
 
 
@@ -271,7 +286,10 @@ def _echo(name: str, case: CaseResult) -> None:
             f"{c['grid_lookups'] / 1e6:.1f}M, {'same' if c['same'] else 'DIFFERENT'}"
         )
         if "exh_s" in c:
-            line += f", exhaustive {c['exh_s']:.1f}s {'exact' if c['exact'] else 'NOT EXACT'}"
+            line += (
+                f", 3 m box: exhaustive {c['exh_s']:.1f}s vs bnb {c['box_bnb_s']:.3f}s, "
+                f"{'exact' if c['exact'] else 'NOT EXACT'}"
+            )
     print(line, flush=True)
 
 
@@ -298,8 +316,10 @@ def compare_row(result: BuildingResult) -> dict[str, float | int | str] | None:
         "same": float(np.mean([r["same"] for r in rows])),
         "step_deg": med("step_deg"),
         "exh_cases": len(exh),
-        "exh_ratio": float(np.median([r["exh_s"] / max(r["bnb_s"], 1e-9) for r in exh])) if exh else math.nan,
-        "exh_lookups": float(np.median([r["exh_lookups"] for r in exh])) if exh else math.nan,
+        "exh_box_ratio": float(np.median([r["exh_s"] / max(r["box_bnb_s"], 1e-9) for r in exh])) if exh else math.nan,
+        "exh_full_ratio": float(np.median([r["exh_full_s_est"] / max(r["bnb_s"], 1e-9) for r in exh]))
+        if exh else math.nan,
+        "exh_full_lookups": float(np.median([r["exh_full_lookups"] for r in exh])) if exh else math.nan,
         "exact": float(np.mean([r["exact"] for r in exh])) if exh else math.nan,
     }
 
@@ -308,9 +328,9 @@ def format_compare(rows: list[dict[str, float | int | str]]) -> str:
     """A Markdown table of the method comparison."""
     head = (
         "| map | cases | bnb median s | bnb p90 s | grid median s | grid/bnb (median) | bnb lookups "
-        "| grid lookups | same best pose | heading step ° | exhaustive cases | exhaustive/bnb "
-        "| exhaustive lookups | bnb = exhaustive min |\n"
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "| grid lookups | same best pose | heading step ° | exhaustive cases | exhaustive/bnb, 3 m box "
+        "| exhaustive/bnb, whole map (est.) | exhaustive lookups, whole map | bnb = exhaustive min |\n"
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     )
     lines = [head]
     for r in rows:
@@ -320,8 +340,9 @@ def format_compare(rows: list[dict[str, float | int | str]]) -> str:
             f"{r['grid_median_s']:.3f} | {r['ratio']:.1f}× | {r['bnb_lookups'] / 1e6:.1f}M | "
             f"{r['grid_lookups'] / 1e6:.1f}M | {r['same']:.0%} | {r['step_deg']:.3f} | {exh} | "
             + (
-                f"{r['exh_ratio']:.0f}× | {r['exh_lookups'] / 1e9:.1f}G | {r['exact']:.0%} |"
-                if exh else "- | - | - |"
+                f"{r['exh_box_ratio']:.0f}× | {r['exh_full_ratio']:.0f}× | {r['exh_full_lookups'] / 1e9:.0f}G | "
+                f"{r['exact']:.0%} |"
+                if exh else "- | - | - | - |"
             )
         )
     return "\n".join(lines)
