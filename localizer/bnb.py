@@ -1,44 +1,62 @@
-r"""Exact global search by branch and bound over translation, for every heading.
+r"""Exact global search by branch and bound over translation and heading (``--method bnb``).
 
-The search of `search.grid_search` scores a coarse grid and refines the best poses; it
-can step over a narrow basin. This module finds the pose of lowest J on the grid of
-*every* map cell and a fine set of headings, exactly, without scoring most of it, in
-the manner of Cartographer's FastCorrelativeScanMatcher2D (Hess et al. 2016, §V-C):
+The grid search of `search.grid_search` scores a coarse grid and refines the best poses;
+it can step over a narrow basin. This module finds the pose of lowest J on the grid of
+*every* free map cell and a fine set of headings, exactly, without scoring most of it,
+after the multi-level search of Cartographer's FastCorrelativeScanMatcher2D (Hess et
+al. 2016, §V):
 
-1. A stack of min-pooled copies of the distance field, one per level k = 1..L, where
-   level k holds the minimum over windows of ``2^k + 1`` cells (`build_pyramid`, once
-   per field, O(cells) per level). For a block of ``2^k × 2^k`` candidate cells and a
-   heading, the pooled value under each rotated point is at most the distance that the
-   point sees from any cell of the block, bilinear interpolation included (the extra
-   cell covers the interpolation footprint).
-2. Every loss is >= 0 and non-decreasing in d, so the sum of the losses of these pooled
-   distances, with each point's own σᵢ², is a lower bound of J over the block (and any
-   partial sum is one too, which lets a bound stop as soon as it reaches the threshold).
-3. Per heading, a depth-first search from the roots (blocks of ``2^L`` cells), best
-   child first, prunes every block whose bound reaches the cost of the K-th best
-   *distinct* leaf found (non-maximum suppression with ``nms_radius``), so the runners-up
-   that the ambiguity check and the GUI show are not pruned away by the best pose's own
-   neighbours. Blocks without a free cell are never visited.
-4. Headings are searched in batches, in parallel, most promising first (the order of a
-   greedy dive's leaf cost per heading); the threshold is shared between batches only,
-   which keeps the output independent of the thread schedule.
+1. **Pyramid.** Min-pooled copies of the distance field, one per level p = 1..L, where
+   level p holds the minimum over windows of ``2^p + 1`` cells (`build_pyramid`, once per
+   field, O(cells) per level, uint8 in eighths of a cell, rounded down). The extra cell
+   covers the bilinear footprint: the pooled value under a point is at most what
+   bilinear sampling reads anywhere in the window.
+2. **Nodes and bounds.** A node is a block of ``2^k x 2^k`` cells times ``2^j``
+   consecutive headings. Over the node's headings a point at range r stays within
+   ``r α`` of its position at the mid heading (α the half-width), so each point reads
+   one pooled value, from the level whose window covers its whole footprint. Every loss
+   is >= 0 and non-decreasing in d, so the sum of the losses of these values, with each
+   point's own σᵢ², is a lower bound of J over the node; any partial sum is one too,
+   which stops a bound as soon as it reaches the threshold.
+3. **Threshold.** The work grows with the pruning threshold, and J* is not known. A
+   first search on a quarter of the points (a spread prefix of their order), its
+   threshold doubled until a leaf lies below it, gives poses whose full J bounds J*
+   from above; the full search then runs once, pruning at that bound plus a margin.
+4. **Runners-up.** Each root keeps its K best *mutually distinct* leaves (closer than
+   ``nms_radius`` and ``nms_yaw`` is the same hypothesis), and prunes at the K-th of
+   them, at ``best + margin`` and at the shared threshold, whichever is lowest. So the
+   best pose's own neighbours do not crowd out the runners-up that the ambiguity check
+   and the GUI need; every distinct pose below ``exact_below`` (>= J* + margin unless K
+   were found below it) is exact. The margin defaults to what the ambiguity check can
+   flag, ``-ln(ambiguity_ratio) / effective_points`` per point; if a round's threshold
+   cut into it, one more round runs up to it. Greedy dives fill the list when fewer
+   than K distinct poses lie below the threshold (`BnbResult.n_exact` counts the rest).
+5. **Parallel and deterministic.** The roots (blocks of ``2^L`` cells times ``2^J``
+   headings) are searched in parallel (Numba ``prange``, dynamic chunks of one root),
+   each depth first, best child first, into its own output rows; the rows are merged
+   serially with a fixed tie-break, and the threshold is shared only between kernel
+   calls, so the result does not depend on the thread schedule or count.
+6. **Free space.** Only free cells (inside ``region``) are leaves; an "any free cell in
+   the block" pyramid skips every block without one before its bound is computed.
 
-Leaves are the centres of free map cells; headings are ``2π/T`` apart with
-``T = ceil(2π r_max / res)``, so that no point of the scan moves by more than one cell
-between neighbouring headings. The best leaf is the exact minimum of J over that grid;
-each of the K hypotheses then goes through `search.refine_grid`, as in the grid path.
+Headings are ``2π/T`` apart with ``T >= 2π r_max / res`` (a multiple of 2^J), so that no
+point moves by more than one cell between neighbouring headings; leaves are cell
+centres. The best leaf is the exact minimum of J over that grid (the tests check it
+against scoring every leaf); each hypothesis then goes through `search.refine_grid`
+from one cell and one heading step, as in the grid path.
 
 Notes
 -----
 J is eq 10 of method.md with the configured loss and the per-point σᵢ² of eqs 11-13,
-evaluated at the search's decimated points with σᵢ² widened by half a leaf (as the grid
-search widens it by half a grid step). The lower bound over a node N at heading θ is
+at the search's decimated points with σᵢ² widened by half a cell and half a heading step
+(as the grid search widens it by half a grid step). For a node N the bound is
 
-.. math:: \\underline{J}(N, \\theta) = \\sum_i \\rho\\big(P_k[r_0 + \\delta r_i(\\theta),
-          c_0 + \\delta c_i(\\theta)], \\sigma_i^2\\big) \\le \\min_{q \\in N} J(q)
+.. math:: \underline{J}(N) = \sum_i \rho\big(P_{p_i}[r_0 + \ell r_i, c_0 + \ell c_i],
+          \sigma_i^2\big) \le \min_{q \in N} J(q)
 
-with :math:`P_k` the level-k min-pooled field and :math:`(\\delta r_i, \\delta c_i)` the
-integer cell offset of rotated point i.
+with :math:`P_p` the level-p min-pooled field, :math:`(\ell r_i, \ell c_i)` the
+top-left cell of point i's footprint over the node's headings and :math:`p_i` the level
+that covers it (a point whose footprint exceeds the top level adds 0).
 """
 
 from __future__ import annotations

@@ -259,12 +259,15 @@ def _sliding_min_cols(src, out, window):  # type: ignore[no-untyped-def]
                 if v < m:
                     m = v
                 h[j] = m
-        for j in range(n_c):
-            last = min(j + window - 1, n_c - 1)
-            v = h[j]
-            if last // window != j // window and g[last] < v:
-                v = g[last]
-            out[r, j] = v
+        for start in range(0, n_c, window):
+            end = min(start + window, n_c)
+            out[r, start] = h[start]
+            for j in range(start + 1, end):
+                last = min(j + window - 1, n_c - 1)
+                v = h[j]
+                if last >= end and g[last] < v:
+                    v = g[last]
+                out[r, j] = v
 
 
 @njit(cache=True, parallel=True)
@@ -299,7 +302,7 @@ def _sliding_min_rows(src, out, window):  # type: ignore[no-untyped-def]
                     h[j, c - c0] = v if v < m else m
         for j in range(n_r):
             last = min(j + window - 1, n_r - 1)
-            spans = last // window != j // window
+            spans = last >= (j // window + 1) * window
             for c in range(c0, c1):
                 v = h[j, c - c0]
                 if spans and g[last, c - c0] < v:
