@@ -3,13 +3,15 @@
 A thin viser shell over `localizer`: every widget callback validates its input through
 the library, shows a library error as a notification and keeps the last good state.
 Scene changes happen under one lock (`GloblocApp.lock`); the search runs in
-`app.worker.SearchWorker`.
+`app.worker.SearchWorker`. At start a tiny search runs in the background
+(`warm_up_kernels`), so the first **Run search** finds the Numba kernels loaded.
 
 Run it with ``globloc serve [--map MAP.yaml] [--scan FILE ...]``.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -20,6 +22,8 @@ import numpy as np
 import viser
 
 from localizer import (
+    LOSSES,
+    METHODS,
     Candidate,
     DistanceField,
     Hypotheses,
@@ -28,24 +32,26 @@ from localizer import (
     ModelConfig,
     OccupancyMap,
     Pose,
+    SearchCancelled,
     SearchConfig,
     build_field,
+    decode_image,
     load_map,
     localize,
     map_from_bytes,
+    parse_map_yaml,
     refine_pose,
     scan_endpoints_in_map,
 )
+
+# Not re-exported by `localizer` (not in its ``__all__``): import from their modules.
 from localizer.export import (
     amcl_initial_pose_yaml,
     pose_with_covariance_yaml,
     ros2_pub_command,
     write_pose_yaml,
 )
-from localizer.maps import decode_image, parse_map_yaml
-from localizer.model import LOSSES
 from localizer.readers import list_scan_topics_bytes, read_scans, read_scans_bytes
-from localizer.search import METHODS
 
 from . import scene as draw
 from .worker import Progress, SearchWorker
@@ -57,8 +63,46 @@ _MODES = {"select": "click a candidate to select it", "box": "click two corners 
           "pose": "click the robot position, then a point it faces"}
 
 
+_log = logging.getLogger(__name__)
+
+
 def _fmt(v: float, digits: int = 3) -> str:
     return f"{v:.{digits}f}" if math.isfinite(v) else "-"
+
+
+#: Set once the background warm-up search has ended (successfully or not).
+KERNELS_WARM = threading.Event()
+#: Taken by the first `start_warm_up` call and never released: one warm-up per process.
+_warm_up_started = threading.Lock()
+
+
+def warm_up_kernels() -> None:
+    """Run a tiny search so that Numba loads (or compiles) the search kernels now.
+
+    The first `localize` in a process pays for loading the kernels from Numba's cache
+    (about 1 s on 2 cores) or compiling them (10-20 s after the library changed).
+    `start_warm_up` runs this in a background thread while the page loads. A failure
+    is logged, never raised: the first real search then just pays that cost itself.
+    """
+    try:
+        data = np.zeros((5, 5), np.int8)
+        data[[0, -1], :] = 100
+        data[:, [0, -1]] = 100
+        grid = OccupancyMap(data, 0.1, (0.0, 0.0, 0.0), source="warm-up")
+        n = 8
+        scan = LaserScan(np.full(n, 0.15), -math.pi, 2.0 * math.pi / n, 0.01, 1.0,
+                         source="warm-up")
+        localize(grid, [scan])
+    except Exception:  # a warm-up must never take the app down
+        _log.warning("search warm-up failed; the first search will be slower", exc_info=True)
+    finally:
+        KERNELS_WARM.set()
+
+
+def start_warm_up() -> None:
+    """Start `warm_up_kernels` in a daemon thread, once per process."""
+    if _warm_up_started.acquire(blocking=False):
+        threading.Thread(target=warm_up_kernels, name="globloc-warm-up", daemon=True).start()
 
 
 class GloblocApp:
@@ -102,6 +146,7 @@ class GloblocApp:
         self._pending_yaml: tuple[str, str] | None = None
         self._pending_image: tuple[str, bytes] | None = None
         self._scan_upload: tuple[str, bytes] | None = None
+        start_warm_up()
         server.gui.configure_theme(show_share_button=False, control_width="large")
         server.scene.configure_environment_map(None)
         server.scene.set_up_direction("+z")
@@ -271,8 +316,10 @@ class GloblocApp:
     def set_map(self, grid: OccupancyMap) -> None:
         """Replace the map; raises `MapError` (state unchanged) when it cannot be searched."""
         field = build_field(grid)
-        self.worker.cancel()
         with self.lock:
+            # Under the lock, so a Run either snapshots the old map and is cancelled
+            # here, or snapshots the new one (see `_on_run`).
+            self.worker.cancel()
             self._generation += 1
             self.grid, self.field = grid, field
             self.region = None
@@ -299,12 +346,14 @@ class GloblocApp:
         except LocalizerError as err:
             self._notify(client, "Map YAML rejected", str(err))
             return
-        self._pending_yaml = (name, text)
-        if self._pending_image is None:
+        with self.lock:
+            self._pending_yaml = (name, text)
+            pair = self._take_pending_map()
+        if pair is None:
             self._notify(client, "Map YAML read",
                          f"now upload its image ('{fields['image']}')", color="blue")
         else:
-            self._combine_map(client)
+            self._combine_map(*pair, client)
 
     def upload_map_image(self, name: str, content: bytes, client: viser.ClientHandle | None) -> None:
         """Check an uploaded map image; load the map once its YAML is there too."""
@@ -313,16 +362,29 @@ class GloblocApp:
         except LocalizerError as err:
             self._notify(client, "Map image rejected", str(err))
             return
-        self._pending_image = (name, content)
-        if self._pending_yaml is None:
+        with self.lock:
+            self._pending_image = (name, content)
+            pair = self._take_pending_map()
+        if pair is None:
             self._notify(client, "Map image read", "now upload the map YAML", color="blue")
         else:
-            self._combine_map(client)
+            self._combine_map(*pair, client)
 
-    def _combine_map(self, client: viser.ClientHandle | None) -> None:
-        assert self._pending_yaml is not None and self._pending_image is not None
-        (yname, text), (_, content) = self._pending_yaml, self._pending_image
+    def _take_pending_map(self) -> tuple[tuple[str, str], tuple[str, bytes]] | None:
+        """Both pending uploads, taken (cleared), or ``None`` while one is missing.
+
+        Callers hold `lock` from storing their file to here: the two uploads arrive on
+        two pool threads, and exactly one of them must take the pair.
+        """
+        if self._pending_yaml is None or self._pending_image is None:
+            return None
+        pair = (self._pending_yaml, self._pending_image)
         self._pending_yaml = self._pending_image = None
+        return pair
+
+    def _combine_map(self, yaml_file: tuple[str, str], image_file: tuple[str, bytes],
+                     client: viser.ClientHandle | None) -> None:
+        (yname, text), (_, content) = yaml_file, image_file
         try:
             self.set_map(map_from_bytes(text, content, source=yname))
         except LocalizerError as err:
@@ -376,8 +438,8 @@ class GloblocApp:
         except LocalizerError as err:
             self._notify(client, "Scan file rejected", str(err))
             return
-        self._scan_upload = (name, content)
         with self.lock:
+            self._scan_upload = (name, content)
             self.dd_topic.visible = bool(topics)
             if topics:
                 self.dd_topic.options = tuple(topics)
@@ -391,9 +453,11 @@ class GloblocApp:
 
     def choose_topic(self, topic: str, client: viser.ClientHandle | None) -> None:
         """Read the uploaded bag again, from ``topic``."""
-        if self._scan_upload is None:
+        with self.lock:
+            upload = self._scan_upload
+        if upload is None:
             return
-        name, content = self._scan_upload
+        name, content = upload
         try:
             scans = read_scans_bytes(name, content, topic)
         except LocalizerError as err:
@@ -491,19 +555,31 @@ class GloblocApp:
 
     def _on_run(self, ev: viser.GuiEvent) -> None:
         client = ev.client
-        try:
-            model, search = self._configs()
-        except LocalizerError as err:
-            self._notify(client, "Settings rejected", str(err))
-            return
-        scans = self.used_scans
-        if not scans:
-            self._notify(client, "No scans", "upload a scan file first")
-            return
-        grid, field, mount, gen = self.grid, self.field, self.lidar_mount, self._generation
+        with self.lock:  # one consistent snapshot: `set_map` writes these under the lock
+            try:
+                model, search = self._configs()
+            except LocalizerError as err:
+                notice = ("Settings rejected", str(err), "red")
+            else:
+                if not self.used_scans:
+                    notice = ("No scans", "upload a scan file first", "red")
+                elif self._start_search(client, model, search):
+                    return
+                else:
+                    notice = ("Search running", "wait for it or press Cancel", "yellow")
+        self._notify(client, *notice)
+
+    def _start_search(self, client: viser.ClientHandle | None, model: ModelConfig,
+                      search: SearchConfig) -> bool:
+        """Start the search on the current map and scans; the caller holds `lock`."""
+        grid, field, gen = self.grid, self.field, self._generation
+        scans, mount = self.used_scans, self.lidar_mount
 
         def job(progress: Progress) -> Hypotheses:
             self.btn_run.disabled, self.btn_cancel.disabled = True, False
+            while not KERNELS_WARM.wait(0.1):  # share the CPU with no half-done warm-up
+                if not progress(0.0, "loading the search kernels"):
+                    raise SearchCancelled("search cancelled")
             progress(0.0, "starting")
             return localize(grid, scans, model, search, field=field, T_base_lidar=mount,
                             progress=progress)
@@ -513,13 +589,16 @@ class GloblocApp:
             self.md_status.content = f"Searching: {stage} ({fraction:.0%})"
 
         def on_done(hyps: Hypotheses) -> None:
-            self._search_ended()
-            if gen != self._generation:
-                return
-            self._set_candidates(list(hyps.candidates), hyps)
-            self.select(0 if hyps.candidates else None)
-            t = hyps.timing.get("total_s", float("nan"))
-            self.md_status.content = f"Done in {t:.2f} s: {len(hyps.candidates)} candidates."
+            with self.lock:  # check and draw in one step: no new map in between
+                self._search_ended()
+                if gen != self._generation:
+                    self.progress.value = 0.0
+                    self.md_status.content = "The map changed during the search: run it again."
+                    return
+                self._set_candidates(list(hyps.candidates), hyps)
+                self.select(0 if hyps.candidates else None)
+                t = hyps.timing.get("total_s", float("nan"))
+                self.md_status.content = f"Done in {t:.2f} s: {len(hyps.candidates)} candidates."
             if hyps.ambiguous:
                 self._notify(client, "Ambiguous result", hyps.ambiguity_note, color="yellow")
 
@@ -533,9 +612,7 @@ class GloblocApp:
             self.progress.value = 0.0
             self.md_status.content = "Search cancelled."
 
-        started = self.worker.start(job, on_progress, on_done, on_error, on_cancelled)
-        if not started:
-            self._notify(client, "Search running", "wait for it or press Cancel", color="yellow")
+        return self.worker.start(job, on_progress, on_done, on_error, on_cancelled)
 
     def _search_ended(self) -> None:
         self.btn_run.disabled, self.btn_cancel.disabled = False, True
@@ -610,24 +687,26 @@ class GloblocApp:
             draw.draw_scan(self.server.scene, pts, self.grid.resolution)
 
     # ------------------------------------------------------------------ export
-    def _export_yaml(self) -> tuple[Candidate, str]:
-        if self.selected is None:
-            raise LocalizerError("no candidate selected")
-        cand = self.candidates[self.selected]
-        if cand.covariance is None:
-            raise LocalizerError(f"candidate #{self.selected + 1} has no covariance "
-                                 f"({cand.covariance_note or 'Hessian not positive definite'})")
-        return cand, pose_with_covariance_yaml(cand.pose, cand.covariance, self.grid.frame_id)
+    def _export_yaml(self) -> tuple[int, Candidate, str]:
+        """``(index, candidate, YAML)`` of the selected candidate; raises `LocalizerError`."""
+        with self.lock:
+            k = self.selected
+            if k is None or not 0 <= k < len(self.candidates):
+                raise LocalizerError("no candidate selected")
+            cand = self.candidates[k]
+            if cand.covariance is None:
+                raise LocalizerError(f"candidate #{k + 1} has no covariance "
+                                     f"({cand.covariance_note or 'Hessian not positive definite'})")
+            return k, cand, pose_with_covariance_yaml(cand.pose, cand.covariance, self.grid.frame_id)
 
     def _update_export_text(self) -> None:
         try:
-            cand, text = self._export_yaml()
+            k, cand, text = self._export_yaml()
         except LocalizerError as err:
             self.md_export.content = f"Nothing to export: {err}."
             return
-        assert self.selected is not None
         self.md_export.content = (
-            f"Candidate #{self.selected + 1}. Publish it once:\n\n"
+            f"Candidate #{k + 1}. Publish it once:\n\n"
             f"```bash\n{ros2_pub_command(text)}\n```\n\n"
             f"or start nav2 AMCL there (`nav2_params.yaml`):\n\n"
             f"```yaml\n{amcl_initial_pose_yaml(cand.pose)}```"
@@ -636,7 +715,7 @@ class GloblocApp:
     def _on_export(self, ev: viser.GuiEvent) -> None:
         with self.lock:
             try:
-                _, text = self._export_yaml()
+                _, _, text = self._export_yaml()
                 if self.out is not None:
                     write_pose_yaml(self.out, text)
             except LocalizerError as err:
@@ -687,4 +766,4 @@ def serve(
         app.server.stop()
 
 
-__all__ = ["GloblocApp", "serve", "start"]
+__all__ = ["KERNELS_WARM", "GloblocApp", "serve", "start", "start_warm_up", "warm_up_kernels"]

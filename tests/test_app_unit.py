@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -14,11 +15,14 @@ import yaml
 from viser import transforms as tf
 
 from app import scene
+from app import server as app_server
 from app.server import GloblocApp, start
 from app.worker import SearchWorker
 from localizer import (
     Candidate,
+    Hypotheses,
     LaserScan,
+    LocalizerError,
     MapError,
     OccupancyMap,
     SearchCancelled,
@@ -158,7 +162,7 @@ def test_search_finds_the_scan_pose_and_exports_it(app: GloblocApp) -> None:
     assert len(app.candidates) >= 2 and app.selected == 0
     x, y, yaw = app.candidates[0].pose
     assert math.hypot(x - 3.0, y - 3.0) < 0.05 and abs(yaw - 0.4) < 0.02
-    _, text = app._export_yaml()
+    _, _, text = app._export_yaml()
     doc = yaml.safe_load(text)
     assert doc["pose"]["pose"]["position"]["x"] == x
     assert "ros2 topic pub --once /initialpose" in app.md_export.content
@@ -237,14 +241,150 @@ def test_run_is_guarded_and_cancel_stops_the_search(
 
 
 def test_ambiguous_result_shows_a_warning(app: GloblocApp) -> None:
-    from localizer import Hypotheses
-
     cands, hyps = app.candidates, app.hyps
     note = "candidate #2 is 80% as likely as #1: check the candidates before you choose"
     app._set_candidates(list(cands), Hypotheses(list(cands), True, note))
     assert app.md_warn.visible and note in app.md_warn.content
     app._set_candidates(list(cands), hyps)
     assert not app.md_warn.visible
+
+
+# Races and start-up, each on a fresh app of its own.
+
+
+@pytest.fixture
+def fresh(tmp_path: Path):
+    map_path, scan_path = synthetic_inputs(tmp_path)
+    application = start(map_path, [scan_path], port=0)
+    yield application
+    application.worker.cancel()
+    application.worker.join(10.0)
+    application.server.stop()
+
+
+def test_map_uploads_on_two_threads_load_the_map_once(
+    fresh: GloblocApp, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    yaml_path = save_map(room(0.3), tmp_path / "other" / "map.yaml")
+    yaml_bytes = yaml_path.read_bytes()
+    image_bytes = (yaml_path.parent / yaml.safe_load(yaml_bytes)["image"]).read_bytes()
+    loaded, errors = [], []
+    monkeypatch.setattr(fresh, "set_map", lambda grid: loaded.append(grid))
+
+    pending = ("_pending_yaml", "_pending_image")
+
+    class SwitchOnPending(GloblocApp):
+        """Let the other upload thread run after each read or write of a pending file."""
+
+        def __getattribute__(self, name: str):
+            value = super().__getattribute__(name)
+            if name in pending:
+                time.sleep(0.001)
+            return value
+
+        def __setattr__(self, name: str, value: object) -> None:
+            super().__setattr__(name, value)
+            if name in pending:
+                time.sleep(0.001)
+
+    monkeypatch.setattr(fresh, "__class__", SwitchOnPending)
+    # Both files finish their checks at the same moment, then store and test the pair.
+    gate = threading.Barrier(2)
+    for name in ("parse_map_yaml", "decode_image"):
+        real = getattr(app_server, name)
+        monkeypatch.setattr(app_server, name, lambda *a, _real=real: (_real(*a), gate.wait(5.0))[0])
+
+    def upload(call, *args) -> None:
+        try:
+            call(*args, None)
+        except BaseException as err:  # an assert or a double load would land here
+            errors.append(err)
+
+    rounds = 20
+    for _ in range(rounds):
+        threads = [threading.Thread(target=upload, args=(fresh.upload_map_yaml, "map.yaml", yaml_bytes)),
+                   threading.Thread(target=upload, args=(fresh.upload_map_image, "map.pgm", image_bytes))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(10.0)
+    assert not errors
+    assert len(loaded) == rounds  # each pair loads exactly once, whichever file comes last
+    assert fresh._pending_yaml is None and fresh._pending_image is None
+    assert loaded[0].origin[2] == pytest.approx(0.3)
+
+
+def test_search_result_for_a_replaced_map_is_dropped(
+    fresh: GloblocApp, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    started, gate, seen = threading.Event(), threading.Event(), []
+
+    def stale_localize(grid, scans, model, search, *, field, T_base_lidar, progress):
+        seen.append((grid, field))
+        started.set()
+        gate.wait(10.0)  # ignores the cancel that set_map sends, as a slow kernel would
+        cand = Candidate((3.0, 3.0, 0.4), 1.0, 1.0, 1.0, np.eye(3) * 1e-4, True)
+        return Hypotheses([cand], False)
+
+    monkeypatch.setattr("app.server.localize", stale_localize)
+    old_grid, old_field = fresh.grid, fresh.field
+    fresh._on_run(SimpleNamespace(client=None))
+    assert started.wait(30.0)
+    assert seen == [(old_grid, old_field)]  # the grid and field of one map
+    fresh.set_map(room(0.5))
+    gate.set()
+    fresh.worker.join(10.0)
+    assert fresh.candidates == [] and fresh.selected is None
+    assert "map changed" in fresh.md_status.content
+    assert not fresh.btn_run.disabled
+
+
+def test_run_waits_for_the_warm_up_and_can_be_cancelled_meanwhile(
+    fresh: GloblocApp, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(app_server, "KERNELS_WARM", threading.Event())  # a warm-up still running
+    calls = []
+    monkeypatch.setattr("app.server.localize", lambda *a, **k: calls.append(1))
+    fresh._on_run(SimpleNamespace(client=None))
+    deadline = time.monotonic() + 5.0
+    while "loading the search kernels" not in fresh.md_status.content and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert "loading the search kernels" in fresh.md_status.content
+    fresh.worker.cancel()
+    fresh.worker.join(5.0)
+    assert fresh.md_status.content == "Search cancelled." and calls == []
+
+
+def test_warm_up_loads_the_kernels_and_never_raises(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    app_server.start_warm_up()  # a no-op when an app already started it
+    assert app_server.KERNELS_WARM.wait(60.0)
+    t0 = time.perf_counter()
+    app_server.warm_up_kernels()  # the real tiny search, kernels already loaded
+    assert time.perf_counter() - t0 < 5.0
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("kernel cache unreadable")
+
+    monkeypatch.setattr("app.server.localize", broken)
+    with caplog.at_level(logging.WARNING, logger="app.server"):
+        app_server.warm_up_kernels()
+    assert "warm-up failed" in caplog.text
+    assert app_server.KERNELS_WARM.is_set()
+
+
+def test_start_up_leaves_the_distance_image_for_later(fresh: GloblocApp) -> None:
+    assert fresh._edt_image is None  # no JPEG encoded until the toggle is switched on
+    fresh.cb_edt.value = True
+    assert fresh._edt_image is not None and fresh._edt_image.visible
+
+
+def test_export_text_without_a_selection(fresh: GloblocApp) -> None:
+    fresh.select(None)
+    assert fresh.md_export.content == "Nothing to export: no candidate selected."
+    with pytest.raises(LocalizerError, match="no candidate selected"):
+        fresh._export_yaml()
 
 
 # Uploads change the map and scans: these tests run last on the shared app.
