@@ -3,8 +3,9 @@
 Maps of S x S cells at 5 cm are mosaics of real maps: the Intel lab (built from its
 log), MIT Building 31, the Nav2 depot, the MIT Stata basement, the AWS small house and
 Willow Garage (10 cm, up-sampled x2), each placed as is, mirrored left-right or
-mirrored top-bottom (never turned by 180°, which a scan could not tell apart), with
-unknown space between them. Scans are ray-cast at seeded random free poses
+mirrored top-bottom, with unknown space between them. Repeated tiles make twins: two
+copies of one variant differ by a shift, and a left-right and a top-bottom copy of the
+same map by a turn of 180°, so a scan can fit two places equally well. Scans are ray-cast at seeded random free poses
 (`localizer.simulate`). Each size runs in its own process, so that its peak RSS is its
 own. Run from the repository root::
 
