@@ -182,11 +182,15 @@ def _raycast_counts(hits, passes, res, n_rows, ox, oy, ex, ey, valid):  # type: 
 # (j, u) of mid heading θm and half-width α = (2^j - 1) dtheta / 2. Over the node the
 # point stays within ``m_i = |p_i| α / res`` cells of its position at θm, so the cells
 # that bilinear sampling reads over the whole node (k, j, r0, c0, u) lie in rows
-# ``r0 + pad + lo_r .. r0 + pad + lo_r + 2^k + span`` (columns alike), with
+# ``r0 + pad + lo_r .. r0 + pad + lo_r + F`` (columns alike), with ``F = 2^k + span``,
 # ``lo_r = floor(gr(θm) - m)`` and ``span = max(floor(gr + m) - floor(gr - m), same for
-# columns)``; the pooled level p with ``2^p >= 2^k + span`` covers that square. A point
-# whose p exceeds L adds 0 to the bound. For j = 0, ``lo_r`` is floor(gr) and
-# ``fr``/``fc`` hold the bilinear fractions of each heading.
+# columns)``. When F <= 2^max(k,1), one window of that level covers the footprint;
+# otherwise, with p the smallest level where 2^p >= F, four windows of level p - 1 (at
+# offsets 0 and F - 2^(p-1) in each direction) cover it, and the point reads the least
+# of them: half as wide as one window of level p, so a tighter bound for points that
+# move over the node's headings, for reads that mostly share cache lines. A point with
+# no level high enough adds 0. For j = 0, ``lo_r`` is floor(gr) and ``fr``/``fc`` hold
+# the bilinear fractions of each heading.
 #
 # ``freep`` (flat uint8) is the "any allowed cell in block" pyramid of the unpadded map:
 # level k starts at ``foff[k]``, is ``fw[k]`` blocks wide and ``fh[k]`` high; level 0 is
@@ -362,20 +366,39 @@ def _joint_bound(pyr, k, r0, c0, pad, lo_r, lo_c, span, w2, loss_id, param, outs
     total = 0.0
     reads = 0
     for i in range(lo_r.shape[0]):
-        need = base + span[i]
+        foot = base + span[i]
         lvl = start
-        while (1 << lvl) < need:
+        while (1 << lvl) < foot:
             lvl += 1
-        if lvl > n_lvl:
-            continue
-        size = 1 << lvl
         a = r0 + pad + lo_r[i]
         b = c0 + pad + lo_c[i]
-        if a >= h or b >= w or a < -size or b < -size:
-            d = np.float64(outside32) * quantum
+        if lvl > start:
+            # two windows of the level below cover the footprint in each direction
+            lvl -= 1
+            if lvl > n_lvl:
+                continue
+            size = 1 << lvl
+            shift = foot - size
+            d_min = np.inf
+            for ra in (a, a + shift):
+                for cb in (b, b + shift):
+                    if ra >= h or cb >= w or ra < -size or cb < -size:
+                        v = np.float64(outside32)
+                    else:
+                        v = np.float64(pyr[lvl - 1, max(ra, 0), max(cb, 0)])
+                    if v < d_min:
+                        d_min = v
+                    reads += 1
+            d = d_min * quantum
         else:
-            d = np.float64(pyr[lvl - 1, max(a, 0), max(b, 0)]) * quantum
-        reads += 1
+            if lvl > n_lvl:
+                continue
+            size = 1 << lvl
+            if a >= h or b >= w or a < -size or b < -size:
+                d = np.float64(outside32) * quantum
+            else:
+                d = np.float64(pyr[lvl - 1, max(a, 0), max(b, 0)]) * quantum
+            reads += 1
         total += _loss_z(d * d * w2[i], loss_id, param)
         if total >= tau:
             return total, reads

@@ -61,7 +61,13 @@ def node_bound(
     c0: int,
     u: int,
 ) -> float:
-    """The lower bound of J over node (k, j, r0, c0, u), from its definition."""
+    """The lower bound of J over node (k, j, r0, c0, u), from its definition.
+
+    Point i's footprint over the node (its 2^k cells plus its movement over the node's
+    headings, plus the bilinear cell) is covered by one pooled window of the node's level
+    when it fits, else by 2 x 2 windows of the level below the one that would fit; the
+    point adds the loss of the least pooled value (0 when no level is high enough).
+    """
     step = 2 * math.pi / n_headings
     width = 1 << j
     mid = (u * width + 0.5 * (width - 1)) * step
@@ -70,17 +76,32 @@ def node_bound(
     m = np.hypot(px, py) * alpha / res * (1 + 1e-9) + 1e-9 if j > 0 else np.zeros(len(px))
     lo_r, lo_c = np.floor(gr - m), np.floor(gc - m)
     span = np.maximum(np.floor(gr + m) - lo_r, np.floor(gc + m) - lo_c)
-    need = (1 << k) + span
-    lvl = np.maximum(max(k, 1), np.ceil(np.log2(need))).astype(int)
+    foot = (1 << k) + span  # the footprint spans foot + 1 cells in each direction
+    base = max(k, 1)
     n_lvl, h, w = levels.shape
+
+    def pooled(lvl: int, a: int, b: int) -> int:
+        size = 1 << lvl
+        if a >= h or b >= w or a < -size or b < -size:
+            return outside_q
+        return int(levels[lvl - 1, max(a, 0), max(b, 0)])
+
     total = 0.0
     for i in range(len(px)):
-        if lvl[i] > n_lvl:
-            continue
-        size = 1 << lvl[i]
         a = int(r0 + pad + lo_r[i])
         b = int(c0 + pad + lo_c[i])
-        q = outside_q if a >= h or b >= w or a < -size or b < -size else levels[lvl[i] - 1, max(a, 0), max(b, 0)]
+        f = int(foot[i])
+        if f <= 1 << base:  # one window of the base level covers it
+            q = pooled(base, a, b)
+        else:  # the smallest level p with 2^p >= f, then two windows per direction of level p - 1
+            lvl = base
+            while (1 << lvl) < f:
+                lvl += 1
+            lvl -= 1
+            if lvl > n_lvl:
+                continue
+            shift = f - (1 << lvl)
+            q = min(pooled(lvl, a + da, b + db) for da in (0, shift) for db in (0, shift))
         total += point_loss(float(q) * quantum, w2[i], loss, param)
     return total
 

@@ -42,7 +42,8 @@ def _small_map(origin=(0.0, 0.0, 0.0)):
 def small():
     grid = _small_map()
     field = build_field(grid, pad_m=0.3)
-    scan = raycast(grid, (1.13, 0.71, 0.4), n_beams=90, range_max=6.0, noise=0.01, seed=3)
+    scan = raycast(grid, (2.63, 1.37, 0.4), n_beams=90, range_max=6.0, noise=0.01, seed=3)
+    assert scan.valid.sum() > 80
     return grid, field, scan
 
 
@@ -100,6 +101,7 @@ def test_heading_levels_split_evenly():
 
 
 def _setup(field, scan, loss, points=40):
+    """Search points, heading tables and pyramid as `branch_and_bound` builds them."""
     model = ModelConfig(loss=loss)
     config = SearchConfig(bnb_points=points, bnb_depth=4)
     pts, n_t, top_j = search_points(scan_points([scan], model), config, field.resolution)
@@ -120,6 +122,7 @@ def _kernel_value(field, pyr, tables, pts, model, k, j, r0, c0, u):
 def test_bound_matches_naive_and_is_admissible(small, loss):
     grid, field, scan = small
     model, _, pts, tables, pyr = _setup(field, scan, loss)
+    assert len(pts) == 40 and tables.top >= 3
     rng = np.random.default_rng(2024)
     w2 = 0.5 / pts.sigma2
     n_t = tables.n_headings
