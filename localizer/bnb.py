@@ -260,6 +260,24 @@ def _pyramid_for(field: DistanceField, depth: int) -> tuple[Pyramid, bool]:
     return pyramid, True
 
 
+_FREE_CACHE: dict[tuple[int, object, int], tuple[weakref.ref[DistanceField], tuple[np.ndarray, ...]]] = {}
+
+
+def _free_for(
+    field: DistanceField, region: tuple[float, float, float, float] | None, depth: int
+) -> tuple[np.ndarray, ...]:
+    """The free-space pyramid of ``field`` within ``region`` (the last four kept)."""
+    key = (id(field), region, depth)
+    hit = _FREE_CACHE.get(key)
+    if hit is not None and hit[0]() is field:
+        return hit[1]
+    free = free_pyramid(_allowed_mask(field, region), depth)
+    while len(_FREE_CACHE) >= 4:
+        _FREE_CACHE.pop(next(iter(_FREE_CACHE)))
+    _FREE_CACHE[key] = (weakref.ref(field), free)
+    return free
+
+
 def _allowed_mask(field: DistanceField, region: tuple[float, float, float, float] | None) -> np.ndarray:
     allowed = np.asarray(field.free, dtype=bool)
     if region is not None:
@@ -368,7 +386,7 @@ def _kernel_args(field: DistanceField, pyramid: Pyramid, tables: HeadingTables, 
 
 
 def _rounds(
-    args: tuple[object, ...], quantum: float, root_bound: np.ndarray, tau: float, schedule: bool, margin: float,
+    args: tuple[object, ...], quantum: float, n_roots: int, tau: float, schedule: bool, margin: float,
     worst: float, config: SearchConfig, nms_cells: tuple[float, float], to_poses: object, stats: _Stats,
     progress: Progress | None, span: tuple[float, float],
 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -378,8 +396,7 @@ def _rounds(
     without, ``tau`` must already be >= J*. A round whose threshold cut runners-up within
     ``margin`` of the best is followed by one more up to there.
     """
-    n_roots = len(root_bound)
-    order = np.lexsort((np.arange(n_roots), root_bound))
+    order = np.arange(n_roots, dtype=np.int64)
     res_rad2, yaw_steps = nms_cells
     k_max = config.top_k
     cand_poses = np.empty((0, 3))
@@ -389,15 +406,14 @@ def _rounds(
         rounds += 1
         stats.rounds += 1
         tau_run = tau if tau < worst else math.inf
-        live = order[root_bound[order] < tau_run]
         # a few calls per round, for progress and cancel; the threshold is shared between
         # calls only, so the result does not depend on the thread schedule
-        for n_call, tasks in enumerate(np.array_split(live, CALLS_PER_ROUND)):
-            tasks = np.ascontiguousarray(tasks[root_bound[tasks] < tau_run], dtype=np.int64)
+        for n_call, tasks in enumerate(np.array_split(order, CALLS_PER_ROUND)):
+            tasks = np.ascontiguousarray(tasks)
             if len(tasks):
                 stats.searched += len(tasks)
                 out_c, out_r, out_k, out_t, counters = kernels._bnb_batch(
-                    *args, root_bound, tasks, tau_run, margin, k_max, res_rad2, yaw_steps, quantum
+                    *args, tasks, tau_run, margin, k_max, res_rad2, yaw_steps, quantum
                 )
                 stats.add(counters)
                 jj, qq = np.nonzero(np.isfinite(out_c))
@@ -447,8 +463,7 @@ def branch_and_bound(
     t0 = time.perf_counter()
     depth = _depth(field, config)
     pyramid, built = _pyramid_for(field, depth)
-    allowed = _allowed_mask(field, config.region)
-    free = free_pyramid(allowed, depth)
+    free = _free_for(field, config.region, depth)
     freep, foff, fw, fh = free
     timing["pyramid_s"] = time.perf_counter() - t0 if built else 0.0
 
@@ -487,12 +502,9 @@ def branch_and_bound(
         fc=np.ascontiguousarray(tables.fc[:, :n_sub]),
     )
     sub_args = _kernel_args(field, pyramid, sub_tables, sub, model, free, depth, roots)
-    no_dives = np.zeros(n_roots, np.bool_)
-    sub_bound, _, reads = kernels._bnb_roots(*sub_args, no_dives, pyramid.quantum)
-    stats.lookups += int(reads.sum())
     with numba.parallel_chunksize(1):
         sub_poses, _, _ = _rounds(
-            sub_args, pyramid.quantum, sub_bound, config.bnb_tau_start * n_sub, True,
+            sub_args, pyramid.quantum, n_roots, config.bnb_tau_start * n_sub, True,
             0.0, _max_cost(model, sub), config, nms, to_poses, stats, progress, (0.02, 0.3),
         )
     timing["bnb_sub_rounds"] = float(stats.rounds)
@@ -500,9 +512,8 @@ def branch_and_bound(
 
     # 2. the full J of those poses bounds J*: one full search from there
     args = _kernel_args(field, pyramid, tables, pts, model, free, depth, roots)
-    dive = np.zeros(n_roots, np.bool_)
-    dive[np.unique(np.linspace(0, n_roots - 1, min(n_roots, config.bnb_dives)).astype(np.int64))] = True
-    root_bound, dive_leaf, reads = kernels._bnb_roots(*args, dive, pyramid.quantum)
+    picks = np.unique(np.linspace(0, n_roots - 1, min(n_roots, config.bnb_dives)).astype(np.int64))
+    _, dive_leaf, reads = kernels._bnb_dives(*args, np.ascontiguousarray(picks), pyramid.quantum)
     stats.lookups += int(reads.sum())
     incumbent = math.inf
     for pose in sub_poses:
@@ -520,7 +531,7 @@ def branch_and_bound(
     worst = _max_cost(model, pts)
     with numba.parallel_chunksize(1):
         cand_poses, cand_cost, exact_below = _rounds(
-            args, pyramid.quantum, root_bound, (incumbent + margin) * (1 + 1e-12) + 1e-12, True, margin, worst,
+            args, pyramid.quantum, n_roots, (incumbent + margin) * (1 + 1e-12) + 1e-12, True, margin, worst,
             config, nms, to_poses,
             stats, progress, (0.3, 0.8),
         )

@@ -484,60 +484,60 @@ def _children(k, j, r0, c0, u, n_rows, n_cols, freep, foff, fw, fh, ck, cj, cr, 
 
 
 @njit(cache=True, parallel=True)
-def _bnb_roots(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, lo_c, span, fr, fc, w2,
-               loss_id, param, freep, foff, fw, fh, top_k, top_j, root_r, root_c, root_u, dive, quantum):  # type: ignore[no-untyped-def]
-    """Bounds of the roots, and greedy dives from the roots flagged in ``dive``.
+def _bnb_dives(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, lo_c, span, fr, fc, w2,
+               loss_id, param, freep, foff, fw, fh, top_k, top_j, root_r, root_c, root_u, picks, quantum):  # type: ignore[no-untyped-def]
+    """Bounds of the roots ``picks``, and a greedy dive from each of them.
 
     Root m is node ``(top_k, top_j, root_r[m], root_c[m], root_u[m])``. A dive descends
-    into the child of lowest bound down to a leaf. Returns ``(bounds, leaves, reads)``:
-    ``leaves[m] = (cost, r, c, t)`` of the dive's leaf (cost inf without a dive) and the
-    pooled reads plus point samples per root. JIT-compiled, parallel over roots; each
-    thread writes its own rows.
+    into the child of lowest bound down to a leaf. Returns ``(bounds, leaves, reads)``
+    per pick: ``leaves[q] = (cost, r, c, t)`` of the dive's leaf (cost inf if it found
+    none) and the pooled reads plus point samples. JIT-compiled, parallel over picks;
+    each thread writes its own rows.
     """
-    n_m = root_r.shape[0]
+    n_m = picks.shape[0]
     bounds = np.empty(n_m)
     leaves = np.full((n_m, 4), np.inf)
     reads = np.zeros(n_m, np.int64)
     n = w2.shape[0]
-    for m in prange(n_m):
+    for q_m in prange(n_m):
+        m = picks[q_m]
         row = toff[top_j] + root_u[m]
         b, nl = _joint_bound(pyr, top_k, root_r[m], root_c[m], pad, lo_r[row], lo_c[row], span[row], w2,
                              loss_id, param, outside32, np.inf, quantum)
-        bounds[m] = b
+        bounds[q_m] = b
         count = nl
-        if dive[m]:
-            ck = np.empty(8, np.int64)
-            cj = np.empty(8, np.int64)
-            cr = np.empty(8, np.int64)
-            cc = np.empty(8, np.int64)
-            cu = np.empty(8, np.int64)
-            k, j, r0, c0, u = top_k, top_j, root_r[m], root_c[m], root_u[m]
+        ck = np.empty(8, np.int64)
+        cj = np.empty(8, np.int64)
+        cr = np.empty(8, np.int64)
+        cc = np.empty(8, np.int64)
+        cu = np.empty(8, np.int64)
+        k, j, r0, c0, u = top_k, top_j, root_r[m], root_c[m], root_u[m]
+        best = np.inf
+        while k > 0 or j > 0:
+            nc = _children(k, j, r0, c0, u, n_rows, n_cols, freep, foff, fw, fh, ck, cj, cr, cc, cu)
+            if nc == 0:
+                break
             best = np.inf
-            while k > 0 or j > 0:
-                nc = _children(k, j, r0, c0, u, n_rows, n_cols, freep, foff, fw, fh, ck, cj, cr, cc, cu)
-                if nc == 0:
-                    break
-                best = np.inf
-                pick = 0
-                for q in range(nc):
-                    row = toff[cj[q]] + cu[q]
-                    if ck[q] == 0 and cj[q] == 0:
-                        v, nl = _leaf_cost(dist, cr[q], cc[q], pad, lo_r[row], lo_c[row], fr[cu[q]], fc[cu[q]],
-                                           w2, loss_id, param, outside, np.inf)
-                    else:
-                        v, nl = _joint_bound(pyr, ck[q], cr[q], cc[q], pad, lo_r[row], lo_c[row], span[row],
-                                             w2, loss_id, param, outside32, np.inf, quantum)
-                    count += nl
-                    if q == 0 or v < best:
-                        best = v
-                        pick = q
-                k, j, r0, c0, u = ck[pick], cj[pick], cr[pick], cc[pick], cu[pick]
-            if k == 0 and j == 0 and n > 0:
-                leaves[m, 0] = best
-                leaves[m, 1] = r0
-                leaves[m, 2] = c0
-                leaves[m, 3] = u
-        reads[m] = count
+            pick = 0
+            for q in range(nc):
+                row = toff[cj[q]] + cu[q]
+                if ck[q] == 0 and cj[q] == 0:
+                    v, nl = _leaf_cost(dist, cr[q], cc[q], pad, lo_r[row], lo_c[row], fr[cu[q]], fc[cu[q]],
+                                       w2, loss_id, param, outside, np.inf)
+                else:
+                    v, nl = _joint_bound(pyr, ck[q], cr[q], cc[q], pad, lo_r[row], lo_c[row], span[row],
+                                         w2, loss_id, param, outside32, np.inf, quantum)
+                count += nl
+                if q == 0 or v < best:
+                    best = v
+                    pick = q
+            k, j, r0, c0, u = ck[pick], cj[pick], cr[pick], cc[pick], cu[pick]
+        if k == 0 and j == 0 and n > 0:
+            leaves[q_m, 0] = best
+            leaves[q_m, 1] = r0
+            leaves[q_m, 2] = c0
+            leaves[q_m, 3] = u
+        reads[q_m] = count
     return bounds, leaves, reads
 
 
@@ -591,17 +591,18 @@ def _topk_insert(cost, r, c, t, kc, kr, kk, kt, n, k_max, rad2, yaw_steps, n_t):
 
 @njit(cache=True, parallel=True)
 def _bnb_batch(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, lo_c, span, fr, fc, w2,
-               loss_id, param, freep, foff, fw, fh, top_k, top_j, root_r, root_c, root_u, root_bound, tasks,
+               loss_id, param, freep, foff, fw, fh, top_k, top_j, root_r, root_c, root_u, tasks,
                tau0, margin, k_max, rad2, yaw_steps, quantum):  # type: ignore[no-untyped-def]
     """Depth-first branch and bound below the roots ``tasks``, each on its own.
 
+    The root's own bound is computed first, and a root that reaches ``tau0`` is done.
     Children are expanded best first; a node is pruned when its bound reaches ``tau`` =
     min(``tau0``, the ``k_max``-th cost of the root's distinct leaves, the root's best
     leaf + ``margin``). Returns ``(cost, rows, cols, headings, counters)``: up to
     ``k_max`` mutually distinct leaves per task (cost inf in unused slots), and per task
     ``[pooled reads, point samples, nodes bounded, leaves scored, nodes at level
-    k = 0..top_k]``. JIT-compiled, parallel over tasks; each thread writes its own rows,
-    so the output does not depend on the schedule.
+    k = 0..top_k]``. JIT-compiled, parallel over chunks of tasks; each task writes its own
+    rows and depends on nothing but ``tau0``, so the output does not depend on the schedule.
     """
     nb = tasks.shape[0]
     n_t = fr.shape[0]
@@ -612,15 +613,13 @@ def _bnb_batch(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, l
     out_k = np.full((nb, k_max), -1, np.int64)
     out_t = np.full((nb, k_max), -1, np.int64)
     counters = np.zeros((nb, 4 + top_k + 1), np.int64)
-    for jb in prange(nb):
-        m = tasks[jb]
-        kc = np.full(k_max, np.inf)
-        kr = np.zeros(k_max, np.int64)
-        kk = np.zeros(k_max, np.int64)
-        kt = np.zeros(k_max, np.int64)
-        n_kept = 0
-        best = np.inf
-        tau = tau0
+    # chunks of consecutive tasks, each with its own work arrays (allocated once per chunk)
+    n_chunks = min(nb, 512)
+    for ch in prange(n_chunks):
+        kc = np.empty(k_max)
+        kr = np.empty(k_max, np.int64)
+        kk = np.empty(k_max, np.int64)
+        kt = np.empty(k_max, np.int64)
         s_k = np.empty(depth, np.int64)
         s_j = np.empty(depth, np.int64)
         s_r = np.empty(depth, np.int64)
@@ -633,81 +632,91 @@ def _bnb_batch(pyr, dist, pad, n_rows, n_cols, outside, outside32, toff, lo_r, l
         cc = np.empty(8, np.int64)
         cu = np.empty(8, np.int64)
         cb = np.empty(8)
-        n_pool = 0
-        n_samp = 0
-        n_nodes = 0
-        n_leaves = 0
-        s_k[0] = top_k
-        s_j[0] = top_j
-        s_r[0] = root_r[m]
-        s_c[0] = root_c[m]
-        s_u[0] = root_u[m]
-        s_b[0] = root_bound[m]
-        sp = 1
-        while sp > 0:
-            sp -= 1
-            if s_b[sp] >= tau:
-                continue
-            nc = _children(s_k[sp], s_j[sp], s_r[sp], s_c[sp], s_u[sp], n_rows, n_cols, freep, foff, fw, fh,
-                           ck, cj, cr, cc, cu)
-            keep = 0
-            for q in range(nc):
-                row = toff[cj[q]] + cu[q]
-                if ck[q] == 0 and cj[q] == 0:
-                    v, nl = _leaf_cost(dist, cr[q], cc[q], pad, lo_r[row], lo_c[row], fr[cu[q]], fc[cu[q]], w2,
-                                       loss_id, param, outside, tau)
-                    n_samp += nl
-                    n_leaves += 1
-                    if v < tau:
-                        n_kept = _topk_insert(v, cr[q], cc[q], cu[q], kc, kr, kk, kt, n_kept, k_max, rad2,
-                                              yaw_steps, n_t)
-                        best = min(best, v)
-                        tau = min(tau0, best + margin)
-                        if n_kept == k_max:
-                            worst = kc[0]
-                            for q2 in range(1, n_kept):
-                                worst = max(worst, kc[q2])
-                            tau = min(tau, worst)
-                else:
-                    v, nl = _joint_bound(pyr, ck[q], cr[q], cc[q], pad, lo_r[row], lo_c[row], span[row], w2,
-                                         loss_id, param, outside32, tau, quantum)
-                    n_pool += nl
-                    n_nodes += 1
-                    counters[jb, 4 + ck[q]] += 1
-                    if v < tau:
-                        ck[keep] = ck[q]
-                        cj[keep] = cj[q]
-                        cr[keep] = cr[q]
-                        cc[keep] = cc[q]
-                        cu[keep] = cu[q]
-                        cb[keep] = v
-                        keep += 1
-            # push the worst first, so that the best child is expanded next
-            for a in range(keep):
-                wi = a
-                for b2 in range(a + 1, keep):
-                    if cb[b2] > cb[wi]:
-                        wi = b2
-                s_k[sp] = ck[wi]
-                s_j[sp] = cj[wi]
-                s_r[sp] = cr[wi]
-                s_c[sp] = cc[wi]
-                s_u[sp] = cu[wi]
-                s_b[sp] = cb[wi]
-                sp += 1
-                ck[wi] = ck[a]
-                cj[wi] = cj[a]
-                cr[wi] = cr[a]
-                cc[wi] = cc[a]
-                cu[wi] = cu[a]
-                cb[wi] = cb[a]
-        for q in range(n_kept):
-            out_c[jb, q] = kc[q]
-            out_r[jb, q] = kr[q]
-            out_k[jb, q] = kk[q]
-            out_t[jb, q] = kt[q]
-        counters[jb, 0] = n_pool
-        counters[jb, 1] = n_samp
-        counters[jb, 2] = n_nodes
-        counters[jb, 3] = n_leaves
+        for jb in range(ch * nb // n_chunks, (ch + 1) * nb // n_chunks):
+            m = tasks[jb]
+            n_kept = 0
+            best = np.inf
+            tau = tau0
+            n_pool = 0
+            n_samp = 0
+            n_nodes = 0
+            n_leaves = 0
+            row = toff[top_j] + root_u[m]
+            b0, nl = _joint_bound(pyr, top_k, root_r[m], root_c[m], pad, lo_r[row], lo_c[row], span[row], w2,
+                                  loss_id, param, outside32, tau, quantum)
+            n_pool += nl
+            n_nodes += 1
+            s_k[0] = top_k
+            s_j[0] = top_j
+            s_r[0] = root_r[m]
+            s_c[0] = root_c[m]
+            s_u[0] = root_u[m]
+            s_b[0] = b0
+            sp = 1 if b0 < tau else 0
+            while sp > 0:
+                sp -= 1
+                if s_b[sp] >= tau:
+                    continue
+                nc = _children(s_k[sp], s_j[sp], s_r[sp], s_c[sp], s_u[sp], n_rows, n_cols, freep, foff, fw, fh,
+                               ck, cj, cr, cc, cu)
+                keep = 0
+                for q in range(nc):
+                    row = toff[cj[q]] + cu[q]
+                    if ck[q] == 0 and cj[q] == 0:
+                        v, nl = _leaf_cost(dist, cr[q], cc[q], pad, lo_r[row], lo_c[row], fr[cu[q]], fc[cu[q]], w2,
+                                           loss_id, param, outside, tau)
+                        n_samp += nl
+                        n_leaves += 1
+                        if v < tau:
+                            n_kept = _topk_insert(v, cr[q], cc[q], cu[q], kc, kr, kk, kt, n_kept, k_max, rad2,
+                                                  yaw_steps, n_t)
+                            best = min(best, v)
+                            tau = min(tau0, best + margin)
+                            if n_kept == k_max:
+                                worst = kc[0]
+                                for q2 in range(1, n_kept):
+                                    worst = max(worst, kc[q2])
+                                tau = min(tau, worst)
+                    else:
+                        v, nl = _joint_bound(pyr, ck[q], cr[q], cc[q], pad, lo_r[row], lo_c[row], span[row], w2,
+                                             loss_id, param, outside32, tau, quantum)
+                        n_pool += nl
+                        n_nodes += 1
+                        counters[jb, 4 + ck[q]] += 1
+                        if v < tau:
+                            ck[keep] = ck[q]
+                            cj[keep] = cj[q]
+                            cr[keep] = cr[q]
+                            cc[keep] = cc[q]
+                            cu[keep] = cu[q]
+                            cb[keep] = v
+                            keep += 1
+                # push the worst first, so that the best child is expanded next
+                for a in range(keep):
+                    wi = a
+                    for b2 in range(a + 1, keep):
+                        if cb[b2] > cb[wi]:
+                            wi = b2
+                    s_k[sp] = ck[wi]
+                    s_j[sp] = cj[wi]
+                    s_r[sp] = cr[wi]
+                    s_c[sp] = cc[wi]
+                    s_u[sp] = cu[wi]
+                    s_b[sp] = cb[wi]
+                    sp += 1
+                    ck[wi] = ck[a]
+                    cj[wi] = cj[a]
+                    cr[wi] = cr[a]
+                    cc[wi] = cc[a]
+                    cu[wi] = cu[a]
+                    cb[wi] = cb[a]
+            for q in range(n_kept):
+                out_c[jb, q] = kc[q]
+                out_r[jb, q] = kr[q]
+                out_k[jb, q] = kk[q]
+                out_t[jb, q] = kt[q]
+            counters[jb, 0] = n_pool
+            counters[jb, 1] = n_samp
+            counters[jb, 2] = n_nodes
+            counters[jb, 3] = n_leaves
     return out_c, out_r, out_k, out_t, counters

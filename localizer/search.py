@@ -75,7 +75,7 @@ class SearchConfig:
     effective_points: float = 30.0
     ambiguity_ratio: float = 0.3
     bnb_points: int = 200
-    bnb_depth: int = 6
+    bnb_depth: int = 7
     bnb_refine_levels: int = 2
     bnb_margin: float | None = None
     bnb_tau_start: float = 0.1
