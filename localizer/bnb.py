@@ -282,9 +282,8 @@ def _allowed_mask(field: DistanceField, region: tuple[float, float, float, float
     allowed = np.asarray(field.free, dtype=bool)
     if region is not None:
         res = field.resolution
-        rows, cols = np.indices(allowed.shape)
-        u = (cols + 0.5) * res
-        v = (field.n_rows - rows - 0.5) * res
+        u = ((np.arange(allowed.shape[1]) + 0.5) * res)[None, :]
+        v = ((field.n_rows - np.arange(allowed.shape[0]) - 0.5) * res)[:, None]
         ox, oy, oyaw = field.origin
         c, s = math.cos(oyaw), math.sin(oyaw)
         x, y = ox + c * u - s * v, oy + s * u + c * v

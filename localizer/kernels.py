@@ -196,6 +196,10 @@ def _raycast_counts(hits, passes, res, n_rows, ox, oy, ex, ey, valid):  # type: 
 # level k starts at ``foff[k]``, is ``fw[k]`` blocks wide and ``fh[k]`` high; level 0 is
 # the allowed mask itself (free, and inside the search region).
 #
+# Unlike the kernels above, the pyramid is uint8 and the heading tables int32: a
+# pooled read is a cache miss more often than not, so the smaller the planes the better
+# (the values stay exact lower bounds, see `_quantize_down`).
+#
 # ``w2`` holds 1/(2σᵢ²) per point, so a point at distance d costs ``ρ(d² w2_i)``. Every
 # loss is >= 0 and non-decreasing in d, which makes both the min-pooled bound and any
 # partial sum over the points lower bounds of J: a sum stops as soon as it reaches the
