@@ -120,7 +120,7 @@ def refine_pose(
     search = search or SearchConfig()
     field = field or build_field(grid)
     points = scan_points(scans, model, T_base_lidar).decimate(search.fine_points)
-    pose, cost = local_refine(field, points, model, guess)
+    pose, cost = local_refine(field, points, model, guess, search)
     return _candidate(
         field, points, model, search, tuple(map(float, pose)), cost, float("nan"), "manual"
     )

@@ -45,6 +45,11 @@ class DistanceField:
     free: np.ndarray
     outside: float
 
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, cols)`` of the unpadded map, for `maps.cell_to_world`."""
+        return (self.n_rows, self.n_cols)
+
 
 def build_field(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> DistanceField:
     """Exact Euclidean distance transform of ``grid``'s occupied cells.

@@ -23,7 +23,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -95,7 +95,17 @@ class OccupancyMap:
         return (cols * self.resolution, rows * self.resolution)
 
 
-def cell_to_world(grid: OccupancyMap, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+class GridGeometry(Protocol):
+    """What the cell↔world pair needs: a map or its distance field."""
+
+    @property
+    def shape(self) -> tuple[int, int]: ...  # noqa: D102
+
+    resolution: float
+    origin: Pose
+
+
+def cell_to_world(grid: GridGeometry, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Centres of cells ``(row, col)`` (row 0 at top) as ``(N, 2)`` map-frame points."""
     rows_f = np.asarray(rows, dtype=np.float64)
     cols_f = np.asarray(cols, dtype=np.float64)
@@ -107,7 +117,7 @@ def cell_to_world(grid: OccupancyMap, rows: np.ndarray, cols: np.ndarray) -> np.
     return np.stack([ox + c * u - s * v, oy + s * u + c * v], axis=-1)
 
 
-def world_to_cell(grid: OccupancyMap, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def world_to_cell(grid: GridGeometry, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Fractional ``(row, col)`` of map-frame points; cell centres land on integers."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     ox, oy, oyaw = grid.origin

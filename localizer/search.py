@@ -13,13 +13,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError, LocalizerError
+from .errors import ConfigError, LocalizerError, MapError
 from .field import DistanceField
 from .hypotheses import non_maximum_suppression
+from .maps import cell_to_world
 from .model import ModelConfig, ScanPoints, costs_grid, grid_costs, poses_to_grid, poses_to_map
 
 Progress = Callable[[float, str], "bool | None"]
 METHODS = ("bnb", "grid")
+
+
+MIN_YAW_STEP = 1e-4  # rad: 62 832 headings, beyond any lidar's resolution
+MAX_GRID_POSES = 2_000_000_000  # coarse poses; more would take hours and tens of GB
 
 
 class SearchCancelled(LocalizerError):
@@ -105,7 +110,15 @@ class SearchConfig:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 < self.ambiguity_ratio <= 1.0:
             raise ConfigError(f"ambiguity_ratio must lie in (0, 1], got {self.ambiguity_ratio}")
+        if self.yaw_step < MIN_YAW_STEP:
+            raise ConfigError(f"yaw_step must be >= {MIN_YAW_STEP} rad, got {self.yaw_step}")
+        if self.fd_steps is not None and (
+            len(self.fd_steps) != 3 or not all(math.isfinite(h) and h > 0 for h in self.fd_steps)
+        ):
+            raise ConfigError(f"fd_steps must be three steps h_x h_y h_theta > 0, got {self.fd_steps}")
         if self.region is not None:
+            if len(self.region) != 4:
+                raise ConfigError(f"region must be XMIN YMIN XMAX YMAX, got {self.region}")
             xmin, ymin, xmax, ymax = self.region
             if not all(math.isfinite(v) for v in self.region) or xmin >= xmax or ymin >= ymax:
                 raise ConfigError(
@@ -125,44 +138,49 @@ class SearchResult:
     lookups: int = 0
 
 
-def candidate_positions(
-    field: DistanceField, step: float, region: tuple[float, float, float, float] | None
-) -> np.ndarray:
-    """Grid-frame (u, v) of one position per coarse block that holds free cells.
+def allowed_cells(field: DistanceField, region: tuple[float, float, float, float] | None) -> np.ndarray:
+    """Mask (rows, cols) of the cells a pose may stand on: free, and inside ``region`` if given."""
+    allowed = field.free.copy()
+    if region is not None:
+        rows, cols = np.nonzero(allowed)
+        xy = cell_to_world(field, rows, cols)
+        xmin, ymin, xmax, ymax = region
+        inside = (xy[:, 0] >= xmin) & (xy[:, 0] <= xmax) & (xy[:, 1] >= ymin) & (xy[:, 1] <= ymax)
+        allowed[rows[~inside], cols[~inside]] = False
+    return allowed
 
-    Each block of ``step`` × ``step`` metres contributes the centroid of its free cells,
-    so a corridor narrower than a block is not missed. Free cells outside ``region``
-    (a map-frame box) are left out first.
+
+def candidate_positions(field: DistanceField, step: float, allowed: np.ndarray) -> np.ndarray:
+    """Grid-frame (u, v) of one position per coarse block that holds allowed cells.
+
+    Each block of ``step`` × ``step`` metres contributes its allowed cell nearest to the
+    centroid of its allowed cells: a corridor narrower than a block is not missed, and the
+    position is never in a wall even when a wall splits the block.
     """
-    rows, cols = np.nonzero(field.free)
+    rows, cols = np.nonzero(allowed)
+    if len(rows) == 0:
+        raise MapError("no free cells in the search region: nowhere for the robot to stand")
     res = field.resolution
     u = (cols + 0.5) * res
     v = (field.n_rows - rows - 0.5) * res
-    if region is not None:
-        ox, oy, oyaw = field.origin
-        c, s = math.cos(oyaw), math.sin(oyaw)
-        x, y = ox + c * u - s * v, oy + s * u + c * v
-        xmin, ymin, xmax, ymax = region
-        inside = (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
-        u, v = u[inside], v[inside]
-    if len(u) == 0:
-        where = "inside the search region" if region is not None else "in the map"
-        raise LocalizerError(f"no free cells {where}: nowhere for the robot to stand")
     bu = np.floor(u / step).astype(np.int64)
     bv = np.floor(v / step).astype(np.int64)
     block = (bv - bv.min()) * (int(bu.max() - bu.min()) + 1) + (bu - bu.min())
     _, inverse, counts = np.unique(block, return_inverse=True, return_counts=True)
     cu = np.bincount(inverse, weights=u) / counts
     cv = np.bincount(inverse, weights=v) / counts
-    return np.ascontiguousarray(np.stack([cu, cv], axis=1))
+    d2 = (u - cu[inverse]) ** 2 + (v - cv[inverse]) ** 2
+    order = np.lexsort((d2, inverse))
+    first = order[np.r_[0, np.flatnonzero(np.diff(inverse[order])) + 1]]
+    return np.ascontiguousarray(np.stack([u[first], v[first]], axis=1))
 
 
-def _is_free(field: DistanceField, poses_grid: np.ndarray) -> np.ndarray:
+def _is_allowed(field: DistanceField, allowed: np.ndarray, poses_grid: np.ndarray) -> np.ndarray:
     cols = np.floor(poses_grid[:, 0] / field.resolution).astype(np.int64)
     rows = field.n_rows - 1 - np.floor(poses_grid[:, 1] / field.resolution).astype(np.int64)
     ok = (rows >= 0) & (rows < field.n_rows) & (cols >= 0) & (cols < field.n_cols)
     out = np.zeros(len(poses_grid), dtype=bool)
-    out[ok] = field.free[rows[ok], cols[ok]]
+    out[ok] = allowed[rows[ok], cols[ok]]
     return out
 
 
@@ -180,14 +198,16 @@ def refine_grid(
     yaw_step: float,
     levels: int,
     max_moves: int = 6,
+    allowed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, int]:
     """Local grid descent from each seed, halving the steps at each of ``levels`` levels.
 
     At each level every pose moves to the best of its 3×3×3 neighbourhood (positions kept
     in free space) until it stays put; σ² carries the half-step inflation of that level,
-    and a last pass uses the plain model. Returns refined grid-frame poses and the count
-    of J evaluations.
+    and a last pass uses the plain model. ``allowed`` (default: the free cells) is where
+    a pose may move. Returns refined grid-frame poses and the count of J evaluations.
     """
+    allowed = field.free if allowed is None else allowed
     poses = np.array(seeds_grid, dtype=np.float64, copy=True)
     evaluations = 0
     schedule = [(xy_step / 2**lvl, yaw_step / 2**lvl, True) for lvl in range(1, levels + 1)]
@@ -203,7 +223,7 @@ def refine_grid(
             trial = poses[idx, None, :] + _NEIGHBOURS[None, :, :] * scale
             flat = trial.reshape(-1, 3)
             J = costs_grid(field, pts, model, flat)
-            J[~_is_free(field, flat)] = np.inf
+            J[~_is_allowed(field, allowed, flat)] = np.inf
             evaluations += len(flat)
             J = J.reshape(len(idx), len(_NEIGHBOURS))
             best = np.argmin(J, axis=1)
@@ -226,8 +246,14 @@ def grid_search(
     """The seed's coarse-to-fine search (§6): coarse grid, then ×2 refinement levels."""
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
-    positions = candidate_positions(field, config.xy_step, config.region)
+    allowed = allowed_cells(field, config.region)
+    positions = candidate_positions(field, config.xy_step, allowed)
     thetas = np.arange(0.0, 2.0 * math.pi - 1e-12, config.yaw_step)
+    if len(thetas) * len(positions) > MAX_GRID_POSES:
+        raise ConfigError(
+            f"coarse grid of {len(positions)} positions x {len(thetas)} headings is too large; "
+            f"raise xy_step ({config.xy_step} m) or yaw_step ({math.degrees(config.yaw_step):.3g}°)"
+        )
     coarse = points.decimate(config.coarse_points).inflated(config.xy_step / 2, config.yaw_step / 2)
     chunks = np.array_split(np.arange(len(thetas)), min(len(thetas), 16))
     J = np.empty((len(thetas), len(positions)))
@@ -248,7 +274,7 @@ def grid_search(
     )
     fine = points.decimate(config.fine_points)
     refined, n_eval = refine_grid(
-        field, fine, model, seeds[keep], config.xy_step, config.yaw_step, config.levels
+        field, fine, model, seeds[keep], config.xy_step, config.yaw_step, config.levels, allowed=allowed
     )
     evaluations += n_eval
     final_cost = costs_grid(field, fine, model, refined)
@@ -269,11 +295,15 @@ def local_refine(
     points: ScanPoints,
     model: ModelConfig,
     pose_map: tuple[float, float, float],
-    xy_step: float = 0.2,
-    yaw_step: float = math.radians(4.0),
-    levels: int = 6,
+    config: SearchConfig | None = None,
 ) -> tuple[np.ndarray, float]:
-    """Refine one map-frame guess (a user's click) by the same grid descent."""
+    """Refine one map-frame guess (a user's click) by the same grid descent.
+
+    The descent starts at ``config``'s coarse steps and goes one level finer than the
+    global search, since a click is rougher than a coarse-grid pose.
+    """
+    config = config or SearchConfig()
+    xy_step, yaw_step, levels = config.xy_step, config.yaw_step, config.levels + 1
     seed = poses_to_grid(field, np.array([pose_map]))
     refined, _ = refine_grid(field, points, model, seed, xy_step, yaw_step, levels)
     cost = float(costs_grid(field, points, model, refined)[0])

@@ -15,9 +15,10 @@ def _err(pose, truth):
     return math.hypot(pose[0] - truth[0], pose[1] - truth[1]), abs(float(angle_diff(pose[2], truth[2])))
 
 
+@pytest.mark.parametrize("method", ["grid", "bnb"])
 @pytest.mark.parametrize("origin", [(0.0, 0.0, 0.0), (3.0, -2.0, 3.14)])
 @pytest.mark.parametrize("truth_grid", [(2.3, 2.1, 0.4), (8.6, 1.4, -2.6)])
-def test_grid_search_finds_the_true_pose(origin, truth_grid):
+def test_search_finds_the_true_pose(origin, truth_grid, method):
     grid = room_map(origin=origin)
     # the truth is given in the map's own frame: rotate through the origin
     ox, oy, oyaw = origin
@@ -25,7 +26,7 @@ def test_grid_search_finds_the_true_pose(origin, truth_grid):
     tx, ty, tt = truth_grid
     truth = (ox + c * tx - s * ty, oy + s * tx + c * ty, float(angle_diff(tt + oyaw, 0.0)))
     scan = raycast(grid, truth, n_beams=180, noise=0.01)
-    hyps = localize(grid, [scan])
+    hyps = localize(grid, [scan], search=SearchConfig(method=method))
     dxy, dyaw = _err(hyps.best.pose, truth)
     assert dxy < 0.08 and dyaw < math.radians(1.5)
     assert hyps.best.covariance_ok
@@ -109,5 +110,43 @@ def test_probabilities_are_tempered_and_normalised():
     ],
 )
 def test_bad_search_config(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        SearchConfig(**kwargs)
+
+
+def test_coarse_positions_never_lie_in_a_wall_that_splits_a_block():
+    from localizer.field import build_field
+    from localizer.maps import FREE, OCCUPIED, OccupancyMap
+    from localizer.search import allowed_cells, candidate_positions
+
+    data = np.full((10, 10), FREE, np.int8)
+    data[:, 4:6] = OCCUPIED  # the block's centroid would fall in this wall
+    field = build_field(OccupancyMap(data, 0.1, (0.0, 0.0, 0.0)), pad_m=0.2)
+    positions = candidate_positions(field, 1.0, allowed_cells(field, None))
+    cols = np.floor(positions[:, 0] / 0.1).astype(int)
+    rows = 10 - 1 - np.floor(positions[:, 1] / 0.1).astype(int)
+    assert np.all(data[rows, cols] == FREE)
+
+
+def test_grid_refinement_stays_inside_the_region():
+    grid = room_map()
+    scan = raycast(grid, (2.3, 2.1, 0.4), n_beams=120)
+    box = (2.6, 2.4, 4.0, 4.0)  # the truth lies just outside its lower-left corner
+    hyps = localize(grid, [scan], search=SearchConfig(method="grid", region=box))
+    for cand in hyps.candidates:
+        x, y, _ = cand.pose
+        assert box[0] - 0.05 <= x <= box[2] + 0.05 and box[1] - 0.05 <= y <= box[3] + 0.05
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"fd_steps": (0.05, 0.05)}, "fd_steps"),
+        ({"fd_steps": (0.05, 0.05, 0.0)}, "fd_steps"),
+        ({"yaw_step": 1e-9}, "yaw_step must be >="),
+        ({"region": (0.0, 0.0, 1.0)}, "region"),
+    ],
+)
+def test_more_bad_search_config(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         SearchConfig(**kwargs)
