@@ -13,6 +13,9 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from .errors import ConfigError, LocalizerError
+from .hypotheses import Hypotheses
+from .model import LOSSES, ModelConfig
+from .search import METHODS, SearchConfig
 
 SHARED_LOGS = Path("../shared/data/logs")
 DEFAULT_BENCH_LOGS = [
@@ -42,9 +45,9 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--sigma-r", type=float, default=None, help="range noise [m] (0.03)")
     g.add_argument("--sigma-theta", type=float, default=None, help="beam angle noise [rad] (0.005)")
     g.add_argument("--sigma-map", type=float, default=None, help="map uncertainty [m] (0.05)")
-    g.add_argument("--loss", choices=("truncated", "gaussian", "mixture"), default=None)
+    g.add_argument("--loss", choices=tuple(LOSSES), default=None)
     s = p.add_argument_group("search")
-    s.add_argument("--method", choices=("bnb", "grid"), default=None,
+    s.add_argument("--method", choices=METHODS, default=None,
                    help="search method: bnb (exact branch and bound, default) or grid (coarse grid + refinement)")
     s.add_argument("--region", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"))
     s.add_argument("--top-k", type=int, default=None, help="hypotheses to return (5)")
@@ -53,9 +56,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     s.add_argument("--yaw-step", type=float, default=None, help="coarse heading step [deg] (4)")
 
 
-def _configs(args: argparse.Namespace) -> tuple[object, object]:
-    from .model import ModelConfig
-    from .search import SearchConfig
+def _configs(args: argparse.Namespace) -> tuple[ModelConfig, SearchConfig]:
 
     model_kw = {
         k: v
@@ -118,10 +119,7 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     return parser
 
 
-def _print_human(hyps: object) -> None:
-    from .hypotheses import Hypotheses
-
-    assert isinstance(hyps, Hypotheses)
+def _print_human(hyps: Hypotheses) -> None:
     print(f"{'#':>2} {'x':>9} {'y':>9} {'yaw°':>7} {'σx':>7} {'σy':>7} {'σyaw°':>6} {'prob':>6} {'inl':>5}")
     for k, c in enumerate(hyps.candidates, 1):
         sig = c.sigmas
@@ -147,7 +145,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     grid = load_map(args.map)
     scans = [s for path in args.scan for s in read_scans(path, topic=args.topic)]
     lidar = tuple(args.lidar_pose) if args.lidar_pose else None
-    hyps = localize(grid, scans, model, search, T_base_lidar=lidar)  # type: ignore[arg-type]
+    hyps = localize(grid, scans, model, search, T_base_lidar=lidar)
     if args.json:
         print(json.dumps(hyps.to_dict()))
     else:
@@ -180,7 +178,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.exhaustive < 0 or (args.exhaustive and not args.compare):
         raise ConfigError(f"--exhaustive N needs --compare and N >= 0, got {args.exhaustive}")
     model, search = _configs(args)
-    print(run_bench(logs, args.out_dir, args.cases, args.seed, model, search,  # type: ignore[arg-type]
+    print(run_bench(logs, args.out_dir, args.cases, args.seed, model, search,
                     sim_maps=sim_maps, compare=args.compare, exhaustive=args.exhaustive))
     return 0
 
