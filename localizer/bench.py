@@ -349,10 +349,14 @@ def format_compare(rows: list[dict[str, float | int | str]]) -> str:
 
 
 def format_table(rows: list[dict[str, float | int | str]]) -> str:
-    """A Markdown table of building rows."""
+    """A Markdown table of building rows.
+
+    median/p90 s are `localize`'s total per case with the map's distance field already
+    built (EDT s, once per map); global s is the coarse grid or the branch and bound.
+    """
     head = (
         "| building | map cells | cases | label noise | top-1 | top-5 | ambiguous | median s "
-        "| p90 s | EDT s | coarse s | refine s | covariance s |\n"
+        "| p90 s | EDT s | global s | refine s | covariance s |\n"
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     )
     lines = [head]
