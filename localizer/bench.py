@@ -94,10 +94,11 @@ class BuildingResult:
         }
 
 
-def _close(a: Sequence[float], b: Sequence[float]) -> bool:
+def _close(a: Sequence[float], b: Sequence[float], tol_m: float = SUCCESS_M, tol_yaw: float = SUCCESS_YAW) -> bool:
+    """Whether two poses agree within ``tol_m`` metres and ``tol_yaw`` radians."""
     return (
-        math.hypot(a[0] - b[0], a[1] - b[1]) <= SUCCESS_M
-        and abs(float(angle_diff(a[2], b[2]))) <= SUCCESS_YAW
+        math.hypot(a[0] - b[0], a[1] - b[1]) <= tol_m
+        and abs(float(angle_diff(a[2], b[2]))) <= tol_yaw
     )
 
 
@@ -196,10 +197,7 @@ def _run_case(
     hyps = localize(grid, user_scans, model, main, field=field_, T_base_lidar=scan.T_base_lidar)
     points = scan_points(user_scans, model, scan.T_base_lidar).decimate(search.fine_points)
     settled, _ = local_refine(field_, points, model, truth)
-    noise = not (
-        math.hypot(settled[0] - truth[0], settled[1] - truth[1]) <= LABEL_NOISE_M
-        and abs(float(angle_diff(settled[2], truth[2]))) <= LABEL_NOISE_YAW
-    )
+    noise = not _close(settled, truth, LABEL_NOISE_M, LABEL_NOISE_YAW)
     poses = [c.pose for c in hyps.candidates]
     extra = None
     if compare:
