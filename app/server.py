@@ -194,10 +194,12 @@ class GloblocApp:
             self.dd_loss = gui.add_dropdown("Loss", tuple(LOSSES), initial_value=m.loss,
                                             hint="truncated/mixture bound the cost of clutter")
             self.num_yaw = gui.add_number("Angular step [°]", round(math.degrees(s.yaw_step), 3),
-                                          min=0.1, max=90.0, step=0.5, hint="coarse heading step")
+                                          min=0.1, max=90.0, step=0.5,
+                                          hint="grid: coarse heading step; also a manual refine's first step")
             self.num_xy = gui.add_number("Position step [m]", s.xy_step, min=0.01, step=0.05,
-                                         hint="coarse grid step")
-            self.dd_method = gui.add_dropdown("Method", METHODS, initial_value=s.method)
+                                         hint="grid: coarse grid step; also a manual refine's first step")
+            self.dd_method = gui.add_dropdown("Method", METHODS, initial_value=s.method,
+                                              hint="bnb: exact branch and bound; grid: the seed's coarse grid")
             self.num_topk = gui.add_number("Top K", s.top_k, min=1, max=50, step=1,
                                            hint="hypotheses returned")
             self.dd_region = gui.add_dropdown("Region", ("Whole map", "Box"),
