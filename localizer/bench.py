@@ -19,7 +19,7 @@ import dataclasses
 import math
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -131,21 +131,11 @@ def bench_log(
     grid = build_map(even, [s.reference_pose for s in even])  # type: ignore[misc]
     name = building_name(log_path)
     map_path = save_map(grid, out_dir / f"{name}.yaml")
-    grid = load_map(map_path)
-    t_edt = time.perf_counter()
-    field_ = build_field(grid)
-    result = BuildingResult(name, map_path, edt_s=time.perf_counter() - t_edt, map_shape=grid.shape)
+    grid = load_map(map_path)  # from the file, as a user's map
     rng = np.random.default_rng(seed)
     picks = np.sort(rng.choice(len(odd), size=min(n_cases, len(odd)), replace=False))
-    with tempfile.TemporaryDirectory() as tmp:
-        for n, i in enumerate(picks):
-            case = _run_case(
-                grid, field_, odd[int(i)], int(2 * i + 1), Path(tmp), model, search, compare, n < exhaustive
-            )
-            result.cases.append(case)
-            if echo:
-                _echo(name, case)
-    return result
+    cases = ((odd[int(i)], int(2 * i + 1)) for i in picks)
+    return _bench_cases(name, map_path, grid, cases, model, search, echo, compare, exhaustive)
 
 
 def bench_map(
@@ -162,15 +152,30 @@ def bench_map(
     model = model or ModelConfig()
     search = search or SearchConfig()
     grid = load_map(map_path)
+    poses = random_free_poses(grid, n_cases, seed=seed)
+    cases = ((simulate_scan(grid, pose, seed=seed * 100_003 + n), n) for n, pose in enumerate(poses))
+    name = f"{Path(map_path).stem} (sim)"
+    return _bench_cases(name, Path(map_path), grid, cases, model, search, echo, compare, exhaustive)
+
+
+def _bench_cases(
+    name: str,
+    map_path: Path,
+    grid: OccupancyMap,
+    cases: Iterable[tuple[LaserScan, int]],
+    model: ModelConfig,
+    search: SearchConfig,
+    echo: bool,
+    compare: bool,
+    exhaustive: int,
+) -> BuildingResult:
+    """Build the map's distance field once, then localize every ``(scan, index)`` case."""
     t_edt = time.perf_counter()
     field_ = build_field(grid)
-    name = f"{Path(map_path).stem} (sim)"
-    result = BuildingResult(name, Path(map_path), edt_s=time.perf_counter() - t_edt, map_shape=grid.shape)
-    poses = random_free_poses(grid, n_cases, seed=seed)
+    result = BuildingResult(name, map_path, edt_s=time.perf_counter() - t_edt, map_shape=grid.shape)
     with tempfile.TemporaryDirectory() as tmp:
-        for n, pose in enumerate(poses):
-            scan = simulate_scan(grid, pose, seed=seed * 100_003 + n)
-            case = _run_case(grid, field_, scan, n, Path(tmp), model, search, compare, n < exhaustive)
+        for n, (scan, index) in enumerate(cases):
+            case = _run_case(grid, field_, scan, index, Path(tmp), model, search, compare, n < exhaustive)
             result.cases.append(case)
             if echo:
                 _echo(name, case)
