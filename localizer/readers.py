@@ -505,13 +505,18 @@ def _sniff(head: bytes, name: str, label: str) -> str:
     )
 
 
+def _maybe_gunzip(raw: BinaryIO) -> tuple[BinaryIO, bool]:
+    """The stream, wrapped in a gzip reader when it starts with the gzip magic; may raise OSError."""
+    gz = raw.read(2) == _GZIP_MAGIC
+    raw.seek(0)
+    return (gzip.GzipFile(fileobj=raw, mode="rb") if gz else raw), gz
+
+
 def _read_payload(raw: BinaryIO, label: str) -> bytes:
     """All bytes of a stream, gunzipped when it starts with the gzip magic."""
     gz = False
     try:
-        gz = raw.read(2) == _GZIP_MAGIC
-        raw.seek(0)
-        stream: BinaryIO = gzip.GzipFile(fileobj=raw, mode="rb") if gz else raw
+        stream, gz = _maybe_gunzip(raw)
         data = stream.read(MAX_FILE_BYTES + 1)
     except (EOFError, OSError, zlib.error) as err:
         what = "truncated or corrupt gzip data" if gz else "read error"
@@ -617,12 +622,9 @@ def _numbered_lines(raw: BinaryIO, label: str) -> Iterator[tuple[int, bytes]]:
     reported as truncated rather than as a malformed last line.
     """
     try:
-        magic = raw.read(2)
-        raw.seek(0)
+        stream, gz = _maybe_gunzip(raw)
     except OSError as err:
         raise ScanError(f"{label}: cannot read ({err.strerror or err})") from err
-    gz = magic == _GZIP_MAGIC
-    stream: BinaryIO = gzip.GzipFile(fileobj=raw, mode="rb") if gz else raw
     held: tuple[int, bytes] | None = None
     lineno = 0
     total = 0
