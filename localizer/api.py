@@ -11,7 +11,7 @@ import numpy as np
 from .bnb import bnb_search
 from .covariance import pose_covariance
 from .field import DistanceField, build_field
-from .geometry import Pose
+from .geometry import Pose, transform_points
 from .hypotheses import Candidate, Hypotheses, ambiguity, probabilities
 from .maps import OccupancyMap
 from .model import ModelConfig, ScanPoints, inlier_fraction, scan_points
@@ -130,7 +130,5 @@ def scan_endpoints_in_map(
     scans: Sequence[LaserScan], pose: Pose, T_base_lidar: Pose | None = None
 ) -> np.ndarray:
     """Scan endpoints drawn at ``pose`` in the map frame, for overlays."""
-    from .geometry import transform_points
-
     pts = scan_points(scans, ModelConfig(), T_base_lidar).xy
     return transform_points(pose, pts)
