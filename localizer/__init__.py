@@ -1,14 +1,16 @@
 """globloc's library: from a ROS map and laser scans to ranked poses with covariance.
 
 Importing this package is cheap: it compiles nothing (Numba kernels compile, or load
-from cache, on first use).
+from cache, on first use; `warm_up` does it ahead of time).
 """
 
-from .api import localize, refine_pose, scan_endpoints_in_map
+from .api import localize, refine_pose, scan_endpoints_in_map, warm_up
+from .covariance import CovarianceConfig
 from .errors import ConfigError, ExportError, LocalizerError, MapError, ScanError
 from .field import DistanceField, build_field
+from .frames import GridFrame
 from .geometry import Pose
-from .hypotheses import Candidate, Hypotheses
+from .hypotheses import Candidate, Hypotheses, HypothesisConfig
 from .maps import (
     OccupancyMap,
     cell_to_world,
@@ -20,27 +22,37 @@ from .maps import (
     world_to_cell,
 )
 from .model import LOSSES, ModelConfig, ScanPoints, scan_points
+from .prepared import PreparedMap, prepare
 from .scans import LaserScan
-from .search import METHODS, SearchCancelled, SearchConfig
+from .search import METHODS, BnbConfig, GridConfig, SearchCancelled, SearchConfig, SearchStats
+from .settings import Settings
 
 __all__ = [
     "LOSSES",
     "METHODS",
+    "BnbConfig",
     "Candidate",
     "ConfigError",
+    "CovarianceConfig",
     "DistanceField",
     "ExportError",
+    "GridConfig",
+    "GridFrame",
     "Hypotheses",
+    "HypothesisConfig",
     "LaserScan",
     "LocalizerError",
     "MapError",
     "ModelConfig",
     "OccupancyMap",
     "Pose",
+    "PreparedMap",
     "ScanError",
     "ScanPoints",
     "SearchCancelled",
     "SearchConfig",
+    "SearchStats",
+    "Settings",
     "build_field",
     "cell_to_world",
     "decode_image",
@@ -48,9 +60,11 @@ __all__ = [
     "localize",
     "map_from_bytes",
     "parse_map_yaml",
+    "prepare",
     "refine_pose",
     "save_map",
     "scan_endpoints_in_map",
     "scan_points",
+    "warm_up",
     "world_to_cell",
 ]

@@ -1,46 +1,52 @@
-"""The one entry point that the CLI, the GUI and `globloc bench` share."""
+"""The entry points that the CLI, the GUI and `globloc bench` share.
+
+The data flow, one direction (`docs/architecture.md`)::
+
+    OccupancyMap ─ prepare ─► PreparedMap ─┐
+    LaserScans ─ scan_points ─► ScanPoints ─┴─ search (grid | bnb) ─► SearchResult
+        ─ probabilities, covariance, ambiguity ─► Hypotheses
+
+Each stage gets only its own config from the `Settings`.
+"""
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections.abc import Sequence
 
 import numpy as np
 
-from .bnb import bnb_search
+from ._types import FloatArray
 from .covariance import pose_covariance
-from .field import DistanceField, build_field
 from .geometry import Pose, transform_points
 from .hypotheses import Candidate, Hypotheses, ambiguity, probabilities
 from .maps import OccupancyMap
 from .model import ModelConfig, ScanPoints, inlier_fraction, scan_points
+from .prepared import PreparedMap, prepare
 from .scans import LaserScan
-from .search import Progress, SearchConfig, grid_search, local_refine
+from .search import Progress, SearchResult, bnb_search, grid_search, local_refine
+from .settings import Settings
+
+_log = logging.getLogger(__name__)
 
 
-def default_fd_steps(field: DistanceField) -> tuple[float, float, float]:
-    """One map cell in x and y, 1° in yaw (method.md §7's typical values)."""
-    return (field.resolution, field.resolution, math.radians(1.0))
+def _prepared(map_: OccupancyMap | PreparedMap) -> PreparedMap:
+    return map_ if isinstance(map_, PreparedMap) else prepare(map_)
 
 
 def _candidate(
-    field: DistanceField,
-    points: ScanPoints,
-    model: ModelConfig,
-    search: SearchConfig,
-    pose: Pose,
-    cost: float,
-    probability: float,
+    prepared: PreparedMap, points: ScanPoints, settings: Settings, pose: Pose, cost: float, probability: float,
     source: str,
 ) -> Candidate:
-    steps = search.fd_steps or default_fd_steps(field)
-    cov = pose_covariance(field, points, model, pose, steps)
+    field = prepared.field
+    cov = pose_covariance(field, points, settings.model, pose, settings.covariance.steps(field.resolution))
     return Candidate(
         pose=pose,
         cost=cost,
         probability=probability,
-        inlier_fraction=inlier_fraction(field, points, model, pose),
+        inlier_fraction=inlier_fraction(field, points, settings.model, pose),
         covariance=cov.covariance,
         covariance_ok=cov.ok,
         covariance_note=cov.reason,
@@ -48,23 +54,31 @@ def _candidate(
     )
 
 
+def _search(
+    prepared: PreparedMap, points: ScanPoints, settings: Settings, progress: Progress | None
+) -> SearchResult:
+    s = settings
+    if s.search.method == "bnb":
+        return bnb_search(prepared, points, s.model, s.search, s.bnb, s.hypotheses, progress)
+    return grid_search(prepared, points, s.model, s.search, s.grid, s.hypotheses, progress)
+
+
 def localize(
-    grid: OccupancyMap,
+    map_: OccupancyMap | PreparedMap,
     scans: Sequence[LaserScan],
-    model: ModelConfig | None = None,
-    search: SearchConfig | None = None,
-    field: DistanceField | None = None,
+    settings: Settings | None = None,
+    *,
     T_base_lidar: Pose | None = None,
     progress: Progress | None = None,
 ) -> Hypotheses:
-    """Find the poses of the robot base that best explain ``scans`` in ``grid``.
+    """Find the poses of the robot base that best explain ``scans`` in the map.
 
     Parameters
     ----------
-    grid : the map.
+    map_ : the map, or the map already prepared with `prepare` (saves the EDT and,
+        for the branch and bound, the pyramids on every later call).
     scans : one or more scans taken while the robot stood still.
-    model, search : parameters; defaults when ``None``.
-    field : a distance field already built for ``grid`` (saves the EDT time).
+    settings : every stage's parameters; defaults when ``None``.
     T_base_lidar : lidar mount, to base from lidar; overrides what the scans carry.
     progress : called as ``progress(fraction, stage)``; returning ``False`` cancels the
         search with `SearchCancelled`.
@@ -73,62 +87,71 @@ def localize(
     -------
     Hypotheses, best first, each with covariance, probability and inlier fraction.
     """
-    model = model or ModelConfig()
-    search = search or SearchConfig()
+    settings = settings or Settings()
     t0 = time.perf_counter()
-    if field is None:
-        field = build_field(grid)
+    prepared = _prepared(map_)
     t_edt = time.perf_counter() - t0
-    points = scan_points(scans, model, T_base_lidar)
-    if search.method == "bnb":
-        result = bnb_search(field, points, model, search, progress)
-    else:
-        result = grid_search(field, points, model, search, progress)
+    points = scan_points(scans, settings.model, T_base_lidar)
+    result = _search(prepared, points, settings, progress)
     t2 = time.perf_counter()
-    fine = points.decimate(search.fine_points)
-    probs = probabilities(result.cost, len(fine), search.effective_points)
+    fine = result.points
+    probs = probabilities(result.cost, len(fine), settings.hypotheses.effective_points)
     candidates = [
-        _candidate(field, fine, model, search, tuple(map(float, p)), float(c), float(pr), "search")
+        _candidate(prepared, fine, settings, (float(p[0]), float(p[1]), float(p[2])), float(c), float(pr), "search")
         for p, c, pr in zip(result.poses, result.cost, probs, strict=True)
     ]
     t_cov = time.perf_counter() - t2
-    flagged, note = ambiguity(probs, search.ambiguity_ratio)
-    timing = {
-        "edt_s": t_edt,
-        **result.timing,
-        "covariance_s": t_cov,
-        "total_s": time.perf_counter() - t0,
-        "evaluations": float(result.evaluations),
-        "lookups": float(result.lookups),
-    }
+    flagged, note = ambiguity(probs, settings.hypotheses.ambiguity_ratio)
+    timing = {"edt_s": t_edt, **result.timing, "covariance_s": t_cov, "total_s": time.perf_counter() - t0}
     if progress is not None:
         progress(1.0, "done")
-    return Hypotheses(candidates, flagged, note, timing, len(fine))
+    return Hypotheses(candidates, flagged, note, timing, result.stats, len(fine))
 
 
 def refine_pose(
-    grid: OccupancyMap,
+    map_: OccupancyMap | PreparedMap,
     scans: Sequence[LaserScan],
     guess: Pose,
-    model: ModelConfig | None = None,
-    search: SearchConfig | None = None,
-    field: DistanceField | None = None,
+    settings: Settings | None = None,
+    *,
     T_base_lidar: Pose | None = None,
 ) -> Candidate:
     """Refine a rough guess (RViz-style click) into a candidate with its covariance."""
-    model = model or ModelConfig()
-    search = search or SearchConfig()
-    field = field or build_field(grid)
-    points = scan_points(scans, model, T_base_lidar).decimate(search.fine_points)
-    pose, cost = local_refine(field, points, model, guess, search)
+    settings = settings or Settings()
+    prepared = _prepared(map_)
+    points = scan_points(scans, settings.model, T_base_lidar).decimate(settings.search.fine_points)
+    pose, cost = local_refine(prepared.field, points, settings.model, guess, settings.grid)
     return _candidate(
-        field, points, model, search, tuple(map(float, pose)), cost, float("nan"), "manual"
+        prepared, points, settings, (float(pose[0]), float(pose[1]), float(pose[2])), cost, float("nan"), "manual"
     )
 
 
 def scan_endpoints_in_map(
     scans: Sequence[LaserScan], pose: Pose, T_base_lidar: Pose | None = None
-) -> np.ndarray:
+) -> FloatArray:
     """Scan endpoints drawn at ``pose`` in the map frame, for overlays."""
     pts = scan_points(scans, ModelConfig(), T_base_lidar).xy
     return transform_points(pose, pts)
+
+
+def warm_up() -> bool:
+    """Run a tiny search of each method so that Numba loads (or compiles) every kernel now.
+
+    The first search in a process pays for loading the kernels from Numba's cache
+    (about 1 s on 2 cores) or compiling them (a minute after the library changed); a
+    server calls this in a background thread while its page loads. Returns whether it
+    worked; a failure is logged, never raised: the first real search then pays instead.
+    """
+    try:
+        data = np.zeros((5, 5), np.int8)
+        data[[0, -1], :] = 100
+        data[:, [0, -1]] = 100
+        prepared = prepare(OccupancyMap(data, 0.1, (0.0, 0.0, 0.0), source="warm-up"))
+        n = 8
+        scan = LaserScan(np.full(n, 0.15), -math.pi, 2.0 * math.pi / n, 0.01, 1.0, source="warm-up")
+        localize(prepared, [scan])
+        refine_pose(prepared, [scan], (0.25, 0.25, 0.0))
+    except Exception:  # a warm-up must never take the caller down
+        _log.warning("search warm-up failed; the first search will be slower", exc_info=True)
+        return False
+    return True

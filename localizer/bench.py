@@ -15,27 +15,27 @@ estimated from the box's time per lookup (scoring the whole map takes minutes a 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import tempfile
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from ._types import FloatArray
 from .api import localize
-from .bnb import branch_and_bound, exhaustive_leaves
 from .errors import LocalizerError
-from .field import DistanceField, build_field
-from .hypotheses import angle_diff
+from .hypotheses import Hypotheses, angle_diff
 from .mapping import build_map
 from .maps import OccupancyMap, load_map, save_map
-from .model import ModelConfig, scan_points
-from .readers import read_scans
-from .scans import LaserScan
-from .search import SearchConfig, local_refine
+from .model import scan_points
+from .prepared import PreparedMap, prepare
+from .scans import LaserScan, read_scans, to_echo_yaml
+from .search import branch_and_bound, exhaustive_leaves, local_refine
+from .settings import Settings
 from .simulate import random_free_poses, simulate_scan
 
 SUCCESS_M = 0.25
@@ -70,7 +70,7 @@ class BuildingResult:
     map_shape: tuple[int, int] = (0, 0)
     cases: list[CaseResult] = field(default_factory=list)
 
-    def row(self) -> dict[str, float | int | str]:
+    def row(self) -> dict[str, Any]:
         """The table row: success over cases that are not label noise, and time stats."""
         clean = [c for c in self.cases if not c.label_noise]
         total = np.array([c.timing["total_s"] for c in self.cases]) if self.cases else np.zeros(1)
@@ -94,7 +94,10 @@ class BuildingResult:
         }
 
 
-def _close(a: Sequence[float], b: Sequence[float], tol_m: float = SUCCESS_M, tol_yaw: float = SUCCESS_YAW) -> bool:
+def _close(
+    a: Sequence[float] | FloatArray, b: Sequence[float] | FloatArray, tol_m: float = SUCCESS_M,
+    tol_yaw: float = SUCCESS_YAW,
+) -> bool:
     """Whether two poses agree within ``tol_m`` metres and ``tol_yaw`` radians."""
     return (
         math.hypot(a[0] - b[0], a[1] - b[1]) <= tol_m
@@ -115,16 +118,14 @@ def bench_log(
     out_dir: Path,
     n_cases: int = 20,
     seed: int = 0,
-    model: ModelConfig | None = None,
-    search: SearchConfig | None = None,
+    settings: Settings | None = None,
     echo: bool = True,
     compare: bool = False,
     exhaustive: int = 0,
 ) -> BuildingResult:
     """Build the map from even scans, then localize ``n_cases`` random odd scans."""
-    model = model or ModelConfig()
-    search = search or SearchConfig()
-    scans = read_scans(log_path)
+    settings = settings or Settings()
+    scans = list(read_scans(log_path))
     if any(s.reference_pose is None for s in scans):
         raise LocalizerError(f"{log_path}: bench needs a logged pose with every scan")
     even, odd = scans[0::2], scans[1::2]
@@ -135,27 +136,25 @@ def bench_log(
     rng = np.random.default_rng(seed)
     picks = np.sort(rng.choice(len(odd), size=min(n_cases, len(odd)), replace=False))
     cases = ((odd[int(i)], int(2 * i + 1)) for i in picks)
-    return _bench_cases(name, map_path, grid, cases, model, search, echo, compare, exhaustive)
+    return _bench_cases(name, map_path, grid, cases, settings, echo, compare, exhaustive)
 
 
 def bench_map(
     map_path: Path,
     n_cases: int = 20,
     seed: int = 0,
-    model: ModelConfig | None = None,
-    search: SearchConfig | None = None,
+    settings: Settings | None = None,
     echo: bool = True,
     compare: bool = False,
     exhaustive: int = 0,
 ) -> BuildingResult:
     """Localize ``n_cases`` scans ray-cast at seeded random free poses of a map."""
-    model = model or ModelConfig()
-    search = search or SearchConfig()
+    settings = settings or Settings()
     grid = load_map(map_path)
     poses = random_free_poses(grid, n_cases, seed=seed)
     cases = ((simulate_scan(grid, pose, seed=seed * 100_003 + n), n) for n, pose in enumerate(poses))
     name = f"{Path(map_path).stem} (sim)"
-    return _bench_cases(name, Path(map_path), grid, cases, model, search, echo, compare, exhaustive)
+    return _bench_cases(name, Path(map_path), grid, cases, settings, echo, compare, exhaustive)
 
 
 def _bench_cases(
@@ -163,19 +162,18 @@ def _bench_cases(
     map_path: Path,
     grid: OccupancyMap,
     cases: Iterable[tuple[LaserScan, int]],
-    model: ModelConfig,
-    search: SearchConfig,
+    settings: Settings,
     echo: bool,
     compare: bool,
     exhaustive: int,
 ) -> BuildingResult:
-    """Build the map's distance field once, then localize every ``(scan, index)`` case."""
+    """Prepare the map once, then localize every ``(scan, index)`` case."""
     t_edt = time.perf_counter()
-    field_ = build_field(grid)
+    prepared = prepare(grid)
     result = BuildingResult(name, map_path, edt_s=time.perf_counter() - t_edt, map_shape=grid.shape)
     with tempfile.TemporaryDirectory() as tmp:
         for n, (scan, index) in enumerate(cases):
-            case = _run_case(grid, field_, scan, index, Path(tmp), model, search, compare, n < exhaustive)
+            case = _run_case(prepared, scan, index, Path(tmp), settings, compare, n < exhaustive)
             result.cases.append(case)
             if echo:
                 _echo(name, case)
@@ -183,30 +181,28 @@ def _bench_cases(
 
 
 def _run_case(
-    grid: OccupancyMap,
-    field_: DistanceField,
+    prepared: PreparedMap,
     scan: LaserScan,
     index: int,
     tmp: Path,
-    model: ModelConfig,
-    search: SearchConfig,
+    settings: Settings,
     compare: bool,
     exhaustive: bool,
 ) -> CaseResult:
     """Write the scan as echo YAML, read it back and localize it as `globloc localize` would."""
     truth: tuple[float, float, float] = scan.reference_pose  # type: ignore[assignment]
     scan_file = tmp / f"scan_{index}.yaml"
-    scan_file.write_text(scan.to_echo_yaml())
-    user_scans = read_scans(scan_file)
-    main = dataclasses.replace(search, method="bnb") if compare else search
-    hyps = localize(grid, user_scans, model, main, field=field_, T_base_lidar=scan.T_base_lidar)
-    points = scan_points(user_scans, model, scan.T_base_lidar).decimate(search.fine_points)
-    settled, _ = local_refine(field_, points, model, truth)
+    scan_file.write_text(to_echo_yaml(scan))
+    user_scans = list(read_scans(scan_file))
+    main = settings.replace(method="bnb") if compare else settings
+    hyps = localize(prepared, user_scans, main, T_base_lidar=scan.T_base_lidar)
+    points = scan_points(user_scans, settings.model, scan.T_base_lidar).decimate(settings.search.fine_points)
+    settled, _ = local_refine(prepared.field, points, settings.model, truth)
     noise = not _close(settled, truth, LABEL_NOISE_M, LABEL_NOISE_YAW)
     poses = [c.pose for c in hyps.candidates]
     extra = None
     if compare:
-        extra = _compare(grid, field_, user_scans, scan, model, search, hyps.timing, poses[0], truth, exhaustive)
+        extra = _compare(prepared, user_scans, scan, settings, hyps, truth, exhaustive)
     return CaseResult(
         index=index,
         truth=truth,
@@ -221,31 +217,30 @@ def _run_case(
 
 
 def _compare(
-    grid: OccupancyMap,
-    field_: DistanceField,
+    prepared: PreparedMap,
     user_scans: list[LaserScan],
     scan: LaserScan,
-    model: ModelConfig,
-    search: SearchConfig,
-    bnb_timing: dict[str, float],
-    bnb_best: tuple[float, float, float],
+    settings: Settings,
+    bnb: Hypotheses,
     truth: tuple[float, float, float],
     exhaustive: bool,
 ) -> dict[str, float]:
     """The grid method on the same case, and optionally every leaf of the branch and bound."""
-    other = localize(grid, user_scans, model, dataclasses.replace(search, method="grid"), field=field_,
-                     T_base_lidar=scan.T_base_lidar)
-    grid_best = other.best.pose
-    step = 2.0 * math.pi / bnb_timing["bnb_headings"]
+    other = localize(prepared, user_scans, settings.replace(method="grid"), T_base_lidar=scan.T_base_lidar)
+    grid_best, bnb_best = other.best.pose, bnb.best.pose
+    tree = bnb.stats.bnb
+    if tree is None:
+        raise LocalizerError("the comparison needs a branch-and-bound result first")
+    step = tree.heading_step
     same = (
-        math.hypot(grid_best[0] - bnb_best[0], grid_best[1] - bnb_best[1]) <= grid.resolution
+        math.hypot(grid_best[0] - bnb_best[0], grid_best[1] - bnb_best[1]) <= prepared.frame.resolution
         and abs(float(angle_diff(grid_best[2], bnb_best[2]))) <= step
     )
     out = {
-        "bnb_s": bnb_timing["search_s"],
+        "bnb_s": bnb.timing["search_s"],
         "grid_s": other.timing["search_s"],
-        "bnb_lookups": bnb_timing["lookups"],
-        "grid_lookups": other.timing["lookups"],
+        "bnb_lookups": float(bnb.stats.lookups),
+        "grid_lookups": float(other.stats.lookups),
         "same": float(same),
         "grid_top1": float(_close(grid_best, truth)),
         "step_deg": math.degrees(step),
@@ -253,21 +248,21 @@ def _compare(
     if exhaustive:
         # every leaf of a box around the truth, and the branch and bound on the same box
         half = EXHAUSTIVE_BOX_M / 2
-        box = dataclasses.replace(search, method="bnb",
-                                  region=(truth[0] - half, truth[1] - half, truth[0] + half, truth[1] + half))
-        pts = scan_points(user_scans, model, scan.T_base_lidar)
+        region = (truth[0] - half, truth[1] - half, truth[0] + half, truth[1] + half)
+        box = settings.replace(method="bnb", region=region)
+        pts = scan_points(user_scans, settings.model, scan.T_base_lidar)
         t0 = time.perf_counter()
-        found = branch_and_bound(field_, pts, model, box)
+        found = branch_and_bound(prepared, pts, box.model, box.search, box.bnb, box.hypotheses)
         t1 = time.perf_counter()
-        _, cost, lookups = exhaustive_leaves(field_, pts, model, box)
+        _, cost, lookups = exhaustive_leaves(prepared, pts, box.model, box.search, box.bnb)
         t2 = time.perf_counter()
-        n_pts = min(len(pts), search.bnb_points)
+        n_pts = min(len(pts), settings.bnb.points)
         out["box_bnb_s"] = t1 - t0
         out["exh_s"] = t2 - t1
         out["exh_lookups"] = float(lookups)
         out["exact"] = float(abs(cost - float(found.cost[0])) <= 1e-9 * max(1.0, abs(cost)))
         # the same exhaustive scoring over the whole map, at the box's speed per lookup
-        full = float(field_.free.sum()) * bnb_timing["bnb_headings"] * n_pts
+        full = float(prepared.field.free.sum()) * tree.headings * n_pts
         out["exh_full_lookups"] = full
         out["exh_full_s_est"] = full * (t2 - t1) / max(lookups, 1)
     return out
@@ -296,7 +291,7 @@ def _echo(name: str, case: CaseResult) -> None:
     print(line, flush=True)
 
 
-def compare_row(result: BuildingResult) -> dict[str, float | int | str] | None:
+def compare_row(result: BuildingResult) -> dict[str, Any] | None:
     """Per-map medians of the method comparison, or None without one."""
     rows = [c.compare for c in result.cases if c.compare]
     if not rows:
@@ -327,7 +322,7 @@ def compare_row(result: BuildingResult) -> dict[str, float | int | str] | None:
     }
 
 
-def format_compare(rows: list[dict[str, float | int | str]]) -> str:
+def format_compare(rows: list[dict[str, Any]]) -> str:
     """A Markdown table of the method comparison."""
     head = (
         "| map | cases | bnb median s | bnb p90 s | grid median s | grid/bnb (median) | bnb lookups "
@@ -351,7 +346,7 @@ def format_compare(rows: list[dict[str, float | int | str]]) -> str:
     return "\n".join(lines)
 
 
-def format_table(rows: list[dict[str, float | int | str]]) -> str:
+def format_table(rows: list[dict[str, Any]]) -> str:
     """A Markdown table of building rows.
 
     median/p90 s are `localize`'s total per case with the map's distance field already
@@ -378,8 +373,7 @@ def run_bench(
     out_dir: Path,
     n_cases: int = 20,
     seed: int = 0,
-    model: ModelConfig | None = None,
-    search: SearchConfig | None = None,
+    settings: Settings | None = None,
     sim_maps: Sequence[Path] = (),
     compare: bool = False,
     exhaustive: int = 0,
@@ -389,12 +383,12 @@ def run_bench(
     compared = []
     t0 = time.perf_counter()
     for log in logs:
-        res = bench_log(Path(log), out_dir, n_cases, seed, model, search, compare=compare, exhaustive=exhaustive)
+        res = bench_log(Path(log), out_dir, n_cases, seed, settings, compare=compare, exhaustive=exhaustive)
         rows.append(res.row())
         compared.append(compare_row(res))
         print(f"  map saved: {res.map_path}", flush=True)
     for map_path in sim_maps:
-        res = bench_map(Path(map_path), n_cases, seed, model, search, compare=compare, exhaustive=exhaustive)
+        res = bench_map(Path(map_path), n_cases, seed, settings, compare=compare, exhaustive=exhaustive)
         rows.append(res.row())
         compared.append(compare_row(res))
     table = format_table(rows)

@@ -14,8 +14,9 @@ from pathlib import Path
 
 from .errors import ConfigError, LocalizerError
 from .hypotheses import Hypotheses
-from .model import LOSSES, ModelConfig
-from .search import METHODS, SearchConfig
+from .model import LOSSES
+from .search.config import METHODS
+from .settings import Settings
 
 SHARED_LOGS = Path("../shared/data/logs")
 DEFAULT_BENCH_LOGS = [
@@ -56,31 +57,21 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     s.add_argument("--yaw-step", type=float, default=None, help="coarse heading step [deg] (4)")
 
 
-def _configs(args: argparse.Namespace) -> tuple[ModelConfig, SearchConfig]:
-
-    model_kw = {
-        k: v
-        for k, v in (
-            ("sigma_r", args.sigma_r),
-            ("sigma_theta", args.sigma_theta),
-            ("sigma_map", args.sigma_map),
-            ("loss", args.loss),
-        )
-        if v is not None
+def _settings(args: argparse.Namespace) -> Settings:
+    """The `Settings` of the model and search flags (unset flags keep the defaults)."""
+    options = {
+        "sigma_r": args.sigma_r,
+        "sigma_theta": args.sigma_theta,
+        "sigma_map": args.sigma_map,
+        "loss": args.loss,
+        "method": args.method,
+        "region": tuple(args.region) if args.region else None,
+        "top_k": args.top_k,
+        "levels": args.levels,
+        "xy_step": args.xy_step,
+        "yaw_step": math.radians(args.yaw_step) if args.yaw_step is not None else None,
     }
-    search_kw = {
-        k: v
-        for k, v in (
-            ("method", args.method),
-            ("region", tuple(args.region) if args.region else None),
-            ("top_k", args.top_k),
-            ("levels", args.levels),
-            ("xy_step", args.xy_step),
-            ("yaw_step", math.radians(args.yaw_step) if args.yaw_step is not None else None),
-        )
-        if v is not None
-    }
-    return ModelConfig(**model_kw), SearchConfig(**search_kw)
+    return Settings.from_options(**{k: v for k, v in options.items() if v is not None})
 
 
 def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> argparse.ArgumentParser:
@@ -137,24 +128,27 @@ def _print_human(hyps: Hypotheses) -> None:
 
 def _cmd_localize(args: argparse.Namespace) -> int:
     from .api import localize
-    from .export import pose_with_covariance_yaml, write_pose_yaml
+    from .export import candidate_pose_yaml, write_pose_yaml
     from .maps import load_map
-    from .readers import read_scans
+    from .scans import read_scans
 
-    model, search = _configs(args)
+    settings = _settings(args)
     grid = load_map(args.map)
-    scans = [s for path in args.scan for s in read_scans(path, topic=args.topic)]
+    scans = []
+    for path in args.scan:
+        read = read_scans(path, topic=args.topic)
+        for warning in read.warnings:
+            print(f"globloc: warning: {warning}", file=sys.stderr)
+        scans += list(read)
     lidar = tuple(args.lidar_pose) if args.lidar_pose else None
-    hyps = localize(grid, scans, model, search, T_base_lidar=lidar)
+    hyps = localize(grid, scans, settings, T_base_lidar=lidar)
     if args.json:
         print(json.dumps(hyps.to_dict()))
     else:
         _print_human(hyps)
     if args.out:
-        best = hyps.best
-        if best.covariance is None:
-            raise LocalizerError(f"not writing {args.out}: candidate #1 has no covariance ({best.covariance_note})")
-        write_pose_yaml(args.out, pose_with_covariance_yaml(best.pose, best.covariance))
+        text = candidate_pose_yaml(hyps.best, f"not writing {args.out}: candidate #1", grid.frame_id)
+        write_pose_yaml(args.out, text)
         if not args.json:
             print(f"wrote {args.out}; publish it with:")
             msg_type = "geometry_msgs/msg/PoseWithCovarianceStamped"
@@ -177,8 +171,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise ConfigError(f"--cases must be >= 1, got {args.cases}")
     if args.exhaustive < 0 or (args.exhaustive and not args.compare):
         raise ConfigError(f"--exhaustive N needs --compare and N >= 0, got {args.exhaustive}")
-    model, search = _configs(args)
-    print(run_bench(logs, args.out_dir, args.cases, args.seed, model, search,
+    print(run_bench(logs, args.out_dir, args.cases, args.seed, _settings(args),
                     sim_maps=sim_maps, compare=args.compare, exhaustive=args.exhaustive))
     return 0
 

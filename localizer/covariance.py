@@ -15,10 +15,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._types import FloatArray
 from .errors import ConfigError
 from .field import DistanceField
 from .geometry import Pose
 from .model import ModelConfig, ScanPoints, costs
+
+
+@dataclass(frozen=True)
+class CovarianceConfig:
+    """How the Hessian is taken.
+
+    Attributes
+    ----------
+    fd_steps : ``(h_x, h_y, h_θ)`` [m, m, rad] for the finite differences; ``None`` = one
+        map cell in x and y and 1° in yaw (method.md §7's typical values).
+    """
+
+    fd_steps: tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.fd_steps is not None and (
+            len(self.fd_steps) != 3 or not all(math.isfinite(h) and h > 0 for h in self.fd_steps)
+        ):
+            raise ConfigError(f"fd_steps must be three steps h_x h_y h_theta > 0, got {self.fd_steps}")
+
+    def steps(self, resolution: float) -> tuple[float, float, float]:
+        """The steps on a map of ``resolution`` metres per cell."""
+        return self.fd_steps or (resolution, resolution, math.radians(1.0))
 
 
 @dataclass(frozen=True)
@@ -33,8 +57,8 @@ class CovarianceResult:
     reason : why it is not, in words, for the user.
     """
 
-    hessian: np.ndarray
-    covariance: np.ndarray | None
+    hessian: FloatArray
+    covariance: FloatArray | None
     ok: bool
     reason: str = ""
 
@@ -45,7 +69,7 @@ def fd_hessian(
     model: ModelConfig,
     pose: Pose,
     steps: tuple[float, float, float],
-) -> np.ndarray:
+) -> FloatArray:
     """The 3×3 Hessian of J at ``pose`` by eqs 21-27, with steps ``(h_x, h_y, h_θ)``."""
     hx, hy, ht = steps
     if not all(math.isfinite(h) and h > 0 for h in steps):
@@ -74,7 +98,7 @@ def fd_hessian(
     return H
 
 
-def covariance_from_hessian(H: np.ndarray, rel_tol: float = 1e-9) -> CovarianceResult:
+def covariance_from_hessian(H: FloatArray, rel_tol: float = 1e-9) -> CovarianceResult:
     """``H⁻¹`` when H is symmetric positive definite, else a flagged result with no covariance.
 
     A direction with zero or negative curvature means J is flat or a saddle there (a

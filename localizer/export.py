@@ -11,6 +11,8 @@ Everything here is pure text generation; nothing imports ROS. The outputs are:
 * `ros2_pub_command`: that command on one line, the message in YAML flow style.
 * `amcl_initial_pose_yaml`: the ``set_initial_pose`` / ``initial_pose`` snippet for
   ``nav2_params.yaml``, so AMCL starts at the pose without a message.
+* `candidate_pose_yaml`: `pose_with_covariance_yaml` of a search candidate, refusing one
+  without a valid covariance (the CLI's ``--out`` and the GUI's Export both use it).
 * `write_pose_yaml`: saves any of these texts atomically.
 
 Poses are ``T_map_base = (x, y, yaw)`` in the map frame (metres, radians), i.e. the pose
@@ -26,7 +28,7 @@ import re
 import shlex
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -34,6 +36,9 @@ import yaml
 from .errors import ExportError
 from .fileio import atomic_write
 from .geometry import Pose, wrap_angle, yaw_to_quaternion
+
+if TYPE_CHECKING:
+    from .hypotheses import Candidate
 
 #: Indices of x, y and yaw in the row-major 6x6 covariance ``(x, y, z, roll, pitch, yaw)``.
 COVARIANCE_INDEX = (0, 1, 5)
@@ -94,7 +99,8 @@ def _check_covariance(covariance: Any) -> np.ndarray:
     except np.linalg.LinAlgError as err:
         eig = np.linalg.eigvalsh(cov).tolist()
         raise ExportError(f"covariance must be positive definite, got eigenvalues {eig}") from err
-    return cov
+    out: np.ndarray = cov
+    return out
 
 
 def _check_frame_id(frame_id: str) -> str:
@@ -215,6 +221,23 @@ def pose_with_covariance_yaml(
         f"      w: {f(qw)}\n"
         f"  covariance: {covariance_text}\n"
     )
+
+
+def candidate_pose_yaml(
+    candidate: Candidate, label: str = "the candidate", frame_id: str = "map", stamp: tuple[int, int] | None = None
+) -> str:
+    """`pose_with_covariance_yaml` of a search candidate; what every export of a pose writes.
+
+    Raises
+    ------
+    ExportError
+        When the candidate has no valid covariance (its Hessian was not positive
+        definite: a pose not pinned down in some direction), named by ``label``.
+    """
+    if candidate.covariance is None or not candidate.covariance_ok:
+        reason = candidate.covariance_note or "Hessian not positive definite"
+        raise ExportError(f"{label} has no covariance ({reason})")
+    return pose_with_covariance_yaml(candidate.pose, candidate.covariance, frame_id, stamp)
 
 
 def amcl_initial_pose_yaml(pose: Pose) -> str:

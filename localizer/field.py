@@ -14,8 +14,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ._types import BoolArray, FloatArray
 from .errors import ConfigError, MapError
+from .frames import GridFrame
 from .geometry import Pose
+from .kernels.common import FieldView
 from .maps import MAX_CELLS, OccupancyMap
 
 DEFAULT_PAD_M = 2.0
@@ -28,27 +31,46 @@ class DistanceField:
     Attributes
     ----------
     distance : (rows + 2 pad, cols + 2 pad) float64, image order.
-    resolution : metres per cell, as the map.
     pad : cells of padding on each side.
-    n_rows, n_cols : size of the unpadded map.
-    origin : the map origin (pose of the grid's lower-left corner in the map frame).
+    frame : where the unpadded map lies (`localizer.frames`).
     free : (rows, cols) bool, the map's free cells, where a robot may stand.
     outside : the distance reported for points beyond the padded grid.
     """
 
-    distance: np.ndarray
-    resolution: float
+    distance: FloatArray
     pad: int
-    n_rows: int
-    n_cols: int
-    origin: Pose
-    free: np.ndarray
+    frame: GridFrame
+    free: BoolArray
     outside: float
 
     @property
+    def resolution(self) -> float:
+        """Metres per cell, as the map."""
+        return self.frame.resolution
+
+    @property
+    def n_rows(self) -> int:
+        """Rows of the unpadded map."""
+        return self.frame.n_rows
+
+    @property
+    def n_cols(self) -> int:
+        """Columns of the unpadded map."""
+        return self.frame.n_cols
+
+    @property
+    def origin(self) -> Pose:
+        """The map origin (pose of G, the grid's lower-left corner, in the map frame)."""
+        return self.frame.origin
+
+    @property
     def shape(self) -> tuple[int, int]:
-        """``(rows, cols)`` of the unpadded map, for `maps.cell_to_world`."""
-        return (self.n_rows, self.n_cols)
+        """``(rows, cols)`` of the unpadded map."""
+        return self.frame.shape
+
+    def view(self) -> FieldView:
+        """The arrays and scalars the kernels take (`localizer.kernels.common.FieldView`)."""
+        return FieldView(self.distance, self.resolution, self.pad, self.n_rows, self.outside)
 
 
 def build_field(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> DistanceField:
@@ -82,12 +104,5 @@ def build_field(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> DistanceFie
     dist_cells = cv2.distanceTransform(not_obstacle, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     distance = np.ascontiguousarray(dist_cells, dtype=np.float64) * grid.resolution
     return DistanceField(
-        distance=distance,
-        resolution=float(grid.resolution),
-        pad=pad,
-        n_rows=grid.shape[0],
-        n_cols=grid.shape[1],
-        origin=grid.origin,
-        free=grid.free,
-        outside=float(distance.max()),
+        distance=distance, pad=pad, frame=grid.frame, free=grid.free, outside=float(distance.max())
     )

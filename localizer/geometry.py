@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 Pose = tuple[float, float, float]
 
@@ -43,12 +44,13 @@ def invert(T_a_b: Pose) -> Pose:
     return (-c * x - s * y, s * x - c * y, wrap_angle(-th))
 
 
-def transform_points(T_a_b: Pose, points_b: np.ndarray) -> np.ndarray:
+def transform_points(T_a_b: Pose, points_b: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """Map ``(N, 2)`` points from frame b to frame a."""
     x, y, th = T_a_b
     c, s = math.cos(th), math.sin(th)
     R = np.array([[c, -s], [s, c]])
-    return points_b @ R.T + np.array([x, y])
+    out: npt.NDArray[np.float64] = points_b @ R.T + np.array([x, y])
+    return out
 
 
 def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:

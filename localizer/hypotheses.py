@@ -1,12 +1,56 @@
-"""Ranked pose hypotheses: non-maximum suppression, probabilities and the ambiguity flag."""
+"""Ranked pose hypotheses: the distinctness rule, probabilities and the ambiguity flag."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._types import FloatArray, IntArray
+from ._validate import check_positive, check_range
 from .geometry import Pose, wrap_angles
+from .stats import SearchStats
+
+
+@dataclass(frozen=True)
+class HypothesisConfig:
+    """How poses become distinct, ranked hypotheses.
+
+    Attributes
+    ----------
+    nms_radius, nms_yaw : two poses closer than both [m, rad] are the same hypothesis.
+    effective_points : independent observations per scan, for probabilities.
+    ambiguity_ratio : flag the result when #2 is at least this times as likely as #1.
+    """
+
+    nms_radius: float = 0.5
+    nms_yaw: float = math.radians(20.0)
+    effective_points: float = 30.0
+    ambiguity_ratio: float = 0.3
+
+    def __post_init__(self) -> None:
+        check_positive("nms_radius", self.nms_radius)
+        check_positive("nms_yaw", self.nms_yaw)
+        check_positive("effective_points", self.effective_points)
+        check_range("ambiguity_ratio", self.ambiguity_ratio, 0.0, 1.0, low_open=True)
+
+    def distinct(self, poses: FloatArray, cost: FloatArray, limit: int) -> IntArray:
+        """Indices of up to ``limit`` mutually distinct poses, lowest cost first (the one rule).
+
+        See `non_maximum_suppression`. The branch-and-bound kernel applies the same rule
+        in cells and heading steps (`in_cells`).
+        """
+        return non_maximum_suppression(poses, cost, self.nms_radius, self.nms_yaw, limit)
+
+    def in_cells(self, resolution: float, heading_step: float) -> tuple[float, float]:
+        """The rule in the kernel's units: ``(radius² in cells², yaw in heading steps)``."""
+        return ((self.nms_radius / resolution) ** 2, self.nms_yaw / heading_step)
+
+    @property
+    def default_margin(self) -> float:
+        """Per point, how far above J* a runner-up can still be flagged as ambiguous."""
+        return -math.log(self.ambiguity_ratio) / self.effective_points
 
 
 @dataclass(frozen=True)
@@ -57,12 +101,22 @@ class Candidate:
 
 @dataclass(frozen=True)
 class Hypotheses:
-    """The search result: candidates best first, and whether the answer is ambiguous."""
+    """The search result: candidates best first, and whether the answer is ambiguous.
+
+    Attributes
+    ----------
+    candidates : best first.
+    ambiguous, ambiguity_note : the flag and why, in words.
+    timing : seconds per stage (``edt_s``, ``search_s``, ``covariance_s``, ``total_s``, ...).
+    stats : the search's counters (`localizer.search.SearchStats`).
+    n_points : scan points the costs and covariances are over.
+    """
 
     candidates: list[Candidate]
     ambiguous: bool
     ambiguity_note: str = ""
     timing: dict[str, float] = field(default_factory=dict)
+    stats: SearchStats = field(default_factory=lambda: SearchStats(0, 0))
     n_points: int = 0
 
     @property
@@ -77,18 +131,19 @@ class Hypotheses:
             "ambiguous": self.ambiguous,
             "ambiguity_note": self.ambiguity_note,
             "timing": dict(self.timing),
+            "stats": self.stats.to_dict(),
             "n_points": self.n_points,
         }
 
 
-def angle_diff(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
+def angle_diff(a: FloatArray | float, b: FloatArray | float) -> FloatArray:
     """Smallest signed difference ``a - b`` of angles, in (-π, π]."""
     return wrap_angles(np.asarray(a) - np.asarray(b))
 
 
 def non_maximum_suppression(
-    poses: np.ndarray, cost: np.ndarray, radius: float, yaw_radius: float, limit: int
-) -> np.ndarray:
+    poses: FloatArray, cost: FloatArray, radius: float, yaw_radius: float, limit: int
+) -> IntArray:
     """Indices of up to ``limit`` distinct poses, lowest cost first.
 
     A pose is suppressed when a better kept pose lies within ``radius`` metres *and*
@@ -112,7 +167,7 @@ def non_maximum_suppression(
     return np.array(kept, dtype=np.int64)
 
 
-def probabilities(cost: np.ndarray, n_points: int, effective_points: float) -> np.ndarray:
+def probabilities(cost: FloatArray, n_points: int, effective_points: float) -> FloatArray:
     """Normalised probabilities ``∝ exp(-(J_k - J_min) n_eff / N)``.
 
     Scan errors are strongly correlated between neighbouring beams, so the N points carry
@@ -121,10 +176,11 @@ def probabilities(cost: np.ndarray, n_points: int, effective_points: float) -> n
     """
     scale = effective_points / max(n_points, 1)
     w = np.exp(-(cost - cost.min()) * scale)
-    return w / w.sum()
+    out: FloatArray = w / w.sum()
+    return out
 
 
-def ambiguity(probs: np.ndarray, ratio: float) -> tuple[bool, str]:
+def ambiguity(probs: FloatArray, ratio: float) -> tuple[bool, str]:
     """Ambiguous when a runner-up is at least ``ratio`` times as likely as the best."""
     if len(probs) < 2:
         return False, ""

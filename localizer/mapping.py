@@ -7,9 +7,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from . import kernels
 from .errors import ScanError
 from .geometry import Pose, compose, transform_points
+from .kernels.ray import _raycast_counts
 from .maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 from .scans import LaserScan
 
@@ -48,7 +48,7 @@ def build_map(
     passes = np.zeros((rows, cols), dtype=np.int64)
     s = np.ascontiguousarray(start - lo)
     e = np.ascontiguousarray(end - lo)
-    kernels._raycast_counts(
+    _raycast_counts(
         hits, passes, float(resolution), rows, s[:, 0].copy(), s[:, 1].copy(),
         e[:, 0].copy(), e[:, 1].copy(), np.ones(len(e), dtype=np.bool_),
     )

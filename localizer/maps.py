@@ -13,8 +13,8 @@ map_server matches for 8-bit gray and RGB images:
 
 Cells are indexed ``(row, col)`` with row 0 at the *top* of the image, exactly as the
 file stores them. ``origin`` is the pose of the lower-left corner of the lower-left
-cell in the map frame, yaw included. `cell_to_world` / `world_to_cell` are the only
-conversion between the two.
+cell in the map frame, yaw included. Conversions between cells and the map frame go
+through `localizer.frames`; `cell_to_world` / `world_to_cell` are its two most used pairs.
 """
 
 from __future__ import annotations
@@ -23,14 +23,17 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import cv2
 import numpy as np
 import yaml
 
+from . import frames
+from ._types import BoolArray, FloatArray
 from .errors import MapError
 from .fileio import atomic_write
+from .frames import GridFrame, HasFrame
 from .geometry import Pose
 
 OCCUPIED = 100
@@ -69,24 +72,37 @@ class OccupancyMap:
         return (int(self.data.shape[0]), int(self.data.shape[1]))
 
     @property
-    def occupied(self) -> np.ndarray:
-        """Boolean mask of obstacle cells: 100, or in raw mode a value above occupied_thresh."""
-        if self.mode == "raw":
-            return self.data.astype(np.int16) > 100.0 * self.occupied_thresh
-        return self.data == OCCUPIED
+    def frame(self) -> GridFrame:
+        """Where the cells lie in the map frame (`localizer.frames`)."""
+        rows, cols = self.shape
+        return GridFrame(rows, cols, float(self.resolution), self.origin)
 
     @property
-    def free(self) -> np.ndarray:
+    def occupied(self) -> BoolArray:
+        """Boolean mask of obstacle cells: 100, or in raw mode a value above occupied_thresh."""
+        mask: BoolArray
+        if self.mode == "raw":
+            mask = self.data.astype(np.int16) > 100.0 * self.occupied_thresh
+        else:
+            mask = self.data == OCCUPIED
+        return mask
+
+    @property
+    def free(self) -> BoolArray:
         """Boolean mask of free cells: the only places a robot may stand."""
+        mask: BoolArray
         if self.mode == "raw":
             values = self.data.astype(np.int16)
-            return (values >= 0) & (values < 100.0 * self.free_thresh)
-        return self.data == FREE
+            mask = (values >= 0) & (values < 100.0 * self.free_thresh)
+        else:
+            mask = self.data == FREE
+        return mask
 
     @property
-    def unknown(self) -> np.ndarray:
+    def unknown(self) -> BoolArray:
         """Boolean mask of unknown cells."""
-        return self.data == UNKNOWN
+        mask: BoolArray = self.data == UNKNOWN
+        return mask
 
     @property
     def size_m(self) -> tuple[float, float]:
@@ -95,39 +111,17 @@ class OccupancyMap:
         return (cols * self.resolution, rows * self.resolution)
 
 
-class GridGeometry(Protocol):
-    """What the cell↔world pair needs: a map or its distance field."""
-
-    @property
-    def shape(self) -> tuple[int, int]: ...  # noqa: D102
-
-    resolution: float
-    origin: Pose
-
-
-def cell_to_world(grid: GridGeometry, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def cell_to_world(grid: HasFrame, rows: np.ndarray, cols: np.ndarray) -> FloatArray:
     """Centres of cells ``(row, col)`` (row 0 at top) as ``(N, 2)`` map-frame points."""
-    rows_f = np.asarray(rows, dtype=np.float64)
-    cols_f = np.asarray(cols, dtype=np.float64)
-    n_rows = grid.shape[0]
-    u = (cols_f + 0.5) * grid.resolution
-    v = (n_rows - rows_f - 0.5) * grid.resolution
-    ox, oy, oyaw = grid.origin
-    c, s = math.cos(oyaw), math.sin(oyaw)
-    return np.stack([ox + c * u - s * v, oy + s * u + c * v], axis=-1)
+    frame = grid.frame
+    return np.stack(frames.grid_to_map(frame, *frames.cell_to_grid(frame, rows, cols)), axis=-1)
 
 
-def world_to_cell(grid: GridGeometry, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def world_to_cell(grid: HasFrame, points: np.ndarray) -> tuple[FloatArray, FloatArray]:
     """Fractional ``(row, col)`` of map-frame points; cell centres land on integers."""
+    frame = grid.frame
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    ox, oy, oyaw = grid.origin
-    c, s = math.cos(oyaw), math.sin(oyaw)
-    dx, dy = pts[:, 0] - ox, pts[:, 1] - oy
-    u = c * dx + s * dy
-    v = -s * dx + c * dy
-    cols = u / grid.resolution - 0.5
-    rows = grid.shape[0] - 0.5 - v / grid.resolution
-    return rows, cols
+    return frames.grid_to_cell(frame, *frames.map_to_grid(frame, pts[:, 0], pts[:, 1]))
 
 
 def _require(doc: dict[str, Any], key: str, where: str) -> Any:

@@ -22,13 +22,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import kernels
+from . import frames
+from ._types import FloatArray, IntArray
 from .errors import ConfigError, ScanError
 from .field import DistanceField
-from .geometry import Pose, transform_points, wrap_angles
+from .geometry import Pose, transform_points
+from .kernels.common import GAUSSIAN, MIXTURE, TRUNCATED, LossView, PointsView
+from .kernels.cost import _batch_costs, _grid_costs, _point_distances
 from .scans import LaserScan
 
-LOSSES = {"gaussian": kernels.GAUSSIAN, "truncated": kernels.TRUNCATED, "mixture": kernels.MIXTURE}
+LOSSES = {"gaussian": GAUSSIAN, "truncated": TRUNCATED, "mixture": MIXTURE}
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,10 @@ class ModelConfig:
         """The loss's one parameter, as the kernels take it."""
         return self.random_weight if self.loss == "mixture" else self.truncation
 
+    def view(self) -> LossView:
+        """The loss as the kernels take it."""
+        return LossView(self.loss_id, float(self.loss_param))
+
 
 @dataclass(frozen=True)
 class ScanPoints:
@@ -93,14 +100,18 @@ class ScanPoints:
     sigma2 : (N,) per-point variance, eqs 11-13.
     """
 
-    xy: np.ndarray
-    ranges: np.ndarray
-    sigma2: np.ndarray
+    xy: FloatArray
+    ranges: FloatArray
+    sigma2: FloatArray
 
     def __len__(self) -> int:
         return int(self.xy.shape[0])
 
-    def subset(self, index: np.ndarray) -> ScanPoints:
+    def view(self) -> PointsView:
+        """The points as the cost kernels take them."""
+        return PointsView(self.xy[:, 0].copy(), self.xy[:, 1].copy(), self.sigma2)
+
+    def subset(self, index: IntArray) -> ScanPoints:
         """The points at ``index``."""
         return ScanPoints(
             np.ascontiguousarray(self.xy[index]),
@@ -158,80 +169,47 @@ def scan_points(
     return ScanPoints(xy, ranges, np.ascontiguousarray(sigma2))
 
 
-def poses_to_grid(field: DistanceField, poses_map: np.ndarray) -> np.ndarray:
-    """Map-frame poses (N, 3) to the grid frame G that the kernels use."""
-    ox, oy, oyaw = field.origin
-    c, s = math.cos(oyaw), math.sin(oyaw)
-    p = np.atleast_2d(np.asarray(poses_map, dtype=np.float64))
-    dx, dy = p[:, 0] - ox, p[:, 1] - oy
-    out = np.empty_like(p)
-    out[:, 0] = c * dx + s * dy
-    out[:, 1] = -s * dx + c * dy
-    out[:, 2] = p[:, 2] - oyaw
-    return np.ascontiguousarray(out)
-
-
-def poses_to_map(field: DistanceField, poses_grid: np.ndarray) -> np.ndarray:
-    """Grid-frame poses (N, 3) to the map frame, yaw wrapped to (-π, π]."""
-    ox, oy, oyaw = field.origin
-    c, s = math.cos(oyaw), math.sin(oyaw)
-    p = np.atleast_2d(np.asarray(poses_grid, dtype=np.float64))
-    out = np.empty_like(p)
-    out[:, 0] = ox + c * p[:, 0] - s * p[:, 1]
-    out[:, 1] = oy + s * p[:, 0] + c * p[:, 1]
-    out[:, 2] = wrap_angles(p[:, 2] + oyaw)
+def costs_grid(
+    field: DistanceField, points: ScanPoints, model: ModelConfig, poses_grid: FloatArray
+) -> FloatArray:
+    """J(q) for grid-frame poses (N, 3)."""
+    out: FloatArray = _batch_costs(
+        field.view(), points.view(), model.view(), np.ascontiguousarray(poses_grid, dtype=np.float64)
+    )
     return out
 
 
-def _field_args(field: DistanceField) -> tuple[np.ndarray, float, int, int, float]:
-    return (field.distance, field.resolution, field.pad, field.n_rows, field.outside)
-
-
-def costs_grid(
-    field: DistanceField, points: ScanPoints, model: ModelConfig, poses_grid: np.ndarray
-) -> np.ndarray:
-    """J(q) for grid-frame poses (N, 3)."""
-    return kernels._batch_costs(
-        *_field_args(field), points.xy[:, 0].copy(), points.xy[:, 1].copy(), points.sigma2,
-        model.loss_id, model.loss_param, np.ascontiguousarray(poses_grid, dtype=np.float64),
-    )
-
-
-def costs(
-    field: DistanceField, points: ScanPoints, model: ModelConfig, poses_map: np.ndarray
-) -> np.ndarray:
+def costs(field: DistanceField, points: ScanPoints, model: ModelConfig, poses_map: FloatArray) -> FloatArray:
     """J(q) for map-frame poses (N, 3), eq 10 with the configured loss."""
-    return costs_grid(field, points, model, poses_to_grid(field, poses_map))
+    return costs_grid(field, points, model, frames.poses_map_to_grid(field.frame, poses_map))
 
 
 def grid_costs(
     field: DistanceField,
     points: ScanPoints,
     model: ModelConfig,
-    positions_grid: np.ndarray,
-    thetas_grid: np.ndarray,
-) -> np.ndarray:
+    positions_grid: FloatArray,
+    thetas_grid: FloatArray,
+) -> FloatArray:
     """J over all (heading, position) pairs in the grid frame; shape (T, M)."""
-    return kernels._grid_costs(
-        *_field_args(field), points.xy[:, 0].copy(), points.xy[:, 1].copy(), points.sigma2,
-        model.loss_id, model.loss_param,
+    out: FloatArray = _grid_costs(
+        field.view(), points.view(), model.view(),
         np.ascontiguousarray(positions_grid, dtype=np.float64),
         np.ascontiguousarray(thetas_grid, dtype=np.float64),
     )
+    return out
 
 
-def point_distances(field: DistanceField, points: ScanPoints, pose_map: Pose) -> np.ndarray:
+def point_distances(field: DistanceField, points: ScanPoints, pose_map: Pose) -> FloatArray:
     """D_m(r_i(q)) of every point at one map-frame pose."""
-    q = poses_to_grid(field, np.array([pose_map]))[0]
-    return kernels._point_distances(
-        *_field_args(field), points.xy[:, 0].copy(), points.xy[:, 1].copy(),
-        float(q[0]), float(q[1]), float(q[2]),
+    q = frames.poses_map_to_grid(field.frame, np.array([pose_map]))[0]
+    out: FloatArray = _point_distances(
+        field.view(), points.xy[:, 0].copy(), points.xy[:, 1].copy(), float(q[0]), float(q[1]), float(q[2])
     )
+    return out
 
 
-def inlier_fraction(
-    field: DistanceField, points: ScanPoints, model: ModelConfig, pose_map: Pose
-) -> float:
+def inlier_fraction(field: DistanceField, points: ScanPoints, model: ModelConfig, pose_map: Pose) -> float:
     """Share of points within ``inlier_sigmas`` σ of an occupied cell at ``pose_map``."""
     d = point_distances(field, points, pose_map)
     return float(np.mean(d * d <= model.inlier_sigmas**2 * points.sigma2))

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import frames
+from ._types import BoolArray, FloatArray
 from .errors import ConfigError, MapError
 from .field import build_field
 from .geometry import Pose, compose
@@ -70,21 +72,19 @@ class ScanSimConfig:
             )
 
 
-def _march(occupied: np.ndarray, grid: OccupancyMap, ox: float, oy: float, angles: np.ndarray,
-           range_max: float) -> np.ndarray:
+def _march(occupied: BoolArray, grid: OccupancyMap, ox: float, oy: float, angles: FloatArray,
+           range_max: float) -> FloatArray:
     """Distance along each ray from (ox, oy) to the first occupied cell (inf if none)."""
     step = grid.resolution / 4.0
     dist = np.full(len(angles), np.inf)
     alive = np.arange(len(angles))
     c, s = np.cos(angles), np.sin(angles)
-    rows_n, cols_n = occupied.shape
+    frame = grid.frame
     for r in np.arange(step, range_max + step, step):
         if not len(alive):
             break
-        pts = np.column_stack([ox + r * c[alive], oy + r * s[alive]])
-        rr, cc = world_to_cell(grid, pts)
-        rr, cc = np.round(rr).astype(np.int64), np.round(cc).astype(np.int64)
-        inside = (rr >= 0) & (cc >= 0) & (rr < rows_n) & (cc < cols_n)
+        rr, cc = frames.cell_containing(frame, *frames.map_to_grid(frame, ox + r * c[alive], oy + r * s[alive]))
+        inside = frames.on_map(frame, rr, cc)
         hit = np.zeros(len(alive), dtype=bool)
         hit[inside] = occupied[rr[inside], cc[inside]]
         dist[alive[hit]] = r
@@ -92,9 +92,9 @@ def _march(occupied: np.ndarray, grid: OccupancyMap, ox: float, oy: float, angle
     return dist
 
 
-def _obstacles(grid: OccupancyMap, pose: Pose, config: ScanSimConfig, rng: np.random.Generator) -> np.ndarray:
+def _obstacles(grid: OccupancyMap, pose: Pose, config: ScanSimConfig, rng: np.random.Generator) -> BoolArray:
     """Occupied mask of the map plus ``n_obstacles`` discs in free space near ``pose``."""
-    occupied = grid.occupied.copy()
+    occupied: BoolArray = grid.occupied.copy()
     if config.n_obstacles == 0:
         return occupied
     free = grid.free
@@ -107,7 +107,8 @@ def _obstacles(grid: OccupancyMap, pose: Pose, config: ScanSimConfig, rng: np.ra
         bearing = rng.uniform(-math.pi, math.pi)
         cx, cy = pose[0] + dist * math.cos(bearing), pose[1] + dist * math.sin(bearing)
         rc, cc = world_to_cell(grid, np.array([[cx, cy]]))
-        r_i, c_i = int(round(rc[0])), int(round(cc[0]))
+        rows_i, cols_i = frames.cell_containing(grid.frame, *frames.map_to_grid(grid.frame, cx, cy))
+        r_i, c_i = int(rows_i), int(cols_i)
         if not (0 <= r_i < free.shape[0] and 0 <= c_i < free.shape[1] and free[r_i, c_i]):
             continue
         k = int(math.ceil(radius / grid.resolution)) + 1
@@ -150,7 +151,7 @@ def simulate_scan(
     full = config.fov >= 2.0 * math.pi - 1e-12
     inc = config.fov / config.n_beams if full else config.fov / max(config.n_beams - 1, 1)
     angle_min = -math.pi if full else -config.fov / 2.0
-    beams = angle_min + inc * np.arange(config.n_beams)
+    beams = angle_min + inc * np.arange(config.n_beams, dtype=np.float64)
     ranges = _march(occupied, grid, lidar[0], lidar[1], lidar[2] + beams, config.range_max)
     ranges = ranges + config.sigma_r * rng.standard_normal(config.n_beams)
     ranges[rng.random(config.n_beams) < config.p_missing] = np.inf
@@ -178,12 +179,8 @@ def random_free_poses(grid: OccupancyMap, n: int, seed: int = 0, clearance: floa
         raise MapError(f"{grid.source}: no free cell {clearance} m away from the walls")
     rng = np.random.default_rng(seed)
     pick = rng.choice(len(rows), size=n, replace=len(rows) < n)
-    u = (cols[pick] + rng.uniform(0.0, 1.0, n)) * grid.resolution
-    v = (grid.shape[0] - rows[pick] - rng.uniform(0.0, 1.0, n)) * grid.resolution
-    ox, oy, oyaw = grid.origin
-    c, s = math.cos(oyaw), math.sin(oyaw)
+    right = rng.uniform(0.0, 1.0, n)  # where in its cell, drawn in this order as before
+    down = rng.uniform(0.0, 1.0, n)
+    x, y = frames.grid_to_map(grid.frame, *frames.cell_to_grid(grid.frame, rows[pick], cols[pick], (down, right)))
     yaw = rng.uniform(-math.pi, math.pi, n)
-    return [
-        (float(ox + c * a - s * b), float(oy + s * a + c * b), float(t))
-        for a, b, t in zip(u, v, yaw, strict=True)
-    ]
+    return [(float(a), float(b), float(t)) for a, b, t in zip(x, y, yaw, strict=True)]

@@ -1,7 +1,7 @@
-"""The `LaserScan` model (sensor_msgs/LaserScan semantics) and its readers.
+"""The `LaserScan` data model, with ``sensor_msgs/LaserScan`` semantics.
 
-Readers live in `localizer.readers`; this module holds only the data model so that the
-model, the search and the GUI depend on one small type.
+Only the type lives here, so that the model, the search and the GUI depend on one small
+module; the readers and the echo writer are the other modules of `localizer.scans`.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import Pose
+from ..geometry import Pose
 
 
 @dataclass(frozen=True)
@@ -50,7 +50,8 @@ class LaserScan:
         """Mask of beams with a finite range inside ``[range_min, range_max]``."""
         r = self.ranges
         with np.errstate(invalid="ignore"):
-            return np.isfinite(r) & (r >= self.range_min) & (r <= self.range_max)
+            mask: np.ndarray = np.isfinite(r) & (r >= self.range_min) & (r <= self.range_max)
+        return mask
 
     def points(self) -> np.ndarray:
         """``(N, 2)`` endpoints of the valid beams in the lidar frame."""
@@ -58,28 +59,3 @@ class LaserScan:
         r = self.ranges[mask]
         a = self.angles[mask]
         return np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
-
-    def to_echo_yaml(self) -> str:
-        """Format the scan as one ``ros2 topic echo /scan`` document (how a user would save it)."""
-        from .export import yaml_float
-
-        def num(v: float) -> str:
-            if np.isnan(v):
-                return ".nan"
-            if np.isinf(v):
-                return ".inf" if v > 0 else "-.inf"
-            return yaml_float(v)
-
-        sec = int(np.floor(self.stamp))
-        nanosec = int(round((self.stamp - sec) * 1e9))
-        angle_max = self.angle_min + self.angle_increment * (len(self.ranges) - 1)
-        ranges = "\n".join(f"- {num(r)}" for r in self.ranges)
-        return (
-            f"header:\n  stamp:\n    sec: {sec}\n    nanosec: {nanosec}\n"
-            f"  frame_id: {self.frame_id}\n"
-            f"angle_min: {num(self.angle_min)}\nangle_max: {num(angle_max)}\n"
-            f"angle_increment: {num(self.angle_increment)}\n"
-            f"time_increment: 0.0\nscan_time: 0.0\n"
-            f"range_min: {num(self.range_min)}\nrange_max: {num(self.range_max)}\n"
-            f"ranges:\n{ranges}\nintensities: []\n---\n"
-        )

@@ -1,0 +1,241 @@
+"""ROS 1 ``.bag`` files and ROS 2 bags (a folder, or one ``.db3``/``.mcap``) through ``rosbags``.
+
+`read_bag` reads the ``sensor_msgs/LaserScan`` messages of one topic, with ``T_base_lidar``
+from ``/tf_static`` (see `localizer.scans.tf`); `list_scan_topics` lists the LaserScan
+topics, for a topic picker. An upload is read from a temporary copy, removed afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ScanError
+from ..geometry import Pose
+from .bagio import _call, _field, _guarded, _open_bag
+from .common import ScanRead, _count_mismatch, _make_scan
+from .laserscan import LaserScan
+from .source import Format, Input, ScanSource, _check_beams, _check_file, _check_size, open_input
+from .tf import _lidar_mount, _read_static_tf
+
+_LASERSCAN_TYPE = "sensor_msgs/msg/LaserScan"
+_BAG_FORMATS = {".bag": Format.BAG1, ".db3": Format.DB3, ".mcap": Format.MCAP}
+_LOOKS_LIKE = {Format.CARMEN: "a CARMEN log", Format.ECHO: "a YAML echo dump"}
+
+
+def read_bag(source: ScanSource, topic: str | None = None) -> ScanRead:
+    """Read the ``sensor_msgs/LaserScan`` messages of a ROS 1 or ROS 2 bag.
+
+    Parameters
+    ----------
+    source : str, path-like or Upload
+        A ROS 1 ``.bag`` file; a ROS 2 bag folder, its ``metadata.yaml``, or a ``.db3`` or
+        ``.mcap`` file (its folder is read when it has a ``metadata.yaml``, else the file
+        alone). An upload must be a ``.bag``, ``.db3`` or ``.mcap`` file.
+    topic : str, optional
+        The topic to read (a missing leading ``/`` is tolerated). Without it the bag must
+        have exactly one LaserScan topic.
+
+    Returns
+    -------
+    ScanRead
+        The scans in bag order. ``stamp`` is ``header.stamp`` (the record time when that
+        is zero). Its format is `Format.BAG_DIR` when a folder was read, else that of the
+        file.
+
+    Raises
+    ------
+    ScanError
+        If the bag cannot be opened or read (truncated, corrupt, unindexed), the topic is
+        missing or not a LaserScan, no topic was named and there are several, the topic has
+        no messages, or a message has a bad field.
+
+    Notes
+    -----
+    When the bag has ``/tf_static`` (``tf2_msgs/TFMessage``), ``T_base_lidar`` (the lidar
+    pose in the base frame: to ``base`` from ``header.frame_id``) is found by chaining
+    the static transforms from ``base_link`` (else ``base_footprint``, else the root of
+    the lidar's tree) to the scan frame and projecting each onto the plane (x, y, yaw);
+    a warning is returned when a transform on the chain is tilted by more than 0.05 rad
+    (the projection then only approximates the mounting, and an upside-down lidar mirrors
+    the beams). Without a path between the two frames ``T_base_lidar`` is ``None``, with a
+    warning. So is a ``len(ranges)`` that does not match ``angle_max`` by more than one
+    beam (the ranges are trusted).
+    """
+    return _read_bag(open_input(source), topic)
+
+
+def list_scan_topics(source: ScanSource) -> list[str]:
+    """List the ``sensor_msgs/LaserScan`` topics of a scan file, for a topic picker.
+
+    Parameters
+    ----------
+    source : str, path-like or Upload
+        Any file `read_scans` accepts.
+
+    Returns
+    -------
+    list of str
+        Sorted topic names; empty for formats without topics (CARMEN, YAML echo) and for
+        an uploaded ``metadata.yaml`` (no bag beside it).
+
+    Raises
+    ------
+    ScanError
+        If the file cannot be read or its format is unknown.
+    """
+    inp = open_input(source)
+    fmt = inp.format
+    if fmt.bag_suffix is None and not (fmt is Format.BAG_DIR and inp.path is not None):
+        return []
+    with _bag_at(inp) as bag, _open_bag(bag, inp.label) as reader:
+        return _scan_topics(_call(inp.label, bag, getattr, reader, "topics"))
+
+
+def _read_bag(inp: Input, topic: str | None = None) -> ScanRead:
+    """The bag reader of the `read_scans` registry (see `read_bag`)."""
+    warnings: list[str] = []
+    with _bag_at(inp) as bag:
+        scans = _read_bag_at(bag, topic, inp.label, warnings)
+        fmt = Format.BAG_DIR if bag.is_dir() else _BAG_FORMATS[bag.suffix]
+    return ScanRead(tuple(scans), tuple(warnings), fmt, inp.label)
+
+
+@contextlib.contextmanager
+def _bag_at(inp: Input) -> Iterator[Path]:
+    """The path to hand to ``AnyReader``: resolved on disk, or an upload's temporary copy."""
+    if inp.path is not None:
+        yield _resolve_bag(inp.path, inp)
+        return
+    fmt = inp.format
+    if fmt is Format.BAG_DIR:
+        raise ScanError(f"{inp.label}: a metadata.yaml alone is not a bag; upload the .db3 or .mcap")
+    if fmt.bag_suffix is None:
+        raise ScanError(f"{inp.label}: not a ROS bag (the content looks like {_LOOKS_LIKE[fmt]})")
+    with inp.on_disk() as path:
+        yield path
+
+
+def _resolve_bag(path: Path, inp: Input) -> Path:
+    """The path to hand to ``AnyReader`` for a bag file, bag folder or ``metadata.yaml``.
+
+    The content is sniffed (through ``inp.format``) only for a file that is neither a
+    ``metadata.yaml`` nor a storage file beside one.
+    """
+    label = inp.label
+    if inp.is_dir:
+        return _resolve_dir(path, label)
+    if path.name == "metadata.yaml":
+        return _resolve_dir(path.parent, label)
+    if path.suffix in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file():
+        return _resolve_dir(path.parent, label)
+    fmt = inp.format
+    suffix = fmt.bag_suffix
+    if suffix is None:
+        what = _LOOKS_LIKE.get(fmt, "bag metadata")
+        raise ScanError(f"{label}: not a ROS bag (the content looks like {what})")
+    if path.suffix != suffix:
+        raise ScanError(
+            f"{label}: looks like a {suffix} bag; rename it to end in "
+            f"{suffix} (rosbags picks the reader by suffix)"
+        )
+    return path
+
+
+def _resolve_dir(path: Path, label: str) -> Path:
+    """A ROS 2 bag folder (with ``metadata.yaml``), or its one storage file (without)."""
+    if (path / "metadata.yaml").is_file():
+        _check_size(sum(f.stat().st_size for f in path.iterdir() if f.is_file()), label, "bag")
+        return path
+    storage = sorted(f for f in path.iterdir() if f.suffix in (".db3", ".mcap"))
+    if len(storage) == 1:
+        _check_file(storage[0], str(storage[0]))
+        return storage[0]
+    raise ScanError(f"{label}: folder is not a ROS 2 bag (no metadata.yaml)")
+
+
+def _scan_topics(topics: Mapping[str, Any]) -> list[str]:
+    """Sorted names of the LaserScan topics."""
+    return sorted(name for name, info in topics.items() if info.msgtype == _LASERSCAN_TYPE)
+
+
+def _pick_topic(topics: Mapping[str, Any], topic: str | None, label: str) -> str:
+    """The LaserScan topic to read, by name or as the only one."""
+    scan_topics = _scan_topics(topics)
+    listed = ", ".join(scan_topics) or "none"
+    if topic is None:
+        if len(scan_topics) == 1:
+            return scan_topics[0]
+        if not scan_topics:
+            others = ", ".join(f"{n} [{i.msgtype}]" for n, i in sorted(topics.items()))
+            raise ScanError(f"{label}: no {_LASERSCAN_TYPE} topic (topics: {others or 'none'})")
+        raise ScanError(
+            f"{label}: {len(scan_topics)} LaserScan topics ({listed}); name the one to read"
+        )
+    for name in (topic, "/" + topic.lstrip("/"), topic.lstrip("/")):
+        if name in topics:
+            if topics[name].msgtype != _LASERSCAN_TYPE:
+                raise ScanError(
+                    f"{label}: topic {name} is {topics[name].msgtype}, not {_LASERSCAN_TYPE}"
+                )
+            return name
+    raise ScanError(f"{label}: no topic {topic} in the bag (LaserScan topics: {listed})")
+
+
+def _read_bag_at(bag: Path, topic: str | None, label: str, warnings: list[str]) -> list[LaserScan]:
+    """Read the LaserScan messages of the resolved bag at ``bag``, appending to ``warnings``."""
+    with _open_bag(bag, label) as reader:
+        topics = _call(label, bag, getattr, reader, "topics")
+        name = _pick_topic(topics, topic, label)
+        static_tf = _read_static_tf(reader, topics, label, bag)
+        T_cache: dict[str, Pose | None] = {}
+        scans: list[LaserScan] = []
+        mismatched = 0
+        messages = _guarded(reader.messages(connections=topics[name].connections), label, bag)
+        for connection, t_ns, raw in messages:
+            msg = _call(label, bag, reader.deserialize, raw, connection.msgtype)
+            where = f"{label}: {name} message {len(scans) + 1}"
+            header = _field(msg, "header", where)
+            stamp_msg = _field(header, "stamp", where)
+            stamp = int(_field(stamp_msg, "sec", where)) + 1e-9 * int(
+                _field(stamp_msg, "nanosec", where)
+            )
+            frame = str(_field(header, "frame_id", where))
+            ranges = np.asarray(_field(msg, "ranges", where), dtype=np.float64)
+            _check_beams(ranges.size, where)
+            angle_min = float(_field(msg, "angle_min", where))
+            angle_max = float(_field(msg, "angle_max", where))
+            increment = float(_field(msg, "angle_increment", where))
+            if not math.isfinite(angle_max):
+                raise ScanError(f"{where}: angle_max is {angle_max}")
+            if math.isfinite(angle_min) and math.isfinite(increment) and increment != 0.0:
+                mismatched += _count_mismatch(ranges.size, angle_min, angle_max, increment)
+            if frame not in T_cache:
+                T_cache[frame] = _lidar_mount(static_tf, frame, label, warnings)
+            scans.append(
+                _make_scan(
+                    ranges,
+                    angle_min,
+                    increment,
+                    float(_field(msg, "range_min", where)),
+                    float(_field(msg, "range_max", where)),
+                    where,
+                    frame_id=frame,
+                    stamp=stamp if stamp > 0.0 else 1e-9 * t_ns,
+                    source=f"{label}:{name}#{len(scans) + 1}",
+                    T_base_lidar=T_cache[frame],
+                )
+            )
+    if not scans:
+        raise ScanError(f"{label}: topic {name} has no messages")
+    if mismatched:
+        warnings.append(
+            f"{label}: {mismatched} {name} messages have a ranges length that does not match "
+            "angle_min/angle_max/angle_increment; using len(ranges)"
+        )
+    return scans

@@ -1,0 +1,92 @@
+"""Calls into ``rosbags``, each turning the library's exceptions into `ScanError`.
+
+A bag is third-party binary data, and the library raises many exception types for a
+damaged one; the bag and ``/tf_static`` readers call it only through these helpers
+(open an ``AnyReader``, one guarded call, a guarded iteration, a message field), so that
+every failure is one `ScanError` naming the file. ``rosbags`` is imported on first use.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
+
+from ..errors import ScanError
+
+if TYPE_CHECKING:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys.store import Typestore
+
+_T = TypeVar("_T")
+
+
+@contextlib.contextmanager
+def _bag_errors(label: str, bag: Path) -> Iterator[None]:
+    """Turn any exception from ``rosbags`` (or the storage beneath it) into `ScanError`.
+
+    Used only around calls into the library: a bag is third-party binary data and the
+    library's readers raise many types (their ``ReaderError``, ``apsw`` errors, ``struct``
+    and decompression errors, ...) for damaged input.
+    """
+    try:
+        yield
+    except ScanError:
+        raise
+    except Exception as err:
+        detail = str(err).replace(str(bag), label) or type(err).__name__
+        hint = ""
+        if "index" in detail.lower() and bag.suffix == ".bag":
+            hint = " (a bag cut short needs `rosbag reindex`)"
+        raise ScanError(f"{label}: cannot read bag: {detail}{hint}") from err
+
+
+def _call(label: str, bag: Path, func: Callable[..., _T], *args: Any) -> _T:
+    """Run one library call under `_bag_errors`."""
+    with _bag_errors(label, bag):
+        return func(*args)
+
+
+def _guarded(items: Iterator[_T], label: str, bag: Path) -> Iterator[_T]:
+    """Iterate a library generator, each step under `_bag_errors`."""
+    while True:
+        with _bag_errors(label, bag):
+            try:
+                item = next(items)
+            except StopIteration:
+                return
+        yield item
+
+
+@functools.cache
+def _default_typestore() -> Typestore:
+    """Message types for bags that carry no definitions (older ROS 2 ``.db3``)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.LATEST)
+
+
+@contextlib.contextmanager
+def _open_bag(bag: Path, label: str) -> Iterator[AnyReader]:
+    """An open ``AnyReader`` on ``bag``, closed on exit."""
+    from rosbags.highlevel import AnyReader
+
+    with _bag_errors(label, bag):
+        reader = AnyReader([bag], default_typestore=_default_typestore())
+        reader.open()
+    try:
+        yield reader
+    finally:
+        with contextlib.suppress(Exception):
+            reader.close()
+
+
+def _field(obj: object, name: str, where: str) -> Any:
+    """An attribute of a deserialized message, as a `ScanError` when it is missing."""
+    try:
+        return getattr(obj, name)
+    except AttributeError:
+        raise ScanError(f"{where}: message has no field {name}") from None
+

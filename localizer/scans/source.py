@@ -1,0 +1,386 @@
+"""The input side that every scan format shares: what a source is, its checks, its format.
+
+A source is a path (a file, or a ROS 2 bag folder) or an `Upload` (a file name with its
+bytes, from the GUI). `open_input` checks it once (it exists, is a regular file or a
+folder, is not empty, is within `MAX_FILE_BYTES`) and gives an `Input`, the one thing
+every format reader takes: it opens the bytes as a binary stream, reads the head that
+`sniff` detects the `Format` from (once, on first use), and puts an upload on disk for
+``rosbags``. The helpers below read payloads (gunzipped when the magic says so) and text,
+and enforce the size and beam limits, so that every format reads them the same way.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import functools
+import gzip
+import io
+import os
+import re
+import tempfile
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO, TypeAlias, cast
+
+from ..errors import ScanError
+
+MAX_FILE_BYTES = 2 * 1024**3
+"""Largest scan file (or bag folder, or decompressed gzip stream) accepted, in bytes."""
+
+MAX_BEAMS = 1_000_000
+"""Most beams accepted in one scan."""
+
+_GZIP_MAGIC = b"\x1f\x8b"
+_BAG1_MAGIC = b"#ROSBAG V2.0"
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_SNIFF_BYTES = 64 * 1024
+
+_CARMEN_LINE = re.compile(
+    rb"^(?:FLASER|RLASER|ROBOTLASER\d|RAWLASER\d|ODOM|PARAM|NEFF|SYNC|TRUEPOS|LASER\d)[ \t]",
+    re.MULTILINE,
+)
+_ECHO_KEY = re.compile(
+    rb"^(?:header|angle_min|angle_max|angle_increment|range_max|ranges)[ \t]*:", re.MULTILINE
+)
+
+
+class Format(enum.Enum):
+    """The scan formats that `read_scans` tells apart.
+
+    ``ECHO``: a ``ros2 topic echo`` / ``rostopic echo`` YAML dump; ``CARMEN``: a CARMEN
+    log; ``BAG1``: a ROS 1 ``.bag``; ``DB3`` and ``MCAP``: one ROS 2 storage file;
+    ``BAG_DIR``: a ROS 2 bag folder (or its ``metadata.yaml``).
+    """
+
+    ECHO = "echo"
+    CARMEN = "carmen"
+    BAG1 = "bag1"
+    DB3 = "db3"
+    MCAP = "mcap"
+    BAG_DIR = "bag_dir"
+
+    @property
+    def bag_suffix(self) -> str | None:
+        """The suffix ``rosbags`` needs on a bag file of this format; ``None`` if not a bag file."""
+        return _BAG_SUFFIX.get(self)
+
+
+_BAG_SUFFIX = {Format.BAG1: ".bag", Format.DB3: ".db3", Format.MCAP: ".mcap"}
+_FORMAT_BY_SUFFIX = {
+    ".bag": Format.BAG1,
+    ".db3": Format.DB3,
+    ".mcap": Format.MCAP,
+    ".log": Format.CARMEN,
+    ".clf": Format.CARMEN,
+    ".gz": Format.CARMEN,
+    ".yaml": Format.ECHO,
+    ".yml": Format.ECHO,
+}
+
+
+@dataclass(frozen=True)
+class Upload:
+    """A file uploaded in the GUI: its original name and its bytes.
+
+    Attributes
+    ----------
+    name : str
+        The file name; it names the file in messages and tells the format when the
+        content does not. A ROS 2 bag must be one ``.db3`` or ``.mcap`` file.
+    content : bytes
+        The file's bytes.
+    """
+
+    name: str
+    content: bytes
+
+
+ScanSource: TypeAlias = str | os.PathLike[str] | Upload
+"""What the readers accept: a path (a file or a ROS 2 bag folder) or an `Upload`."""
+
+
+@dataclass(frozen=True)
+class Input:
+    """A source that passed the file checks, ready for one read (see `open_input`).
+
+    Attributes
+    ----------
+    label : str
+        How messages and ``LaserScan.source`` name it: the path as given, or the upload's
+        file name (``"upload"`` when it has none).
+    name : str
+        The file name that the format is guessed from when the content does not tell.
+    path : Path or None
+        The file or folder on disk; ``None`` for an upload.
+    content : bytes
+        The upload's bytes (empty for a path).
+    is_dir : bool
+        Whether ``path`` is a folder (a ROS 2 bag folder, if anything).
+    """
+
+    label: str
+    name: str
+    path: Path | None = None
+    content: bytes = b""
+    is_dir: bool = False
+
+    @functools.cached_property
+    def head(self) -> bytes:
+        """The first 64 KiB, that `sniff` reads (empty for a folder)."""
+        if self.path is None:
+            return self.content[:_SNIFF_BYTES]
+        if self.is_dir:
+            return b""
+        with _open_binary(self.path, self.label) as raw:
+            try:
+                return raw.read(_SNIFF_BYTES)
+            except OSError as err:
+                raise ScanError(f"{self.label}: cannot read ({err.strerror or err})") from err
+
+    @functools.cached_property
+    def format(self) -> Format:
+        """The detected format, sniffed on first use only (a folder is `Format.BAG_DIR`)."""
+        if self.is_dir:
+            return Format.BAG_DIR
+        return sniff(self.head, self.name, self.label)
+
+    def open_binary(self) -> BinaryIO:
+        """The whole input as a binary stream: the open file, or the upload in memory."""
+        if self.path is None:
+            return io.BytesIO(self.content)
+        if self.is_dir:
+            raise ScanError(f"{self.label}: not a regular file")
+        return _open_binary(self.path, self.label)
+
+    @contextlib.contextmanager
+    def on_disk(self) -> Iterator[Path]:
+        """The input as a path: its own, or for an upload a temporary copy, removed on exit.
+
+        ``rosbags`` reads files only, and picks its reader by suffix, so the copy is named
+        after the upload with the suffix of its detected format.
+        """
+        if self.path is not None:
+            yield self.path
+            return
+        stem = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(self.label).stem) or "upload"
+        suffix = self.format.bag_suffix or Path(self.name).suffix
+        with tempfile.TemporaryDirectory(prefix="globloc-bag-") as tmp:
+            path = Path(tmp) / f"{stem}{suffix}"
+            try:
+                path.write_bytes(self.content)
+            except OSError as err:
+                raise ScanError(f"{self.label}: cannot write a temporary copy ({err})") from err
+            yield path
+
+
+def open_input(source: ScanSource) -> Input:
+    """Check a source and wrap it as an `Input`; the format is not sniffed yet.
+
+    Parameters
+    ----------
+    source : str, path-like or Upload
+        A file, a folder (a ROS 2 bag) or an upload.
+
+    Returns
+    -------
+    Input
+
+    Raises
+    ------
+    ScanError
+        If the file does not exist, cannot be read, is not a regular file, is empty or is
+        over `MAX_FILE_BYTES`; if the upload is empty or over `MAX_FILE_BYTES`. A folder is
+        checked by the bag reader.
+    """
+    if isinstance(source, Upload):
+        label = source.name or "upload"
+        _check_size(len(source.content), label)
+        if not source.content:
+            raise ScanError(f"{label}: empty file")
+        return Input(label, Path(label).name, content=source.content)
+    path = Path(source)
+    label = str(source)
+    if path.is_dir():
+        return Input(label, path.name, path=path, is_dir=True)
+    _check_file(path, label)
+    return Input(label, path.name, path=path)
+
+
+def sniff(head: bytes, name: str, label: str) -> Format:
+    """Detect the format from the first bytes, then from the file name.
+
+    Parameters
+    ----------
+    head : bytes
+        The first 64 KiB of the file (or all of it, when shorter).
+    name : str
+        The file name, whose suffix decides when the content does not.
+    label : str
+        How messages name the file.
+
+    Returns
+    -------
+    Format
+        Never `Format.BAG_DIR` for a folder (this reads files); `Format.BAG_DIR` means a
+        ROS 2 ``metadata.yaml``.
+
+    Raises
+    ------
+    ScanError
+        If ``head`` is empty, is corrupt or empty gzip data, is a gzip-compressed bag, or
+        neither the content nor the suffix tells the format.
+
+    Notes
+    -----
+    In order: the ROS 1 bag, SQLite and MCAP magic bytes; for gzip, the decompressed head
+    (a compressed bag is an error) with the suffix before ``.gz``; for text (no NUL byte),
+    ``metadata.yaml`` or ``rosbag2_bagfile_information``, then ``# CARMEN`` or a CARMEN
+    message keyword at a line start, then a LaserScan key at a line start; last the suffix
+    (``.bag``, ``.db3``, ``.mcap``, ``.log``/``.clf``/``.gz``, ``.yaml``/``.yml``; never a
+    bag suffix for gzip data).
+    """
+    if not head:
+        raise ScanError(f"{label}: empty file")
+    suffix = Path(name).suffix.lower()
+    if head.startswith(_BAG1_MAGIC):
+        return Format.BAG1
+    if head.startswith(_SQLITE_MAGIC):
+        return Format.DB3
+    if head.startswith(_MCAP_MAGIC):
+        return Format.MCAP
+    text = head
+    gz = head.startswith(_GZIP_MAGIC)
+    if gz:
+        try:
+            text = zlib.decompressobj(wbits=31).decompress(head, _SNIFF_BYTES)
+        except zlib.error as err:
+            raise ScanError(f"{label}: corrupt gzip data ({err})") from err
+        if not text:
+            raise ScanError(f"{label}: gzip holds no data (empty or truncated)")
+        if text.startswith((_BAG1_MAGIC, _SQLITE_MAGIC, _MCAP_MAGIC)):
+            raise ScanError(f"{label}: gzip-compressed bag; decompress it first")
+        suffix = Path(Path(name).stem).suffix.lower() or ".gz"
+    if b"\x00" not in text:
+        if name == "metadata.yaml" or b"rosbag2_bagfile_information" in text:
+            return Format.BAG_DIR
+        if text.lstrip().startswith(b"# CARMEN") or _CARMEN_LINE.search(text):
+            return Format.CARMEN
+        if _ECHO_KEY.search(text):
+            return Format.ECHO
+    found = _FORMAT_BY_SUFFIX.get(suffix)
+    if found is not None and not (gz and found.bag_suffix is not None):
+        return found
+    raise ScanError(
+        f"{label}: unknown scan format (expected a ROS 1 .bag, a ROS 2 bag folder, .db3 "
+        "or .mcap, a CARMEN log, or a `ros2 topic echo` YAML dump)"
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Files, limits and payloads
+
+
+def _check_file(path: Path, label: str) -> None:
+    """Raise unless ``path`` is a readable, non-empty regular file within the size limit."""
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError as err:
+        raise ScanError(f"{label}: no such file") from err
+    except OSError as err:
+        raise ScanError(f"{label}: cannot read ({err.strerror or err})") from err
+    if not path.is_file():
+        raise ScanError(f"{label}: not a regular file")
+    _check_size(size, label)
+    if size == 0:
+        raise ScanError(f"{label}: empty file")
+
+
+def _check_size(size: int, label: str, what: str = "file") -> None:
+    """Refuse inputs over `MAX_FILE_BYTES`."""
+    if size > MAX_FILE_BYTES:
+        raise ScanError(
+            f"{label}: {what} has {size} bytes, over the limit of {MAX_FILE_BYTES} bytes"
+        )
+
+
+def _check_beams(n: int, where: str) -> None:
+    """Refuse scans over `MAX_BEAMS` beams."""
+    if n > MAX_BEAMS:
+        raise ScanError(f"{where}: {n} beams in one scan, over the limit of {MAX_BEAMS}")
+
+
+def _open_binary(path: Path, label: str) -> BinaryIO:
+    """Open ``path`` for binary reading, as a `ScanError` on failure."""
+    try:
+        return path.open("rb")
+    except OSError as err:
+        raise ScanError(f"{label}: cannot open ({err.strerror or err})") from err
+
+
+def _maybe_gunzip(raw: BinaryIO) -> tuple[BinaryIO, bool]:
+    """The stream, wrapped in a gzip reader when it starts with the gzip magic; may raise OSError."""
+    gz = raw.read(2) == _GZIP_MAGIC
+    raw.seek(0)
+    return (cast(BinaryIO, gzip.GzipFile(fileobj=raw, mode="rb")) if gz else raw), gz
+
+
+def _read_payload(raw: BinaryIO, label: str) -> bytes:
+    """All bytes of a stream, gunzipped when it starts with the gzip magic."""
+    gz = False
+    try:
+        stream, gz = _maybe_gunzip(raw)
+        data = stream.read(MAX_FILE_BYTES + 1)
+    except (EOFError, OSError, zlib.error) as err:
+        what = "truncated or corrupt gzip data" if gz else "read error"
+        raise ScanError(f"{label}: {what} ({err})") from err
+    _check_size(len(data), label, "decompressed data")
+    if not data.strip():
+        raise ScanError(f"{label}: empty file")
+    return data
+
+
+def _decode_text(data: bytes, label: str) -> str:
+    """Decode UTF-8 text, as a `ScanError` when it is not."""
+    if b"\x00" in data:
+        raise ScanError(f"{label}: binary data, not a YAML text dump")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise ScanError(f"{label}: not UTF-8 text (byte {err.start})") from err
+
+
+def _numbered_lines(raw: BinaryIO, label: str) -> Iterator[tuple[int, bytes]]:
+    """Yield ``(line number, line)``, gunzipping when needed.
+
+    A line is yielded only once the next one was read, so a gzip stream cut short is
+    reported as truncated rather than as a malformed last line.
+    """
+    try:
+        stream, gz = _maybe_gunzip(raw)
+    except OSError as err:
+        raise ScanError(f"{label}: cannot read ({err.strerror or err})") from err
+    held: tuple[int, bytes] | None = None
+    lineno = 0
+    total = 0
+    lines = iter(stream)
+    while True:
+        try:
+            line = next(lines)
+        except StopIteration:
+            break
+        except (EOFError, OSError, zlib.error) as err:
+            what = "truncated or corrupt gzip data" if gz else "read error"
+            raise ScanError(f"{label}: {what} after line {lineno} ({err})") from err
+        total += len(line)
+        if total > MAX_FILE_BYTES:
+            _check_size(total, label, "decompressed data" if gz else "file")
+        if held is not None:
+            yield held
+        lineno += 1
+        held = (lineno, line)
+    if held is not None:
+        yield held

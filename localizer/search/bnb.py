@@ -1,0 +1,390 @@
+r"""Exact global search by branch and bound over translation and heading (``--method bnb``).
+
+The grid search (`localizer.search.grid`) scores a coarse grid and refines the best
+poses; it can step over a narrow basin. This module finds the pose of lowest J on the
+grid of *every* free map cell and a fine set of headings (`localizer.search.headings`),
+exactly, without scoring most of it, after the multi-level search of Cartographer's
+FastCorrelativeScanMatcher2D (Hess et al. 2016, §V):
+
+1. **Pyramid.** Min-pooled copies of the distance field, one per level p = 1..L, where
+   level p holds the minimum over windows of ``2^p + 1`` cells (`localizer.pyramid`,
+   built once per map by the `PreparedMap`). The extra cell covers the bilinear
+   footprint: the pooled value under a point is at most what bilinear sampling reads
+   anywhere in the window.
+2. **Nodes and bounds.** A node is a block of ``2^k x 2^k`` cells times ``2^j``
+   consecutive headings. Over the node's headings a point at range r stays within
+   ``r α`` of its position at the mid heading (α the half-width), so each point reads
+   one pooled value, from the level whose window covers its whole footprint. Every loss
+   is >= 0 and non-decreasing in d, so the sum of the losses of these values, with each
+   point's own σᵢ², is a lower bound of J over the node; any partial sum is one too,
+   which stops a bound as soon as it reaches the threshold.
+3. **Threshold.** The work grows with the pruning threshold, and J* is not known. A
+   first search on a quarter of the points (a spread prefix of their order), its
+   threshold doubled until a leaf lies below it, gives poses whose full J bounds J*
+   from above; the full search then runs once, pruning at that bound plus a margin.
+4. **Runners-up.** Each root keeps its K best *mutually distinct* leaves (the rule of
+   `HypothesisConfig.distinct`), and prunes at the K-th of them, at ``best + margin``
+   and at the shared threshold, whichever is lowest. So the best pose's own neighbours
+   do not crowd out the runners-up that the ambiguity check and the GUI need; every
+   distinct pose below ``exact_below`` (>= J* + margin unless K were found below it) is
+   exact. The margin defaults to what the ambiguity check can flag
+   (`HypothesisConfig.default_margin` per point); if a round's threshold cut into it,
+   one more round runs up to it. Greedy dives fill the list when fewer than K distinct
+   poses lie below the threshold (`BnbResult.n_exact` counts the rest).
+5. **Parallel and deterministic.** The roots (blocks of ``2^L`` cells times ``2^J``
+   headings) are searched in parallel (Numba ``prange``, dynamic chunks of one root),
+   each depth first, best child first, into its own output rows; the rows are merged
+   serially with a fixed tie-break, and the threshold is shared only between kernel
+   calls, so the result does not depend on the thread schedule or count.
+6. **Free space.** Only free cells (inside ``region``) are leaves; an "any free cell in
+   the block" pyramid skips every block without one before its bound is computed.
+
+Leaves are cell centres. The best leaf is the exact minimum of J over that grid (the
+tests check it against `localizer.search.exhaustive.exhaustive_leaves`); each hypothesis then goes through
+`refine_grid` from one cell and one heading step, as in the grid path.
+
+Notes
+-----
+J is eq 10 of method.md with the configured loss and the per-point σᵢ² of eqs 11-13,
+at the search's decimated points with σᵢ² widened by half a cell and half a heading step
+(as the grid search widens it by half a grid step). For a node N the bound is
+
+.. math:: \underline{J}(N) = \sum_i \rho\big(P_{p_i}[r_0 + \ell r_i, c_0 + \ell c_i],
+          \sigma_i^2\big) \le \min_{q \in N} J(q)
+
+with :math:`P_p` the level-p min-pooled field, :math:`(\ell r_i, \ell c_i)` the
+top-left cell of point i's footprint over the node's headings and :math:`p_i` the level
+that covers it (a point whose footprint exceeds the top level adds 0).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from .. import frames
+from .._types import FloatArray, IntArray, Region
+from ..errors import LocalizerError
+from ..hypotheses import HypothesisConfig
+from ..kernels.bnb import BnbProblem, _bnb_batch, _bnb_dives, _node_value
+from ..model import ModelConfig, ScanPoints, costs_grid
+from ..prepared import PreparedMap
+from ..stats import BnbStats, SearchStats
+from .common import Progress, SearchResult, refine_grid, report
+from .config import BnbConfig, SearchConfig
+from .headings import HeadingTables, heading_tables, search_points
+
+CALLS_PER_ROUND = 4
+SUB_POINTS_MIN = 24
+
+
+def tree_depth(prepared: PreparedMap, config: BnbConfig) -> int:
+    """Pooled levels for this map: ``config.depth``, or fewer on a small map."""
+    size = max(prepared.frame.n_rows, prepared.frame.n_cols)
+    return int(max(1, min(config.depth, math.ceil(math.log2(max(size, 2))))))
+
+
+def _max_cost(model: ModelConfig, n_points: int) -> float:
+    """An upper bound of J for any pose (inf for the Gaussian loss)."""
+    if model.loss == "truncated":
+        return 0.5 * model.truncation**2 * n_points
+    if model.loss == "mixture":
+        return -math.log(model.random_weight) * n_points
+    return math.inf
+
+
+@dataclass(frozen=True)
+class BnbResult:
+    """The leaves that the branch and bound found, before refinement.
+
+    Attributes
+    ----------
+    poses : (K, 3) grid-frame poses (cell centres, headings ``t * step``), best first.
+    cost : (K,) J of each at the search points.
+    step : the heading step [rad].
+    n_exact : how many of the first poses are exact (the rest come from dives).
+    exact_below : every distinct pose with J below this was searched exactly.
+    lookups : pooled reads plus point samples.
+    stats : the tree's counters.
+    timing : ``pyramid_s`` and ``coarse_s``.
+    """
+
+    poses: FloatArray
+    cost: FloatArray
+    step: float
+    n_exact: int
+    exact_below: float
+    lookups: int
+    stats: BnbStats
+    timing: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class _Counters:
+    """Running totals over the kernel calls of one search."""
+
+    lookups: int = 0
+    nodes: int = 0
+    leaves: int = 0
+    searched: int = 0
+    rounds: int = 0
+    per_level: IntArray | None = None
+
+    def add(self, counters: IntArray) -> None:
+        self.lookups += int(counters[:, 0].sum() + counters[:, 1].sum())
+        self.nodes += int(counters[:, 2].sum())
+        self.leaves += int(counters[:, 3].sum())
+        level = counters[:, 4:].sum(axis=0)
+        self.per_level = level if self.per_level is None else self.per_level + level
+
+
+@dataclass(frozen=True)
+class _Tree:
+    """What every round over one set of points reads."""
+
+    problem: BnbProblem
+    n_roots: int
+    top_k: int
+    nms_cells: tuple[float, float]
+    hypotheses: HypothesisConfig
+    to_poses: Callable[[IntArray, IntArray, IntArray], FloatArray]
+
+
+def _distinct(tree: _Tree, poses: FloatArray, cost: FloatArray) -> tuple[IntArray, float]:
+    """The distinct poses kept, and the K-th cost (inf while fewer than K)."""
+    keep = tree.hypotheses.distinct(poses, cost, tree.top_k)
+    tau = float(cost[keep[-1]]) if len(keep) >= tree.top_k else math.inf
+    return keep, tau
+
+
+def _rounds(
+    tree: _Tree, tau: float, schedule: bool, margin: float, worst: float, counters: _Counters,
+    progress: Progress | None, span: tuple[float, float],
+) -> tuple[FloatArray, FloatArray, float]:
+    """Search rounds below every root: ``(poses, cost, exact_below)`` of distinct leaves.
+
+    With ``schedule``, a round that finds no leaf doubles ``tau`` (J* lay above it);
+    without, ``tau`` must already be >= J*. A round whose threshold cut runners-up within
+    ``margin`` of the best is followed by one more up to there.
+    """
+    order = np.arange(tree.n_roots, dtype=np.int64)
+    rad2, yaw_steps = tree.nms_cells
+    k_max = tree.top_k
+    cand_poses = np.empty((0, 3))
+    cand_cost = np.empty(0)
+    rounds = 0
+    while True:
+        rounds += 1
+        counters.rounds += 1
+        tau_run = tau if tau < worst else math.inf
+        # a few calls per round, for progress and cancel; the threshold is shared between
+        # calls only, so the result does not depend on the thread schedule
+        for n_call, tasks in enumerate(np.array_split(order, CALLS_PER_ROUND)):
+            tasks = np.ascontiguousarray(tasks)
+            if len(tasks):
+                counters.searched += len(tasks)
+                out_c, out_r, out_k, out_t, per_task = _bnb_batch(
+                    tree.problem, tasks, tau_run, margin, k_max, rad2, yaw_steps
+                )
+                counters.add(per_task)
+                jj, qq = np.nonzero(np.isfinite(out_c))
+                if len(jj):
+                    new = tree.to_poses(out_r[jj, qq], out_k[jj, qq], out_t[jj, qq])
+                    cand_poses = np.vstack([cand_poses, new])
+                    cand_cost = np.concatenate([cand_cost, out_c[jj, qq]])
+                    keep, tau_k = _distinct(tree, cand_poses, cand_cost)
+                    cand_poses, cand_cost = cand_poses[keep], cand_cost[keep]
+                    tau_run = min(tau_run, tau_k, float(cand_cost[0]) + margin)
+            done = 1.0 - 0.5**rounds * (1.0 - (n_call + 1) / CALLS_PER_ROUND)
+            report(progress, span[0] + (span[1] - span[0]) * done, "branch and bound")
+        if math.isinf(tau_run):
+            break
+        if not len(cand_cost):
+            if not schedule:
+                break
+            tau *= 2.0  # J* lies above this round's threshold
+            continue
+        goal = min(float(cand_cost[0]) + margin, worst)
+        full = len(cand_cost) >= k_max and cand_cost[k_max - 1] <= tau_run
+        if full or tau_run >= goal:
+            break
+        tau = goal  # runners-up up to J* + margin were cut by this round's threshold
+    return cand_poses, cand_cost, float(tau_run)
+
+
+@dataclass(frozen=True)
+class _Roots:
+    """The roots of the tree: nodes ``(depth, top_j, r[m], c[m], u[m])``."""
+
+    depth: int
+    top_j: int
+    r: IntArray
+    c: IntArray
+    u: IntArray
+
+
+def _problem(prepared: PreparedMap, pts: ScanPoints, tables: HeadingTables, model: ModelConfig,
+             region: Region | None, roots: _Roots) -> BnbProblem:
+    """The kernels' bundle for one set of points."""
+    f = prepared.field
+    pyramid = prepared.pyramid(roots.depth)
+    free = prepared.free_pyramid(region, roots.depth)
+    loss = model.view()
+    return BnbProblem(
+        f.distance, f.pad, f.n_rows, f.n_cols, f.outside,
+        pyramid.levels, pyramid.outside, pyramid.quantum,
+        tables.offsets, tables.lo_r, tables.lo_c, tables.span, tables.fr, tables.fc,
+        np.ascontiguousarray(0.5 / pts.sigma2), loss.loss_id, loss.param,
+        free.flat, free.offsets, free.widths, free.heights,
+        roots.depth, roots.top_j, roots.r, roots.c, roots.u,
+    )
+
+
+def branch_and_bound(
+    prepared: PreparedMap,
+    points: ScanPoints,
+    model: ModelConfig,
+    search: SearchConfig,
+    config: BnbConfig,
+    hypotheses: HypothesisConfig,
+    progress: Progress | None = None,
+) -> BnbResult:
+    """Up to ``search.top_k`` distinct leaves of lowest J, over all free cells and 360°.
+
+    The best leaf is the exact minimum of J (at the `search_points`) over every allowed
+    cell centre and the T headings; the runners-up are exact below
+    ``BnbResult.exact_below``. See the module notes.
+    """
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    depth = tree_depth(prepared, config)
+    cached = prepared.has_pyramid(depth)
+    prepared.pyramid(depth)
+    free = prepared.free_pyramid(search.region, depth)
+    if not free.level(0).any():
+        where = "inside the search region" if search.region is not None else "in the map"
+        raise LocalizerError(f"no free cells {where}: nowhere for the robot to stand")
+    timing["pyramid_s"] = 0.0 if cached else time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    frame = prepared.frame
+    res = frame.resolution
+    pts, n_t, top_j = search_points(points, config, res)
+    tables = heading_tables(pts.xy[:, 0], pts.xy[:, 1], res, n_t, top_j)
+    br, bc = np.nonzero(free.level(depth))
+    n_ang = n_t >> top_j
+    roots = _Roots(
+        depth, top_j,
+        np.ascontiguousarray(np.repeat(br.astype(np.int64) << depth, n_ang)),
+        np.ascontiguousarray(np.repeat(bc.astype(np.int64) << depth, n_ang)),
+        np.ascontiguousarray(np.tile(np.arange(n_ang, dtype=np.int64), len(br))),
+    )
+    n_roots = len(roots.r)
+    step = tables.step
+    counters = _Counters()
+
+    def to_poses(r: IntArray, c: IntArray, t: IntArray) -> FloatArray:
+        u, v = frames.cell_to_grid(frame, r, c)
+        return np.column_stack([u, v, t * step])
+
+    per_point = config.margin if config.margin is not None else hypotheses.default_margin
+    nms = hypotheses.in_cells(res, step)
+    report(progress, 0.02, "branch and bound")
+
+    # 1. a quarter of the points: cheap rounds that find the pose of least J on them (no
+    #    margin: only an incumbent is wanted, the full search below is exact on its own)
+    n_sub = min(len(pts), max(SUB_POINTS_MIN, len(pts) // 4))
+    sub = pts.subset(np.arange(n_sub))
+    sub_tree = _Tree(_problem(prepared, sub, tables.first_points(n_sub), model, search.region, roots),
+                     n_roots, search.top_k, nms, hypotheses, to_poses)
+    with numba.parallel_chunksize(1):
+        sub_poses, _, _ = _rounds(sub_tree, config.tau_start * n_sub, True, 0.0, _max_cost(model, len(sub)),
+                                  counters, progress, (0.02, 0.3))
+    sub_rounds, sub_lookups = counters.rounds, counters.lookups
+
+    # 2. the full J of those poses bounds J*: one full search from there
+    tree = _Tree(_problem(prepared, pts, tables, model, search.region, roots),
+                 n_roots, search.top_k, nms, hypotheses, to_poses)
+    picks = np.unique(np.linspace(0, n_roots - 1, min(n_roots, config.dives)).astype(np.int64))
+    _, dive_leaf, reads = _bnb_dives(tree.problem, np.ascontiguousarray(picks))
+    counters.lookups += int(reads.sum())
+    incumbent = math.inf
+    rows, cols = frames.cell_containing(frame, sub_poses[:, 0], sub_poses[:, 1])
+    for pose, r, c in zip(sub_poses, rows, cols, strict=True):
+        t = int(round(pose[2] / step)) % n_t
+        incumbent = min(incumbent, float(_node_value(tree.problem, 0, 0, int(r), int(c), t)))
+    counters.lookups += len(sub_poses) * len(pts)
+    margin = per_point * len(pts)
+    worst = _max_cost(model, len(pts))
+    with numba.parallel_chunksize(1):
+        cand_poses, cand_cost, exact_below = _rounds(
+            tree, (incumbent + margin) * (1 + 1e-12) + 1e-12, True, margin, worst, counters, progress, (0.3, 0.8)
+        )
+    n_exact = len(cand_cost)
+    found = np.nonzero(np.isfinite(dive_leaf[:, 0]))[0]
+    if len(cand_cost) < search.top_k and len(found):
+        extra_poses = to_poses(dive_leaf[found, 1], dive_leaf[found, 2], dive_leaf[found, 3])
+        all_poses = np.vstack([cand_poses, extra_poses])
+        all_cost = np.concatenate([cand_cost, dive_leaf[found, 0]])
+        keep, _ = _distinct(tree, all_poses, all_cost)
+        cand_poses, cand_cost = all_poses[keep], all_cost[keep]
+    if not len(cand_cost):
+        raise LocalizerError("branch and bound found no pose (no free cell could be scored)")
+    timing["coarse_s"] = time.perf_counter() - t1
+    stats = BnbStats(
+        headings=n_t, roots=n_roots, searched_roots=counters.searched, rounds=counters.rounds,
+        sub_rounds=sub_rounds, sub_lookups=sub_lookups, exact_hypotheses=n_exact, exact_below=exact_below,
+        incumbent=incumbent, nodes=counters.nodes, leaves=counters.leaves, best_cost=float(cand_cost[0]),
+        nodes_per_level=tuple(int(v) for v in counters.per_level) if counters.per_level is not None else (),
+    )
+    return BnbResult(cand_poses, cand_cost, step, n_exact, exact_below, counters.lookups, stats, timing)
+
+
+def bnb_search(
+    prepared: PreparedMap,
+    points: ScanPoints,
+    model: ModelConfig,
+    search: SearchConfig,
+    config: BnbConfig,
+    hypotheses: HypothesisConfig,
+    progress: Progress | None = None,
+) -> SearchResult:
+    """Top-K distinct poses of lowest J over all free cells and 360°, then refined.
+
+    Parameters
+    ----------
+    prepared : the map; its pyramids are built on first use and kept there.
+    points : base-frame scan points; ``config.points`` of them drive the search and
+        ``search.fine_points`` the refinement.
+    model : the observation model (loss, σ²).
+    search, config, hypotheses : region and top-K; the tree; the distinctness rule.
+    progress : ``progress(fraction, stage)``; returning ``False`` cancels.
+
+    Returns
+    -------
+    SearchResult with map-frame poses best first. Its ``timing`` has ``pyramid_s``
+    (0 when cached), ``coarse_s`` (the branch and bound), ``refine_s`` and ``search_s``.
+    """
+    t0 = time.perf_counter()
+    field_ = prepared.field
+    found = branch_and_bound(prepared, points, model, search, config, hypotheses, progress)
+    timing = dict(found.timing)
+    t2 = time.perf_counter()
+    fine = points.decimate(search.fine_points)
+    refined, n_eval = refine_grid(field_, fine, model, found.poses, field_.resolution, found.step, config.refine_levels)
+    final_cost = costs_grid(field_, fine, model, refined)
+    lookups = found.lookups + (n_eval + len(refined)) * len(fine)
+    report(progress, 0.95, "refine")
+    final = hypotheses.distinct(refined, final_cost, search.top_k)
+    timing["refine_s"] = time.perf_counter() - t2
+    timing["search_s"] = time.perf_counter() - t0
+    evaluations = found.stats.nodes + found.stats.leaves + n_eval + len(refined)
+    return SearchResult(
+        frames.poses_grid_to_map(field_.frame, refined[final]), final_cost[final], fine, timing,
+        SearchStats(evaluations, lookups, found.stats),
+    )
