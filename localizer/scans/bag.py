@@ -64,8 +64,8 @@ def read_bag(source: ScanSource, topic: str | None = None) -> ScanRead:
     a warning is returned when a transform on the chain is tilted by more than 0.05 rad
     (the projection then only approximates the mounting, and an upside-down lidar mirrors
     the beams). Without a path between the two frames ``T_base_lidar`` is ``None``, with a
-    warning. So is a ``len(ranges)`` that does not match ``angle_max`` by more than one
-    beam (the ranges are trusted).
+    warning. A ``len(ranges)`` that differs by more than one beam from what ``angle_max``
+    implies gives a warning too (the ranges are trusted).
     """
     return _read_bag(open_input(source), topic)
 
