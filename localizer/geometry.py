@@ -23,7 +23,9 @@ def wrap_angle(theta: float) -> float:
 def wrap_angles(theta: np.ndarray | float) -> np.ndarray:
     """Wrap angles (any shape) to (-pi, pi]."""
     wrapped = np.pi - np.remainder(np.pi - np.asarray(theta, dtype=np.float64), 2.0 * np.pi)
-    return wrapped
+    # the remainder of a tiny negative number rounds to 2π, which would give -π
+    out: np.ndarray = np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)
+    return out
 
 
 def compose(T_a_b: Pose, T_b_c: Pose) -> Pose:

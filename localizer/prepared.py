@@ -119,8 +119,7 @@ class PreparedMap:
             if found is not None:
                 self._free.move_to_end(key)
                 return found
-        built = free_pyramid(self.allowed(region), depth)
-        with self._lock:
+            built = free_pyramid(self.allowed(region), depth)
             self._free[key] = built
             while len(self._free) > FREE_PYRAMIDS_KEPT:
                 self._free.popitem(last=False)
