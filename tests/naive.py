@@ -1,8 +1,9 @@
-"""Plain NumPy references for the branch-and-bound kernels (slow, written for clarity).
+"""Plain NumPy references for the kernels (slow, written for clarity).
 
-Each function restates a definition from `localizer.kernels` / `localizer.bnb` without
-the tricks the kernels use (van Herk blocks, heading tables, early exits): the tests
-compare the kernels against these on seeded random inputs.
+Each function restates a definition from `localizer.kernels`, `localizer.pyramid` or
+`localizer.search.bnb` without the tricks the kernels use (van Herk blocks, heading
+tables, early exits, in-place compaction): the tests compare the kernels against these
+on seeded random inputs.
 """
 
 from __future__ import annotations
@@ -24,10 +25,16 @@ def windowed_min(a: np.ndarray, window: int) -> np.ndarray:
 
 
 def quantize_down(d: np.ndarray, quantum: float, cap: int = 255) -> np.ndarray:
-    """The largest integer q <= cap with ``q * quantum <= d``, as uint8; NaN and d <= 0 give 0."""
+    """``floor(d / quantum)``, one less while that times ``quantum`` is above d, as uint8.
+
+    ``cap`` from ``cap * quantum`` up (+inf included); NaN and d <= 0 give 0. Where
+    ``d / quantum`` rounds to just below an integer k with ``k * quantum == d`` this is
+    k - 1, not the largest q: still a lower bound, as the kernel's.
+    """
     d = np.where(np.isnan(d), 0.0, d)
     q = np.floor(np.minimum(d, cap * quantum) / quantum)
     q = np.where(q * quantum > d, q - 1, q)
+    q = np.where(d >= cap * quantum, cap, q)
     return np.clip(q, 0, cap).astype(np.uint8)
 
 
@@ -141,3 +148,73 @@ def cell_poses(n_rows: int, res: float, rows: np.ndarray, cols: np.ndarray, thet
     v = (n_rows - np.asarray(rows) - 0.5) * res
     uu, tt = np.meshgrid(np.arange(len(u)), thetas, indexing="ij")
     return np.column_stack([u[uu.ravel()], v[uu.ravel()], tt.ravel()])
+
+
+def same_leaf(a: tuple[int, int, int], b: tuple[int, int, int], rad2: float, yaw_steps: float, n_t: int) -> bool:
+    """Whether leaves ``(row, col, heading)`` are one hypothesis (`HypothesisConfig.distinct`).
+
+    Closer than ``sqrt(rad2)`` cells *and* than ``yaw_steps`` headings, the headings
+    counted the short way round the circle of ``n_t``.
+    """
+    d2 = (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2
+    dt = min((a[2] - b[2]) % n_t, (b[2] - a[2]) % n_t)
+    return d2 < rad2 and dt < yaw_steps
+
+
+def topk_insert(kept: list[tuple[float, int, int, int]], leaf: tuple[float, int, int, int], k_max: int,
+                rad2: float, yaw_steps: float, n_t: int) -> list[tuple[float, int, int, int]]:
+    """The list of mutually distinct leaves ``(cost, row, col, heading)`` after offering ``leaf``.
+
+    - a kept leaf that is the same hypothesis and no worse drops the new one;
+    - otherwise every kept leaf that is the same hypothesis goes, the others keep their
+      order, and the new leaf goes at the end if there is room;
+    - on a full list it replaces the worst kept leaf (the first of equal worst ones) if
+      it is better, else it is dropped.
+    """
+    cost, *where = leaf
+    cell = (where[0], where[1], where[2])
+    if any(same_leaf((r, c, t), cell, rad2, yaw_steps, n_t) and kc <= cost for kc, r, c, t in kept):
+        return list(kept)
+    out = [k for k in kept if not same_leaf((k[1], k[2], k[3]), cell, rad2, yaw_steps, n_t)]
+    if len(out) < k_max:
+        return [*out, leaf]
+    costs = [k[0] for k in out]
+    worst = costs.index(max(costs))
+    if cost < out[worst][0]:
+        out[worst] = leaf
+    return out
+
+
+def raycast_counts(shape: tuple[int, int], res: float, ox: np.ndarray, oy: np.ndarray, ex: np.ndarray,
+                   ey: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hit and pass counts of rays (ox, oy) -> (ex, ey) in the grid frame (`mapping.build_map`).
+
+    Each valid ray samples its segment every half cell from its start, up to (not
+    including) one cell short of its end; each cell it samples (counted once per run of
+    samples in it) is passed, the cell of its end is hit. A point belongs to the cell that
+    contains it (`frames.cell_containing`); cells off the grid count nowhere.
+    """
+    n_rows, n_cols = shape
+    hits = np.zeros(shape, np.int64)
+    passes = np.zeros(shape, np.int64)
+
+    def cell(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return n_rows - 1 - np.floor(v / res).astype(np.int64), np.floor(u / res).astype(np.int64)
+
+    def count(into: np.ndarray, r: np.ndarray, c: np.ndarray) -> None:
+        on = (r >= 0) & (r < n_rows) & (c >= 0) & (c < n_cols)
+        np.add.at(into, (r[on], c[on]), 1)
+
+    for k in np.flatnonzero(valid):
+        dx, dy = ex[k] - ox[k], ey[k] - oy[k]
+        length = math.sqrt(dx * dx + dy * dy)
+        n = int((length - res) / (0.5 * res))
+        if n > 0:
+            t = (np.arange(n) * 0.5 * res) / length
+            r, c = cell(ox[k] + t * dx, oy[k] + t * dy)
+            new = np.ones(n, bool)
+            new[1:] = (r[1:] != r[:-1]) | (c[1:] != c[:-1])
+            count(passes, r[new], c[new])
+        r, c = cell(np.array([ex[k]]), np.array([ey[k]]))
+        count(hits, r, c)
+    return hits, passes

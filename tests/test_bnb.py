@@ -5,23 +5,19 @@ import numba
 import numpy as np
 import pytest
 
-from localizer import kernels
 from localizer.api import localize
-from localizer.bnb import (
-    QUANTA_PER_CELL,
-    branch_and_bound,
-    build_pyramid,
-    free_pyramid,
-    heading_levels,
-    heading_tables,
-    search_points,
-)
 from localizer.errors import ConfigError, LocalizerError
-from localizer.field import build_field
-from localizer.hypotheses import angle_diff
+from localizer.hypotheses import HypothesisConfig, angle_diff
+from localizer.kernels.bnb import _node_value
+from localizer.kernels.pyramid import _sliding_min_cols, _sliding_min_rows
 from localizer.maps import FREE, OCCUPIED, OccupancyMap
 from localizer.model import ModelConfig, ScanPoints, grid_costs, scan_points
-from localizer.search import SearchCancelled, SearchConfig
+from localizer.prepared import prepare
+from localizer.pyramid import QUANTA_PER_CELL, build_pyramid, free_pyramid
+from localizer.search import BnbConfig, SearchCancelled, SearchConfig, branch_and_bound, exhaustive_leaves
+from localizer.search.bnb import _problem, _Roots
+from localizer.search.headings import heading_levels, heading_tables, search_points
+from localizer.settings import Settings
 
 from . import naive
 from .synth import raycast, room_map
@@ -41,10 +37,10 @@ def _small_map(origin=(0.0, 0.0, 0.0)):
 @pytest.fixture(scope="module")
 def small():
     grid = _small_map()
-    field = build_field(grid, pad_m=0.3)
+    prepared = prepare(grid, pad_m=0.3)
     scan = raycast(grid, (2.63, 1.37, 0.4), n_beams=90, range_max=6.0, noise=0.01, seed=3)
     assert scan.valid.sum() > 80
-    return grid, field, scan
+    return prepared, prepared.field, scan
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (7, 13), (40, 65), (3, 130)])
@@ -54,12 +50,12 @@ def test_sliding_min_matches_naive(shape, window):
     a = rng.integers(0, 255, shape).astype(np.uint8)
     tmp = np.empty_like(a)
     out = np.empty_like(a)
-    kernels._sliding_min_rows(a, tmp, window)
-    kernels._sliding_min_cols(tmp, out, window)
+    _sliding_min_rows(a, tmp, window)
+    _sliding_min_cols(tmp, out, window)
     np.testing.assert_array_equal(out, naive.windowed_min(a, window))
     f = rng.uniform(0, 5, shape)
     f_out = np.empty_like(f)
-    kernels._sliding_min_cols(f, f_out, window)
+    _sliding_min_cols(f, f_out, window)
     expected = np.array([[f[r, c : c + window].min() for c in range(shape[1])] for r in range(shape[0])])
     np.testing.assert_array_equal(f_out, expected)
 
@@ -85,9 +81,11 @@ def test_pyramid_matches_naive_with_inf_and_nan(small):
 def test_free_pyramid_is_any_of_the_block():
     rng = np.random.default_rng(5)
     allowed = rng.random((13, 22)) < 0.05
-    flat, off, widths, heights = free_pyramid(allowed, 3)
+    free = free_pyramid(allowed, 3)
+    flat, off, widths, heights = free.flat, free.offsets, free.widths, free.heights
     for k in range(4):
         level = flat[off[k] : off[k] + heights[k] * widths[k]].reshape(heights[k], widths[k])
+        np.testing.assert_array_equal(free.level(k), level)
         s = 1 << k
         for i in range(heights[k]):
             for j in range(widths[k]):
@@ -100,28 +98,27 @@ def test_heading_levels_split_evenly():
         assert (n >= n_min and n % (1 << top) == 0 and (n >> top) >= 8) or top == 0
 
 
-def _setup(field, scan, loss, points=40):
-    """Search points, heading tables and pyramid as `branch_and_bound` builds them."""
+def _setup(prepared, scan, loss, points=40):
+    """Search points, heading tables, pyramid and kernel bundle as `branch_and_bound` builds them."""
+    field = prepared.field
     model = ModelConfig(loss=loss)
-    config = SearchConfig(bnb_points=points, bnb_depth=4)
+    config = BnbConfig(points=points, depth=4)
     pts, n_t, top_j = search_points(scan_points([scan], model), config, field.resolution)
     tables = heading_tables(pts.xy[:, 0], pts.xy[:, 1], field.resolution, n_t, top_j)
-    pyr = build_pyramid(field, 4)
-    return model, config, pts, tables, pyr
+    pyr = prepared.pyramid(4)
+    no_roots = np.zeros(0, np.int64)  # `_node_value` reads no roots
+    prob = _problem(prepared, pts, tables, model, None, _Roots(4, top_j, no_roots, no_roots, no_roots))
+    return model, prob, pts, tables, pyr
 
 
-def _kernel_value(field, pyr, tables, pts, model, k, j, r0, c0, u):
-    return kernels._node_value(
-        pyr.levels, field.distance, field.pad, field.outside, pyr.outside, tables.offsets, tables.lo_r,
-        tables.lo_c, tables.span, tables.fr, tables.fc, np.ascontiguousarray(0.5 / pts.sigma2),
-        model.loss_id, float(model.loss_param), k, j, r0, c0, u, pyr.quantum,
-    )
+def _kernel_value(prob, k, j, r0, c0, u):
+    return _node_value(prob, k, j, r0, c0, u)
 
 
 @pytest.mark.parametrize("loss", LOSSES)
 def test_bound_matches_naive_and_is_admissible(small, loss):
-    grid, field, scan = small
-    model, _, pts, tables, pyr = _setup(field, scan, loss)
+    prepared, field, scan = small
+    model, prob, pts, tables, pyr = _setup(prepared, scan, loss)
     assert len(pts) == 40 and tables.top >= 3
     rng = np.random.default_rng(2024)
     w2 = 0.5 / pts.sigma2
@@ -137,7 +134,7 @@ def test_bound_matches_naive_and_is_admissible(small, loss):
         r0 = int(rng.integers(-1, field.n_rows // size + 2)) * size  # some nodes hang off the map
         c0 = int(rng.integers(-1, field.n_cols // size + 2)) * size
         u = int(rng.integers(0, n_t >> j))
-        got = _kernel_value(field, pyr, tables, pts, model, k, j, r0, c0, u)
+        got = _kernel_value(prob, k, j, r0, c0, u)
         want = naive.node_bound(pyr.levels, pyr.quantum, int(pyr.outside), field.pad, pts.xy[:, 0],
                                 pts.xy[:, 1], w2, loss, model.loss_param, field.resolution, n_t, k, j, r0, c0, u)
         assert got == pytest.approx(want, rel=1e-12, abs=1e-12)
@@ -155,14 +152,14 @@ def test_bound_matches_naive_and_is_admissible(small, loss):
 
 @pytest.mark.parametrize("loss", LOSSES)
 def test_leaf_cost_is_the_bilinear_J(small, loss):
-    grid, field, scan = small
-    model, _, pts, tables, pyr = _setup(field, scan, loss)
+    prepared, field, scan = small
+    model, prob, pts, tables, pyr = _setup(prepared, scan, loss)
     rng = np.random.default_rng(8)
     for _ in range(40):
         r = int(rng.integers(-3, field.n_rows + 3))
         c = int(rng.integers(-3, field.n_cols + 3))
         t = int(rng.integers(0, tables.n_headings))
-        got = _kernel_value(field, pyr, tables, pts, model, 0, 0, r, c, t)
+        got = _kernel_value(prob, 0, 0, r, c, t)
         pose = naive.cell_poses(field.n_rows, field.resolution, [r], [c], [t * tables.step])
         want = naive.pose_costs(field.distance, field.pad, field.n_rows, field.resolution, field.outside,
                                 pts.xy[:, 0], pts.xy[:, 1], pts.sigma2, loss, model.loss_param, pose)[0]
@@ -173,17 +170,18 @@ def test_leaf_cost_is_the_bilinear_J(small, loss):
 @pytest.mark.parametrize("origin", [(0.0, 0.0, 0.0), (2.0, -1.0, 2.5)])
 def test_bnb_finds_the_exhaustive_grid_minimum(loss, origin):
     grid = _small_map(origin)
-    field = build_field(grid, pad_m=0.3)
+    prepared = prepare(grid, pad_m=0.3)
+    field = prepared.field
     ox, oy, oyaw = origin
     c, s = math.cos(oyaw), math.sin(oyaw)
     truth = (ox + c * 0.75 - s * 1.55, oy + s * 0.75 + c * 1.55, oyaw + 2.2)
     scan = raycast(grid, truth, n_beams=90, range_max=6.0, noise=0.01, seed=4)
     model = ModelConfig(loss=loss)
-    config = SearchConfig(bnb_points=40, bnb_depth=4, bnb_margin=math.inf, top_k=3)
+    cfg = Settings(model=model).replace(bnb_points=40, bnb_depth=4, bnb_margin=math.inf, top_k=3)
     points = scan_points([scan], model)
-    found = branch_and_bound(field, points, model, config)
+    found = branch_and_bound(prepared, points, model, cfg.search, cfg.bnb, cfg.hypotheses)
     # exhaustive: every free cell centre times every heading, with the same points
-    pts, n_t, _ = search_points(points, config, field.resolution)
+    pts, n_t, _ = search_points(points, cfg.bnb, field.resolution)
     rows, cols = np.nonzero(field.free)
     positions = np.column_stack([(cols + 0.5) * field.resolution, (field.n_rows - rows - 0.5) * field.resolution])
     J = grid_costs(field, pts, model, positions, np.arange(n_t) * (2 * math.pi / n_t))
@@ -206,39 +204,69 @@ def test_bnb_finds_the_exhaustive_grid_minimum(loss, origin):
 
 
 def test_bnb_is_deterministic_across_thread_counts(small):
-    grid, field, scan = small
+    prepared, field, scan = small
     model = ModelConfig()
-    config = SearchConfig(bnb_points=60, bnb_depth=4, bnb_margin=math.inf)
+    cfg = Settings.from_options(bnb_points=60, bnb_depth=4, bnb_margin=math.inf)
     points = scan_points([scan], model)
     old = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
-        one = branch_and_bound(field, points, model, config)
+        one = branch_and_bound(prepared, points, model, cfg.search, cfg.bnb, cfg.hypotheses)
         numba.set_num_threads(old)
-        many = branch_and_bound(field, points, model, config)
+        many = branch_and_bound(prepared, points, model, cfg.search, cfg.bnb, cfg.hypotheses)
     finally:
         numba.set_num_threads(old)
     np.testing.assert_array_equal(one.poses, many.poses)
     np.testing.assert_array_equal(one.cost, many.cost)
 
 
+@pytest.mark.parametrize("region", [None, (0.5, 0.4, 1.9, 1.6)])
+@pytest.mark.parametrize("origin", [(0.0, 0.0, 0.0), (2.0, -1.0, 2.5)])
+def test_bnb_best_leaf_equals_exhaustive_leaves(origin, region):
+    grid = _small_map(origin)
+    prepared = prepare(grid, pad_m=0.3)
+    ox, oy, oyaw = origin
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    truth = (ox + c * 2.35 - s * 0.65, oy + s * 2.35 + c * 0.65, oyaw - 1.1)
+    scan = raycast(grid, truth, n_beams=90, range_max=6.0, noise=0.01, seed=9)
+    model = ModelConfig()
+    if region is not None:  # the region is given in the map's own frame
+        corners = np.array([[region[0], region[1]], [region[2], region[3]], [region[0], region[3]],
+                            [region[2], region[1]]])
+        x = ox + c * corners[:, 0] - s * corners[:, 1]
+        y = oy + s * corners[:, 0] + c * corners[:, 1]
+        region = (float(x.min()), float(y.min()), float(x.max()), float(y.max()))
+    cfg = Settings(model=model).replace(bnb_points=40, bnb_depth=4, region=region)
+    points = scan_points([scan], model)
+    found = branch_and_bound(prepared, points, model, cfg.search, cfg.bnb, cfg.hypotheses)
+    pose, cost, lookups = exhaustive_leaves(prepared, points, model, cfg.search, cfg.bnb)
+    assert found.cost[0] == pytest.approx(cost, rel=1e-12, abs=1e-12)
+    pts, n_t, _ = search_points(points, cfg.bnb, prepared.frame.resolution)
+    assert lookups == n_t * int(prepared.allowed(cfg.search.region).sum()) * len(pts)
+    assert found.stats.headings == n_t and found.stats.best_cost == found.cost[0]
+    # the exhaustive pose is a leaf: a cell centre in the grid frame
+    np.testing.assert_allclose(pose[:2] % prepared.frame.resolution, prepared.frame.resolution / 2, atol=1e-9)
+
+
 @pytest.mark.parametrize("truth", [(2.3, 2.1, 0.4), (8.6, 1.4, -2.6)])
 def test_localize_with_bnb_finds_the_true_pose(truth):
     grid = room_map()
     scan = raycast(grid, truth, n_beams=180, noise=0.01)
-    hyps = localize(grid, [scan], search=SearchConfig(method="bnb"))
+    hyps = localize(grid, [scan], Settings.from_options(method="bnb"))
     best = hyps.best.pose
     assert math.hypot(best[0] - truth[0], best[1] - truth[1]) < 0.06
     assert abs(float(angle_diff(best[2], truth[2]))) < math.radians(1.0)
     assert hyps.best.covariance_ok
-    assert hyps.timing["lookups"] > 0
-    assert hyps.timing["bnb_searched_roots"] <= hyps.timing["bnb_roots"] * hyps.timing["bnb_rounds"]
+    assert hyps.stats.lookups > 0
+    tree = hyps.stats.bnb
+    assert tree is not None
+    assert tree.searched_roots <= tree.roots * tree.rounds
 
 
 def test_bnb_keeps_distinct_runners_up_in_a_symmetric_room():
     grid = room_map(pillar=False)
     scan = raycast(grid, (3.0, 2.0, 0.3), n_beams=180)
-    hyps = localize(grid, [scan], search=SearchConfig(method="bnb"))
+    hyps = localize(grid, [scan], Settings.from_options(method="bnb"))
     assert len(hyps.candidates) >= 2
     a, b = hyps.candidates[0].pose, hyps.candidates[1].pose
     assert math.hypot(a[0] - b[0], a[1] - b[1]) > 0.5 or abs(float(angle_diff(a[2], b[2]))) > 0.3
@@ -249,21 +277,21 @@ def test_bnb_region_and_cancel():
     grid = room_map()
     scan = raycast(grid, (2.3, 2.1, 0.4), n_beams=120)
     box = (5.5, 0.5, 9.5, 5.5)
-    boxed = localize(grid, [scan], search=SearchConfig(method="bnb", region=box))
+    boxed = localize(grid, [scan], Settings.from_options(method="bnb", region=box))
     for cand in boxed.candidates:
         x, y, _ = cand.pose
         assert box[0] - 0.2 <= x <= box[2] + 0.2 and box[1] - 0.2 <= y <= box[3] + 0.2
     with pytest.raises(SearchCancelled):
-        localize(grid, [scan], search=SearchConfig(method="bnb"), progress=lambda f, stage: False)
+        localize(grid, [scan], Settings.from_options(method="bnb"), progress=lambda f, stage: False)
     with pytest.raises(LocalizerError, match="no free cells inside the search region"):
-        localize(grid, [scan], search=SearchConfig(method="bnb", region=(100, 100, 101, 101)))
+        localize(grid, [scan], Settings.from_options(method="bnb", region=(100, 100, 101, 101)))
 
 
 def test_bnb_rejects_points_that_are_not_finite(small):
-    _, field, _ = small
+    prepared, _, _ = small
     bad = ScanPoints(np.array([[1.0, np.nan]]), np.array([1.0]), np.array([0.01]))
     with pytest.raises(LocalizerError, match="finite"):
-        branch_and_bound(field, bad, ModelConfig(), SearchConfig())
+        branch_and_bound(prepared, bad, ModelConfig(), SearchConfig(), BnbConfig(), HypothesisConfig())
 
 
 @pytest.mark.parametrize(
@@ -281,7 +309,7 @@ def test_bnb_rejects_points_that_are_not_finite(small):
 )
 def test_bad_bnb_config(kwargs, match):
     with pytest.raises(ConfigError, match=match):
-        SearchConfig(**kwargs)
+        Settings.from_options(**kwargs)
 
 
 def test_bnb_is_the_default_method():

@@ -10,6 +10,7 @@ import yaml
 
 from localizer.cli import main
 from localizer.maps import save_map
+from localizer.scans import to_echo_yaml
 
 from .synth import raycast, room_map
 
@@ -21,7 +22,7 @@ def files(tmp_path_factory):
     map_path = save_map(grid, tmp / "room.yaml")
     scan = raycast(grid, (2.3, 2.1, 0.4), n_beams=180, noise=0.01)
     scan_path = tmp / "scan.yaml"
-    scan_path.write_text(scan.to_echo_yaml())
+    scan_path.write_text(to_echo_yaml(scan))
     return tmp, map_path, scan_path
 
 

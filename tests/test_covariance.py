@@ -10,6 +10,7 @@ from localizer.field import build_field
 from localizer.maps import FREE, OCCUPIED, OccupancyMap
 from localizer.model import ModelConfig, ScanPoints
 from localizer.search import SearchConfig
+from localizer.settings import Settings
 
 from .synth import corridor_map, raycast
 
@@ -43,17 +44,17 @@ def test_hessian_of_a_wall_matches_the_analytic_value():
 
 def test_endless_corridor_is_flagged_and_closed_corridor_is_long_along_its_axis():
     model = ModelConfig()
-    search = SearchConfig(top_k=1)
+    settings = Settings(model=model, search=SearchConfig(top_k=1))
     # ends far beyond the 8 m lidar range: nothing fixes x
     endless = corridor_map(60.0)
     scan = raycast(endless, (30.0, 1.0, 0.0), range_max=8.0)
-    hyps = localize(endless, [scan], model, SearchConfig(top_k=1, region=(28, 0, 32, 2)))
+    hyps = localize(endless, [scan], Settings(model=model, search=SearchConfig(top_k=1, region=(28, 0, 32, 2))))
     best = hyps.best
     assert (not best.covariance_ok) or best.sigmas[0] > 20 * best.sigmas[1]
     # a 12 m corridor seen whole: x is fixed, but far less well than y
     closed = corridor_map(12.0)
     scan = raycast(closed, (6.0, 1.0, 0.0), range_max=20.0)
-    best = localize(closed, [scan], model, search).best
+    best = localize(closed, [scan], settings).best
     assert best.covariance_ok
     sx, sy, _ = best.sigmas
     assert sx > 2 * sy

@@ -20,12 +20,14 @@ from localizer import export
 from localizer.errors import ExportError, LocalizerError
 from localizer.export import (
     amcl_initial_pose_yaml,
+    candidate_pose_yaml,
     covariance_6x6,
     pose_with_covariance_yaml,
     ros2_pub_command,
     write_pose_yaml,
 )
 from localizer.geometry import quaternion_to_yaw, wrap_angle
+from localizer.hypotheses import Candidate
 
 MSG = "geometry_msgs/msg/PoseWithCovarianceStamped"
 COV = np.array(
@@ -281,6 +283,40 @@ def test_numpy_integer_stamp_is_accepted() -> None:
 
 def test_export_error_is_a_localizer_error() -> None:
     assert issubclass(ExportError, LocalizerError)
+
+
+# --- a search candidate ------------------------------------------------------------------
+
+
+def _candidate(covariance: Any, ok: bool, note: str = "") -> Candidate:
+    return Candidate(pose=(1.25, -3.5, 0.8), cost=12.0, probability=0.9, inlier_fraction=0.95,
+                     covariance=covariance, covariance_ok=ok, covariance_note=note)
+
+
+def test_candidate_pose_yaml_is_the_message_of_its_pose_and_covariance() -> None:
+    cand = _candidate(COV, True)
+    assert candidate_pose_yaml(cand) == pose_with_covariance_yaml(cand.pose, COV, "map", None)
+    text = candidate_pose_yaml(cand, "candidate #2", frame_id="world", stamp=(17, 42))
+    assert text == pose_with_covariance_yaml(cand.pose, COV, frame_id="world", stamp=(17, 42))
+    doc = yaml.safe_load(text)
+    assert doc["header"]["frame_id"] == "world"
+    assert doc["pose"]["covariance"][35] == COV[2, 2]
+
+
+@pytest.mark.parametrize(
+    "covariance, ok, note, match",
+    [
+        (None, False, "J is flat along x", r"^candidate #2 has no covariance \(J is flat along x\)$"),
+        (None, False, "", r"^candidate #2 has no covariance \(Hessian not positive definite\)$"),
+        (COV, False, "", r"candidate #2 has no covariance"),  # flagged, whatever it holds
+        (None, True, "", r"candidate #2 has no covariance"),
+    ],
+)
+def test_candidate_without_a_valid_covariance_is_refused(covariance: Any, ok: bool, note: str, match: str) -> None:
+    with pytest.raises(ExportError, match=match):
+        candidate_pose_yaml(_candidate(covariance, ok, note), "candidate #2")
+    with pytest.raises(ExportError, match="^the candidate has no covariance"):
+        candidate_pose_yaml(_candidate(covariance, ok, note))
 
 
 # --- AMCL parameters ---------------------------------------------------------------------

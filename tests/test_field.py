@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import scipy.ndimage as ndi
 
-from localizer import kernels
 from localizer.errors import ConfigError, MapError
 from localizer.field import build_field
+from localizer.kernels.common import _sample
 from localizer.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap, cell_to_world
 
 
@@ -35,7 +35,7 @@ def test_bilinear_sample_hits_cell_centres_and_interpolates():
     grid = OccupancyMap(data, 0.5, (0.0, 0.0, 0.0))
     f = build_field(grid, pad_m=1.0)
     def sample(u, v):
-        return kernels._sample(f.distance, f.resolution, f.pad, f.n_rows, f.outside, u, v)
+        return _sample(f.view(), u, v)
     # centre of the occupied cell (row 2, col 2) in the grid frame
     centre = cell_to_world(grid, np.array([2]), np.array([2]))[0]
     assert sample(*centre) == pytest.approx(0.0)

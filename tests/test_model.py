@@ -6,14 +6,13 @@ from scipy.ndimage import map_coordinates
 
 from localizer.errors import ConfigError, ScanError
 from localizer.field import build_field
+from localizer.frames import poses_grid_to_map, poses_map_to_grid
 from localizer.model import (
     ModelConfig,
     ScanPoints,
     costs,
     grid_costs,
     inlier_fraction,
-    poses_to_grid,
-    poses_to_map,
     scan_points,
 )
 from localizer.scans import LaserScan
@@ -24,7 +23,7 @@ from .synth import room_map
 def naive_costs(field, points, model, poses_map):
     """Plain NumPy J(q): transform, bilinear sample with scipy, apply the loss."""
     out = []
-    grid_poses = poses_to_grid(field, poses_map)
+    grid_poses = poses_map_to_grid(field.frame, poses_map)
     for x, y, th in grid_poses:
         c, s = math.cos(th), math.sin(th)
         u = x + c * points.xy[:, 0] - s * points.xy[:, 1]
@@ -74,7 +73,7 @@ def test_grid_costs_equal_batch_costs(setup):
     thetas = np.array([0.0, 1.0, -2.5])
     J = grid_costs(field, points, model, positions, thetas)
     poses = np.array([[u, v, t] for t in thetas for u, v in positions])
-    expected = costs(field, points, model, poses_to_map(field, poses)).reshape(3, 30)
+    expected = costs(field, points, model, poses_grid_to_map(field.frame, poses)).reshape(3, 30)
     np.testing.assert_allclose(J, expected, rtol=1e-9)
 
 
@@ -108,7 +107,7 @@ def test_inlier_fraction_counts_points_near_walls(setup):
     model = ModelConfig()
     from .synth import raycast
 
-    pose = (poses_to_map(field, np.array([[3.0, 3.0, 0.2]]))[0])
+    pose = (poses_grid_to_map(field.frame, np.array([[3.0, 3.0, 0.2]]))[0])
     scan = raycast(grid, tuple(pose), n_beams=90, range_max=15)
     pts = scan_points([scan], model)
     assert inlier_fraction(field, pts, model, tuple(pose)) > 0.95
@@ -119,7 +118,7 @@ def test_inlier_fraction_counts_points_near_walls(setup):
 def test_pose_frame_round_trip(setup):
     _, field, _, rng = setup
     poses = np.column_stack([rng.uniform(-5, 5, 20), rng.uniform(-5, 5, 20), rng.uniform(-3, 3, 20)])
-    back = poses_to_map(field, poses_to_grid(field, poses))
+    back = poses_grid_to_map(field.frame, poses_map_to_grid(field.frame, poses))
     np.testing.assert_allclose(back, poses, atol=1e-12)
 
 

@@ -6,7 +6,8 @@ import pytest
 from localizer.api import localize, refine_pose
 from localizer.errors import ConfigError, LocalizerError
 from localizer.hypotheses import angle_diff, non_maximum_suppression, probabilities
-from localizer.search import SearchCancelled, SearchConfig
+from localizer.search import SearchCancelled
+from localizer.settings import Settings
 
 from .synth import raycast, room_map
 
@@ -26,7 +27,7 @@ def test_search_finds_the_true_pose(origin, truth_grid, method):
     tx, ty, tt = truth_grid
     truth = (ox + c * tx - s * ty, oy + s * tx + c * ty, float(angle_diff(tt + oyaw, 0.0)))
     scan = raycast(grid, truth, n_beams=180, noise=0.01)
-    hyps = localize(grid, [scan], search=SearchConfig(method=method))
+    hyps = localize(grid, [scan], Settings.from_options(method=method))
     dxy, dyaw = _err(hyps.best.pose, truth)
     assert dxy < 0.08 and dyaw < math.radians(1.5)
     assert hyps.best.covariance_ok
@@ -44,7 +45,7 @@ def test_search_is_deterministic_and_respects_the_region():
     b = localize(grid, [scan])
     assert [c.pose for c in a.candidates] == [c.pose for c in b.candidates]
     box = (5.5, 0.5, 9.5, 5.5)  # excludes the truth
-    boxed = localize(grid, [scan], search=SearchConfig(region=box))
+    boxed = localize(grid, [scan], Settings.from_options(region=box))
     for cand in boxed.candidates:
         x, y, _ = cand.pose
         assert box[0] - 0.3 <= x <= box[2] + 0.3 and box[1] - 0.3 <= y <= box[3] + 0.3
@@ -83,7 +84,7 @@ def test_region_without_free_space_is_an_error():
     grid = room_map()
     scan = raycast(grid, (2.3, 2.1, 0.4), n_beams=60)
     with pytest.raises(LocalizerError, match="no free cells inside the search region"):
-        localize(grid, [scan], search=SearchConfig(region=(100, 100, 101, 101)))
+        localize(grid, [scan], Settings.from_options(region=(100, 100, 101, 101)))
 
 
 def test_nms_keeps_same_place_facing_another_way():
@@ -111,18 +112,18 @@ def test_probabilities_are_tempered_and_normalised():
 )
 def test_bad_search_config(kwargs, match):
     with pytest.raises(ConfigError, match=match):
-        SearchConfig(**kwargs)
+        Settings.from_options(**kwargs)
 
 
 def test_coarse_positions_never_lie_in_a_wall_that_splits_a_block():
-    from localizer.field import build_field
     from localizer.maps import FREE, OCCUPIED, OccupancyMap
-    from localizer.search import allowed_cells, candidate_positions
+    from localizer.prepared import prepare
+    from localizer.search import candidate_positions
 
     data = np.full((10, 10), FREE, np.int8)
     data[:, 4:6] = OCCUPIED  # the block's centroid would fall in this wall
-    field = build_field(OccupancyMap(data, 0.1, (0.0, 0.0, 0.0)), pad_m=0.2)
-    positions = candidate_positions(field, 1.0, allowed_cells(field, None))
+    prepared = prepare(OccupancyMap(data, 0.1, (0.0, 0.0, 0.0)), pad_m=0.2)
+    positions = candidate_positions(prepared.frame, 1.0, prepared.allowed(None))
     cols = np.floor(positions[:, 0] / 0.1).astype(int)
     rows = 10 - 1 - np.floor(positions[:, 1] / 0.1).astype(int)
     assert np.all(data[rows, cols] == FREE)
@@ -132,7 +133,7 @@ def test_grid_refinement_stays_inside_the_region():
     grid = room_map()
     scan = raycast(grid, (2.3, 2.1, 0.4), n_beams=120)
     box = (2.6, 2.4, 4.0, 4.0)  # the truth lies just outside its lower-left corner
-    hyps = localize(grid, [scan], search=SearchConfig(method="grid", region=box))
+    hyps = localize(grid, [scan], Settings.from_options(method="grid", region=box))
     for cand in hyps.candidates:
         x, y, _ = cand.pose
         assert box[0] - 0.05 <= x <= box[2] + 0.05 and box[1] - 0.05 <= y <= box[3] + 0.05
@@ -149,4 +150,24 @@ def test_grid_refinement_stays_inside_the_region():
 )
 def test_more_bad_search_config(kwargs, match):
     with pytest.raises(ConfigError, match=match):
-        SearchConfig(**kwargs)
+        Settings.from_options(**kwargs)
+
+
+@pytest.mark.parametrize("method", ["grid", "bnb"])
+def test_timing_holds_seconds_and_stats_hold_the_counters(method):
+    grid = room_map()
+    scan = raycast(grid, (2.3, 2.1, 0.4), n_beams=60)
+    hyps = localize(grid, [scan], Settings.from_options(method=method, top_k=3))
+    assert hyps.timing and all(k.endswith("_s") and v >= 0.0 for k, v in hyps.timing.items())
+    assert {"edt_s", "search_s", "covariance_s", "total_s"} <= set(hyps.timing)
+    stats = hyps.stats
+    assert stats.evaluations > 0 and stats.lookups > 0
+    assert (stats.bnb is None) == (method == "grid")
+    doc = hyps.to_dict()
+    assert doc["stats"] == stats.to_dict()
+    assert doc["stats"]["evaluations"] == stats.evaluations and doc["stats"]["lookups"] == stats.lookups
+    if stats.bnb is not None:
+        assert doc["stats"]["headings"] == stats.bnb.headings and doc["stats"]["roots"] == stats.bnb.roots
+        assert isinstance(doc["stats"]["nodes_per_level"], list)
+        assert stats.bnb.nodes > 0 and stats.bnb.leaves > 0
+        assert stats.bnb.heading_step == pytest.approx(2 * math.pi / stats.bnb.headings)
