@@ -148,6 +148,17 @@ def top_down_camera(
     return (cx, cy - 0.01, h), (cx, cy, 0.0)
 
 
+def ground_point(
+    ray_origin: tuple[float, float, float], ray_direction: tuple[float, float, float]
+) -> tuple[float, float] | None:
+    """Where a click ray meets the map plane z = 0 (``None`` for a ray parallel to it)."""
+    o, d = np.asarray(ray_origin, dtype=float), np.asarray(ray_direction, dtype=float)
+    if abs(d[2]) < 1e-9:
+        return None
+    t = -o[2] / d[2]
+    return float(o[0] + t * d[0]), float(o[1] + t * d[1])
+
+
 def probability_rgb(candidate: Candidate) -> tuple[int, int, int]:
     """Blue for unlikely, red for likely (log scale over 6 decades); magenta for manual."""
     p = candidate.probability
@@ -165,7 +176,8 @@ def ellipse_xy(centre: tuple[float, float], cov_xy: np.ndarray, n: int = 48) -> 
     radii = np.sqrt(np.clip(vals, 0.0, None) * CHI2_2DOF_95)
     t = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
     unit = np.stack([np.cos(t) * radii[0], np.sin(t) * radii[1]], axis=1)
-    return unit @ vecs.T + np.asarray(centre)
+    points: np.ndarray = unit @ vecs.T + np.asarray(centre)
+    return points
 
 
 def _loop(points_xy: np.ndarray, z: float) -> np.ndarray:

@@ -4,6 +4,7 @@ Importing this package is cheap: it compiles nothing (Numba kernels compile, or 
 from cache, on first use; `warm_up` does it ahead of time).
 """
 
+from ._types import Region
 from .api import localize, refine_pose, scan_endpoints_in_map, warm_up
 from .covariance import CovarianceConfig
 from .errors import ConfigError, ExportError, LocalizerError, MapError, ScanError
@@ -47,6 +48,7 @@ __all__ = [
     "OccupancyMap",
     "Pose",
     "PreparedMap",
+    "Region",
     "ScanError",
     "ScanPoints",
     "SearchCancelled",

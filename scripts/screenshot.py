@@ -5,11 +5,14 @@
 2. Starts the app in-process, runs the search, selects candidate #1 and saves
    ``docs/screenshot.png`` (ellipses and wedges drawn ×20).
 
-Needs Debian's chromium at ``/usr/bin/chromium``. Run: ``.venv/bin/python scripts/screenshot.py``.
+Needs Debian's chromium at ``/usr/bin/chromium``. Run: ``.venv/bin/python scripts/screenshot.py``;
+``--size 1366x768 --out /tmp/shot.png --no-timing`` takes only a screenshot, of another size
+and elsewhere.
 """
 
 from __future__ import annotations
 
+import argparse
 import re
 import subprocess
 import sys
@@ -37,10 +40,10 @@ def _run_search_and_wait(page: Page, timeout_ms: float = 120_000) -> None:
     page.get_by_text("▶#1").wait_for(timeout=timeout_ms)
 
 
-def _dismiss_webgl_notice(page: Page) -> None:
+def _dismiss_webgl_notice(page: Page, timeout_ms: float = 3000) -> None:
     notice = page.locator(".mantine-Notification-root", has_text="Software WebGL")
     try:
-        notice.wait_for(timeout=3000)
+        notice.wait_for(timeout=timeout_ms)
         notice.locator("button").first.click()
     except Exception:  # no notice in a hardware-accelerated browser
         pass
@@ -78,33 +81,47 @@ def time_serve_to_candidates() -> dict[str, float]:
     return {"url_s": t_url, "page_s": t_page, "candidates_s": t_cands}
 
 
-def save_screenshot() -> None:
-    """Run the demo in-process and save `OUT`."""
+def save_screenshot(out: Path = OUT, width: int = VIEW_W, height: int = VIEW_H) -> None:
+    """Run the demo in-process and save a ``width`` × ``height`` screenshot to ``out``."""
     app = start(DEMO_MAP, [DEMO_SCAN], port=0)
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-            page = browser.new_page(viewport={"width": VIEW_W, "height": VIEW_H})
+            page = browser.new_page(viewport={"width": width, "height": height})
             page.goto(f"http://127.0.0.1:{app.server.get_port()}")
             _dismiss_webgl_notice(page)
-            app.num_scale.value = 20.0
+            app.candidates_panel.num_scale.value = 20.0
             _run_search_and_wait(page)
             app.select(0)
             page.get_by_text("▶#1").scroll_into_view_if_needed()
             time.sleep(3.0)
-            OUT.parent.mkdir(parents=True, exist_ok=True)
-            page.screenshot(path=str(OUT))
+            _dismiss_webgl_notice(page, timeout_ms=500)  # when it came after the first look
+            out.parent.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(out))
             browser.close()
     finally:
         app.server.stop()
 
 
-def main() -> None:
+def _size(text: str) -> tuple[int, int]:
+    match = re.fullmatch(r"(\d+)x(\d+)", text)
+    if match is None:
+        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT, got {text!r}")
+    return int(match.group(1)), int(match.group(2))
+
+
+def main(argv: list[str] | None = None) -> None:
     """Time the demo, then save the screenshot."""
-    timing = time_serve_to_candidates()
-    print(", ".join(f"{k} {v:.1f}" for k, v in timing.items()), "(seconds from globloc serve)")
-    save_screenshot()
-    print(f"saved {OUT}")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", type=_size, default=(VIEW_W, VIEW_H), help="viewport WIDTHxHEIGHT")
+    parser.add_argument("--out", type=Path, default=OUT, help="where to save the screenshot")
+    parser.add_argument("--no-timing", action="store_true", help="skip timing globloc serve")
+    args = parser.parse_args(argv)
+    if not args.no_timing:
+        timing = time_serve_to_candidates()
+        print(", ".join(f"{k} {v:.1f}" for k, v in timing.items()), "(seconds from globloc serve)")
+    save_screenshot(args.out, *args.size)
+    print(f"saved {args.out}")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,7 @@
-"""Unit tests of the browser tool without a browser: drawing geometry, worker, app state."""
+"""Unit tests of the browser tool without a browser: drawing geometry, worker, the panels.
+
+`AppState`'s transitions on their own are in `tests/test_app_state.py`.
+"""
 
 from __future__ import annotations
 
@@ -14,9 +17,10 @@ import pytest
 import yaml
 from viser import transforms as tf
 
-from app import scene
-from app import server as app_server
+from app import scene, warmup
+from app.panels import map as map_panel_module
 from app.server import GloblocApp, start
+from app.state import AppState
 from app.worker import SearchWorker
 from localizer import (
     Candidate,
@@ -30,6 +34,7 @@ from localizer import (
     save_map,
     world_to_cell,
 )
+from localizer.scans import to_echo_yaml
 
 
 def simulate(grid: OccupancyMap, pose: tuple[float, float, float], n: int = 360) -> LaserScan:
@@ -64,7 +69,7 @@ def synthetic_inputs(folder: Path) -> tuple[Path, Path]:
     grid = room()
     map_path = save_map(grid, folder / "room.yaml")
     scan_path = folder / "room_scan.yaml"
-    scan_path.write_text(simulate(grid, (3.0, 3.0, 0.4)).to_echo_yaml())
+    scan_path.write_text(to_echo_yaml(simulate(grid, (3.0, 3.0, 0.4))))
     return map_path, scan_path
 
 
@@ -121,6 +126,16 @@ def test_probability_colour_is_red_for_likely_blue_for_unlikely() -> None:
     assert scene.probability_rgb(cand(float("nan"))) == scene.MANUAL_RGB
 
 
+@pytest.mark.parametrize(("origin", "direction", "expected"), [
+    ((1.0, 2.0, 10.0), (0.0, 0.0, -1.0), (1.0, 2.0)),
+    ((0.0, -1.0, 10.0), (0.0, 0.1, -1.0), (0.0, 0.0)),
+    ((0.0, 0.0, 10.0), (1.0, 0.0, 0.0), None),
+])
+def test_ground_point_is_where_the_click_ray_meets_the_map(origin, direction, expected) -> None:
+    point = scene.ground_point(origin, direction)
+    assert point == (pytest.approx(expected) if expected is not None else None)
+
+
 def test_worker_runs_one_job_at_a_time_and_cancels() -> None:
     worker: SearchWorker[int] = SearchWorker()
     gate, ended = threading.Event(), []
@@ -156,61 +171,75 @@ def _click(app: GloblocApp, x: float, y: float) -> None:
                                         ray_direction=(0.0, 0.1, -1.0), client=None))
 
 
+def _notifications(app: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str, str]]:
+    """Record what the app shows as notifications (no browser is connected)."""
+    shown: list[tuple[str, str, str]] = []
+    monkeypatch.setattr(app, "notify", lambda client, title, body, color="red": shown.append((title, body, color)))
+    return shown
+
+
 def test_search_finds_the_scan_pose_and_exports_it(app: GloblocApp) -> None:
-    app._on_run(SimpleNamespace(client=None))
+    app.search_panel.run(None)
     app.worker.join(60.0)
-    assert len(app.candidates) >= 2 and app.selected == 0
-    x, y, yaw = app.candidates[0].pose
+    state = app.state
+    assert len(state.candidates) >= 2 and state.selected == 0
+    x, y, yaw = state.candidates[0].pose
     assert math.hypot(x - 3.0, y - 3.0) < 0.05 and abs(yaw - 0.4) < 0.02
-    _, _, text = app._export_yaml()
+    _, _, text = state.export_yaml()
     doc = yaml.safe_load(text)
     assert doc["pose"]["pose"]["position"]["x"] == x
-    assert "ros2 topic pub --once /initialpose" in app.md_export.content
+    assert "ros2 topic pub --once /initialpose" in app.export_panel.md_export.content
+    assert "▶#1" in app.candidates_panel.md_table.content
 
 
 def test_click_reads_map_metres_and_selects_nearest(app: GloblocApp) -> None:
-    x, y, _ = app.candidates[1].pose
+    x, y, _ = app.state.candidates[1].pose
     _click(app, x + 0.05, y - 0.05)
-    assert app.last_click == pytest.approx((x + 0.05, y - 0.05))
-    assert app.selected == 1 and app.dd_cand.value == "#2"
-    assert f"{x + 0.05:.3f}" in app.md_click.content
+    assert app.state.last_click == pytest.approx((x + 0.05, y - 0.05))
+    assert app.state.selected == 1 and app.candidates_panel.dd_cand.value == "#2"
+    assert f"{x + 0.05:.3f}" in app.map_panel.md_click.content
+    assert "andidate #2" in app.export_panel.md_export.content  # the export text follows
 
 
 def test_box_region_by_two_clicks(app: GloblocApp) -> None:
-    app._set_mode("box", None)
+    app.set_mode("box", None)
+    assert app.map_panel.md_click.content == "**Click two corners of the box.**"
     _click(app, 5.0, 4.0)
+    assert "Now click second corner" in app.map_panel.md_click.content
     _click(app, 1.0, 1.5)
-    assert app.region == pytest.approx((1.0, 1.5, 5.0, 4.0))
-    assert app._configs()[1].region == app.region
-    assert app.mode == "select"
+    assert app.state.region == pytest.approx((1.0, 1.5, 5.0, 4.0))
+    assert app.state.settings().search.region == app.state.region
+    assert app.state.mode == "select"
+    assert app.search_panel.dd_region.value == "Box"
 
 
 def test_manual_pose_is_refined_and_added(app: GloblocApp) -> None:
-    n = len(app.candidates)
-    app._set_mode("pose", None)
+    n = len(app.state.candidates)
+    app.set_mode("pose", None)
     _click(app, 3.1, 2.9)
     _click(app, 3.1 + math.cos(0.45), 2.9 + math.sin(0.45))
-    assert len(app.candidates) == n + 1 and app.selected == n
-    manual = app.candidates[-1]
+    assert len(app.state.candidates) == n + 1 and app.state.selected == n
+    manual = app.state.candidates[-1]
     assert manual.source == "manual" and manual.covariance is not None
     assert math.hypot(manual.pose[0] - 3.0, manual.pose[1] - 3.0) < 0.05
-    assert app.dd_cand.value == f"#{n + 1} (manual)"
+    assert app.candidates_panel.dd_cand.value == f"#{n + 1} (manual)"
 
 
 def test_unusable_map_keeps_the_old_one(app: GloblocApp) -> None:
-    before = app.grid
+    before = app.state.grid
     empty = OccupancyMap(np.zeros((10, 10), np.int8), 0.05, (0.0, 0.0, 0.0), source="empty")
     with pytest.raises(MapError, match="no occupied cells"):
         app.set_map(empty)
-    assert app.grid is before and app.candidates
+    assert app.state.grid is before and app.state.candidates
 
 
 def test_edt_toggle_swaps_the_images(app: GloblocApp) -> None:
-    app.cb_edt.value = True
-    assert app._edt_image is not None and app._edt_image.visible
-    assert app._occ_image is not None and not app._occ_image.visible
-    app.cb_edt.value = False
-    assert app._occ_image.visible and not app._edt_image.visible
+    panel = app.map_panel
+    panel.cb_edt.value = True
+    assert panel._edt_image is not None and panel._edt_image.visible
+    assert panel._occ_image is not None and not panel._occ_image.visible
+    panel.cb_edt.value = False
+    assert panel._occ_image.visible and not panel._edt_image.visible
 
 
 def test_run_is_guarded_and_cancel_stops_the_search(
@@ -225,28 +254,47 @@ def test_run_is_guarded_and_cancel_stops_the_search(
             time.sleep(0.01)
         raise SearchCancelled("search cancelled")
 
-    monkeypatch.setattr("app.server.localize", slow_localize)
-    before = app.candidates
-    app._on_run(SimpleNamespace(client=None))
+    monkeypatch.setattr("app.panels.search.localize", slow_localize)
+    shown = _notifications(app, monkeypatch)
+    panel = app.search_panel
+    before = app.state.candidates
+    panel.run(None)
     assert started.wait(5.0)
-    assert app.btn_run.disabled and not app.btn_cancel.disabled
-    app._on_run(SimpleNamespace(client=None))  # a second click while running
-    assert app.progress.value == pytest.approx(30.0)
+    assert panel.btn_run.disabled and not panel.btn_cancel.disabled
+    panel.run(None)  # a second click while running
+    assert ("Search running", "wait for it or press Cancel", "yellow") in shown
+    assert panel.progress.value == pytest.approx(30.0)
     app.worker.cancel()  # what the Cancel button does
     app.worker.join(5.0)
     assert calls == [1]
-    assert app.md_status.content == "Search cancelled."
-    assert not app.btn_run.disabled and app.btn_cancel.disabled
-    assert app.candidates is before
+    assert panel.md_status.content == "Search cancelled."
+    assert not panel.btn_run.disabled and panel.btn_cancel.disabled
+    assert app.state.candidates is before
+
+
+def test_bad_settings_are_rejected_at_run(app: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> None:
+    shown = _notifications(app, monkeypatch)
+    panel = app.search_panel
+    panel.num_sr.value, panel.num_sm.value = 0.0, 0.0
+    try:
+        panel.run(None)
+        assert shown and shown[0][0] == "Settings rejected" and "cannot both be 0" in shown[0][1]
+        assert not app.worker.running
+    finally:
+        panel.num_sr.value, panel.num_sm.value = 0.03, 0.05
+    assert app.state.inputs.sigma_r == 0.03  # the widgets write the state
 
 
 def test_ambiguous_result_shows_a_warning(app: GloblocApp) -> None:
-    cands, hyps = app.candidates, app.hyps
+    cands = list(app.state.candidates)
     note = "candidate #2 is 80% as likely as #1: check the candidates before you choose"
-    app._set_candidates(list(cands), Hypotheses(list(cands), True, note))
-    assert app.md_warn.visible and note in app.md_warn.content
-    app._set_candidates(list(cands), hyps)
-    assert not app.md_warn.visible
+    app.state.set_result(Hypotheses(cands, True, note))
+    app.refresh_candidates()
+    warn = app.candidates_panel.md_warn
+    assert warn.visible and note in warn.content
+    app.state.set_result(Hypotheses(cands, False))
+    app.refresh_candidates()
+    assert not warn.visible
 
 
 # Races and start-up, each on a fresh app of its own.
@@ -271,9 +319,9 @@ def test_map_uploads_on_two_threads_load_the_map_once(
     loaded, errors = [], []
     monkeypatch.setattr(fresh, "set_map", lambda grid: loaded.append(grid))
 
-    pending = ("_pending_yaml", "_pending_image")
+    pending = ("pending_yaml", "pending_image")
 
-    class SwitchOnPending(GloblocApp):
+    class SwitchOnPending(AppState):
         """Let the other upload thread run after each read or write of a pending file."""
 
         def __getattribute__(self, name: str):
@@ -287,12 +335,12 @@ def test_map_uploads_on_two_threads_load_the_map_once(
             if name in pending:
                 time.sleep(0.001)
 
-    monkeypatch.setattr(fresh, "__class__", SwitchOnPending)
+    monkeypatch.setattr(fresh.state, "__class__", SwitchOnPending)
     # Both files finish their checks at the same moment, then store and test the pair.
     gate = threading.Barrier(2)
     for name in ("parse_map_yaml", "decode_image"):
-        real = getattr(app_server, name)
-        monkeypatch.setattr(app_server, name, lambda *a, _real=real: (_real(*a), gate.wait(5.0))[0])
+        real = getattr(map_panel_module, name)
+        monkeypatch.setattr(map_panel_module, name, lambda *a, _real=real: (_real(*a), gate.wait(5.0))[0])
 
     def upload(call, *args) -> None:
         try:
@@ -300,17 +348,18 @@ def test_map_uploads_on_two_threads_load_the_map_once(
         except BaseException as err:  # an assert or a double load would land here
             errors.append(err)
 
+    panel = fresh.map_panel
     rounds = 20
     for _ in range(rounds):
-        threads = [threading.Thread(target=upload, args=(fresh.upload_map_yaml, "map.yaml", yaml_bytes)),
-                   threading.Thread(target=upload, args=(fresh.upload_map_image, "map.pgm", image_bytes))]
+        threads = [threading.Thread(target=upload, args=(panel.upload_map_yaml, "map.yaml", yaml_bytes)),
+                   threading.Thread(target=upload, args=(panel.upload_map_image, "map.pgm", image_bytes))]
         for t in threads:
             t.start()
         for t in threads:
             t.join(10.0)
     assert not errors
     assert len(loaded) == rounds  # each pair loads exactly once, whichever file comes last
-    assert fresh._pending_yaml is None and fresh._pending_image is None
+    assert fresh.state.pending_yaml is None and fresh.state.pending_image is None
     assert loaded[0].origin[2] == pytest.approx(0.3)
 
 
@@ -319,72 +368,95 @@ def test_search_result_for_a_replaced_map_is_dropped(
 ) -> None:
     started, gate, seen = threading.Event(), threading.Event(), []
 
-    def stale_localize(grid, scans, model, search, *, field, T_base_lidar, progress):
-        seen.append((grid, field))
+    def stale_localize(prepared, scans, settings, *, T_base_lidar, progress):
+        seen.append(prepared)
         started.set()
         gate.wait(10.0)  # ignores the cancel that set_map sends, as a slow kernel would
         cand = Candidate((3.0, 3.0, 0.4), 1.0, 1.0, 1.0, np.eye(3) * 1e-4, True)
         return Hypotheses([cand], False)
 
-    monkeypatch.setattr("app.server.localize", stale_localize)
-    old_grid, old_field = fresh.grid, fresh.field
-    fresh._on_run(SimpleNamespace(client=None))
+    monkeypatch.setattr("app.panels.search.localize", stale_localize)
+    old_prepared, old_grid = fresh.state.prepared, fresh.state.grid
+    fresh.search_panel.run(None)
     assert started.wait(30.0)
-    assert seen == [(old_grid, old_field)]  # the grid and field of one map
+    assert seen == [old_prepared] and seen[0].grid is old_grid  # the grid and field of one map
     fresh.set_map(room(0.5))
     gate.set()
     fresh.worker.join(10.0)
-    assert fresh.candidates == [] and fresh.selected is None
-    assert "map changed" in fresh.md_status.content
-    assert not fresh.btn_run.disabled
+    assert fresh.state.candidates == [] and fresh.state.selected is None
+    assert "map changed" in fresh.search_panel.md_status.content
+    assert not fresh.search_panel.btn_run.disabled
 
 
 def test_run_waits_for_the_warm_up_and_can_be_cancelled_meanwhile(
     fresh: GloblocApp, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(app_server, "KERNELS_WARM", threading.Event())  # a warm-up still running
+    monkeypatch.setattr(warmup, "KERNELS_WARM", threading.Event())  # a warm-up still running
     calls = []
-    monkeypatch.setattr("app.server.localize", lambda *a, **k: calls.append(1))
-    fresh._on_run(SimpleNamespace(client=None))
+    monkeypatch.setattr("app.panels.search.localize", lambda *a, **k: calls.append(1))
+    status = fresh.search_panel.md_status
+    fresh.search_panel.run(None)
     deadline = time.monotonic() + 5.0
-    while "loading the search kernels" not in fresh.md_status.content and time.monotonic() < deadline:
+    while "loading the search kernels" not in status.content and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert "loading the search kernels" in fresh.md_status.content
+    assert "loading the search kernels" in status.content
     fresh.worker.cancel()
     fresh.worker.join(5.0)
-    assert fresh.md_status.content == "Search cancelled." and calls == []
+    assert status.content == "Search cancelled." and calls == []
 
 
 def test_warm_up_loads_the_kernels_and_never_raises(
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
-    app_server.start_warm_up()  # a no-op when an app already started it
-    assert app_server.KERNELS_WARM.wait(60.0)
+    warmup.start_warm_up()  # a no-op when an app already started it
+    assert warmup.KERNELS_WARM.wait(60.0)
     t0 = time.perf_counter()
-    app_server.warm_up_kernels()  # the real tiny search, kernels already loaded
+    warmup.warm_up_kernels()  # the real tiny search, kernels already loaded
     assert time.perf_counter() - t0 < 5.0
 
     def broken(*args, **kwargs):
         raise RuntimeError("kernel cache unreadable")
 
-    monkeypatch.setattr("app.server.localize", broken)
-    with caplog.at_level(logging.WARNING, logger="app.server"):
-        app_server.warm_up_kernels()
+    monkeypatch.setattr("localizer.api.localize", broken)
+    with caplog.at_level(logging.WARNING):
+        warmup.warm_up_kernels()
     assert "warm-up failed" in caplog.text
-    assert app_server.KERNELS_WARM.is_set()
+    assert warmup.KERNELS_WARM.is_set()
 
 
 def test_start_up_leaves_the_distance_image_for_later(fresh: GloblocApp) -> None:
-    assert fresh._edt_image is None  # no JPEG encoded until the toggle is switched on
-    fresh.cb_edt.value = True
-    assert fresh._edt_image is not None and fresh._edt_image.visible
+    panel = fresh.map_panel
+    assert panel._edt_image is None  # no JPEG encoded until the toggle is switched on
+    panel.cb_edt.value = True
+    assert panel._edt_image is not None and panel._edt_image.visible
 
 
 def test_export_text_without_a_selection(fresh: GloblocApp) -> None:
     fresh.select(None)
-    assert fresh.md_export.content == "Nothing to export: no candidate selected."
+    assert fresh.export_panel.md_export.content == "Nothing to export: no candidate selected."
     with pytest.raises(LocalizerError, match="no candidate selected"):
-        fresh._export_yaml()
+        fresh.state.export_yaml()
+
+
+def test_export_of_a_candidate_without_covariance_fails(
+    fresh: GloblocApp, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    shown = _notifications(fresh, monkeypatch)
+    flat = Candidate((3.0, 3.0, 0.4), 1.0, 1.0, 1.0, None, False, "flat along x")
+    fresh.state.set_result(Hypotheses([flat], False))
+    fresh.refresh_candidates()
+    assert fresh.export_panel.md_export.content == (
+        "Nothing to export: candidate #1 has no covariance (flat along x).")
+    fresh.export_panel.export(None)
+    assert shown == [("Export failed", "candidate #1 has no covariance (flat along x)", "red")]
+
+
+def test_pose_mode_without_scans_is_refused(fresh: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> None:
+    shown = _notifications(fresh, monkeypatch)
+    fresh.state.set_scans([], "")
+    fresh.set_mode("pose", None)
+    assert fresh.state.mode == "select"
+    assert shown == [("No scans", "upload scans before setting a pose", "red")]
 
 
 # Uploads change the map and scans: these tests run last on the shared app.
@@ -401,48 +473,58 @@ def _flaser_log(n_lines: int) -> bytes:
 
 
 def test_carmen_upload_starts_with_one_scan_and_takes_a_range(app: GloblocApp) -> None:
-    app.upload_scans("run.log", _flaser_log(25), None)
-    assert len(app.all_scans) == 25 and len(app.used_scans) == 1
-    app.set_scan_range(3, 7)
-    assert [s.stamp for s in app.used_scans] == [3.5, 4.5, 5.5, 6.5, 7.5]
-    app.set_scan_range(20, 99)
-    assert len(app.used_scans) == 5
-    assert "25 scan(s); using 20..24" in app.md_scans.content
+    app.scans_panel.upload_scans("run.log", _flaser_log(25), None)
+    state = app.state
+    assert len(state.scans) == 25 and len(state.used_scans) == 1
+    app.scans_panel.set_range(3, 7)
+    assert [s.stamp for s in state.used_scans] == [3.5, 4.5, 5.5, 6.5, 7.5]
+    app.scans_panel.set_range(20, 99)
+    assert len(state.used_scans) == 5
+    assert "25 scan(s); using 20..24" in app.scans_panel.md_scans.content
+    assert (app.scans_panel.num_first.value, app.scans_panel.num_last.value) == (20, 24)
 
 
 def test_bag_upload_lists_topics_and_reads_the_chosen_one(app: GloblocApp, tmp_path: Path) -> None:
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    from tests.test_scans_bag import LINKS, ros1_store, ros2_store, write_bag
 
-    from tests.test_readers import LINKS, write_bag
-
-    ts1 = get_typestore(Stores.ROS1_NOETIC)
-    ts1.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
-                                    "tf2_msgs/msg/TFMessage"))
-    ts2 = get_typestore(Stores.ROS2_HUMBLE)
-    bag = write_bag(tmp_path / "run.bag", "bag1", ts1, ts2, topics=("/scan", "/scan_rear"),
+    bag = write_bag(tmp_path / "run.bag", "bag1", ros1_store(), ros2_store(), topics=("/scan", "/scan_rear"),
                     tf=LINKS, count=3)
-    app.upload_scans("run.bag", bag.read_bytes(), None)
-    assert app.dd_topic.visible and app.dd_topic.options == ("/scan", "/scan_rear")
-    assert len(app.all_scans) == 3
-    assert app.lidar_mount == pytest.approx((0.2, 0.15, math.pi / 2), abs=1e-4)
-    app.choose_topic("/scan_rear", None)
-    assert "/scan_rear" in app.md_scans.content
+    panel = app.scans_panel
+    panel.upload_scans("run.bag", bag.read_bytes(), None)
+    assert panel.dd_topic.visible and panel.dd_topic.options == ("/scan", "/scan_rear")
+    assert len(app.state.scans) == 3
+    assert app.state.mount == pytest.approx((0.2, 0.15, math.pi / 2), abs=1e-4)
+    assert panel.num_lx.value == pytest.approx(0.2)
+    panel.choose_topic("/scan_rear", None)
+    assert "/scan_rear" in panel.md_scans.content
+
+
+def test_scan_warnings_are_shown_in_yellow(app: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> None:
+    shown = _notifications(app, monkeypatch)
+    ranges = ", ".join(["2.0"] * 100)
+    odd = (f"angle_min: -1.5\nangle_max: 1.5\nangle_increment: 0.01\nrange_min: 0.1\n"
+           f"range_max: 10.0\nranges: [{ranges}]\n---\n").encode()
+    app.scans_panel.upload_scans("odd.yaml", odd, None)
+    assert [t for t, _, _ in shown] == ["Scans loaded", "Scan warning"]
+    assert "ranges length that does not match" in shown[1][1] and shown[1][2] == "yellow"
+    assert app.state.scan_warnings == (shown[1][1],)
 
 
 def test_bad_scan_upload_keeps_the_scans(app: GloblocApp) -> None:
-    before = app.all_scans
-    app.upload_scans("junk.yaml", b"just: text\n", None)
-    assert app.all_scans is before
+    before = app.state.scans
+    app.scans_panel.upload_scans("junk.yaml", b"just: text\n", None)
+    assert app.state.scans is before
 
 
 @pytest.mark.realdata
 @pytest.mark.skipif(not STATA.is_dir(), reason="shared Stata map not available")
 def test_map_upload_with_another_image_name_and_yaw(app: GloblocApp) -> None:
-    app.upload_map_image("upload.png", (STATA / "basement_fixed.png").read_bytes(), None)
-    assert app.grid.source != "basement_fixed.map.yaml"
-    app.upload_map_yaml("basement_fixed.map.yaml",
-                        (STATA / "basement_fixed.map.yaml").read_bytes(), None)
-    assert app.grid.source == "basement_fixed.map.yaml"
-    assert app.grid.origin[2] == pytest.approx(3.14)
-    assert app.candidates == [] and app.region is None
-    assert "origin [25.900, 48.500, 3.140]" in app.md_map.content
+    panel = app.map_panel
+    panel.upload_map_image("upload.png", (STATA / "basement_fixed.png").read_bytes(), None)
+    assert app.state.grid.source != "basement_fixed.map.yaml"
+    panel.upload_map_yaml("basement_fixed.map.yaml",
+                          (STATA / "basement_fixed.map.yaml").read_bytes(), None)
+    assert app.state.grid.source == "basement_fixed.map.yaml"
+    assert app.state.grid.origin[2] == pytest.approx(3.14)
+    assert app.state.candidates == [] and app.state.region is None
+    assert "origin [25.900, 48.500, 3.140]" in panel.md_map.content

@@ -2,7 +2,8 @@
 
 One server and one page serve the whole module; the tests run in file order and build
 on each other: open the page, search, click candidate #2 in the scene, export it,
-reject a malformed map, and check that no request left the machine.
+reject a malformed map, warn about a doubtful scan file, and check that no request left
+the machine.
 """
 
 from __future__ import annotations
@@ -123,9 +124,9 @@ def test_search_shows_progress_and_candidates(app: GloblocApp, page) -> None:
     run = page.get_by_role("button", name="Run search")
     run.click()
     run.click(force=True)  # a second click while running must not start a second search
-    _wait(lambda: bool(app.candidates), timeout=40, what="search result")
+    _wait(lambda: bool(app.state.candidates), timeout=40, what="search result")
     page.get_by_text("▶#1").wait_for(timeout=10000)
-    assert len(app.candidates) >= 2
+    assert len(app.state.candidates) >= 2
     seen = page.evaluate("window.__progress")
     assert seen and max(seen) == 100, seen
     assert any(0 < v < 100 for v in seen), f"progress bar never moved in between: {seen}"
@@ -135,8 +136,8 @@ def test_search_shows_progress_and_candidates(app: GloblocApp, page) -> None:
 
 def test_click_candidate_two_in_scene(app: GloblocApp, page) -> None:
     client = _client(app)
-    x, y, _ = app.candidates[1].pose
-    others = [np.hypot(c.pose[0] - x, c.pose[1] - y) for c in app.candidates if c is not app.candidates[1]]
+    x, y, _ = app.state.candidates[1].pose
+    others = [np.hypot(c.pose[0] - x, c.pose[1] - y) for c in app.state.candidates if c is not app.state.candidates[1]]
     height = max(4.0, 3.0 * min(others))
     client.camera.position = (x, y - 0.01, height)
     client.camera.look_at = (x, y, 0.0)
@@ -144,10 +145,10 @@ def test_click_candidate_two_in_scene(app: GloblocApp, page) -> None:
     _settle(page)
     u, v = _project(page, client, np.array([x, y, 0.0]))
     page.mouse.click(u, v)
-    _wait(lambda: app.selected == 1, timeout=10, what="candidate #2 selected")
+    _wait(lambda: app.state.selected == 1, timeout=10, what="candidate #2 selected")
     page.get_by_text("▶#2").wait_for(timeout=5000)
-    assert app.last_click is not None
-    assert math.hypot(app.last_click[0] - x, app.last_click[1] - y) < 0.1
+    assert app.state.last_click is not None
+    assert math.hypot(app.state.last_click[0] - x, app.state.last_click[1] - y) < 0.1
     assert page.get_by_role("combobox", name="Candidate").input_value() == "#2"
 
 
@@ -155,31 +156,47 @@ def test_export_downloads_candidate_two(app: GloblocApp, page) -> None:
     with page.expect_download(timeout=10000) as info:
         page.get_by_role("button", name="Export pose").click()
     doc = yaml.safe_load(Path(info.value.path()).read_text())
-    x, y, yaw = app.candidates[1].pose
+    x, y, yaw = app.state.candidates[1].pose
     pos, q = doc["pose"]["pose"]["position"], doc["pose"]["pose"]["orientation"]
     assert (pos["x"], pos["y"]) == (x, y)
     assert math.isclose(2 * math.atan2(q["z"], q["w"]), yaw, abs_tol=1e-12)
     assert doc["header"]["frame_id"] == "map"
     assert len(doc["pose"]["covariance"]) == 36
-    assert app.out is not None and yaml.safe_load(app.out.read_text()) == doc
+    assert app.export_panel.out is not None and yaml.safe_load(app.export_panel.out.read_text()) == doc
     page.get_by_text("ros2 topic pub --once /initialpose", exact=False).first.wait_for()
     assert page.get_by_text("set_initial_pose", exact=False).count() >= 1
 
 
 def test_malformed_map_upload_is_reported(app: GloblocApp, page) -> None:
-    grid_before = app.grid
+    grid_before = app.state.grid
     bad = b"image: map.pgm\nresolution: 0.05\norigin: [1.0, 2.0]\nnegate: 0\n"
     with page.expect_file_chooser() as chooser:
         page.get_by_role("button", name="Upload map YAML").click()
     chooser.value.set_files(files=[{"name": "bad.yaml", "mimeType": "text/yaml", "buffer": bad}])
     page.get_by_text("Map YAML rejected").wait_for(timeout=10000)
     assert page.get_by_text("'origin' must be a list", exact=False).count() >= 1
-    assert app.grid is grid_before
+    assert app.state.grid is grid_before
     # The page keeps working with what it had: choose candidate #1 in the list.
     page.get_by_role("combobox", name="Candidate").click()
     page.get_by_role("option", name="#1", exact=True).click()
-    _wait(lambda: app.selected == 0, timeout=10, what="candidate #1 selected from the list")
+    _wait(lambda: app.state.selected == 0, timeout=10, what="candidate #1 selected from the list")
     page.get_by_text("▶#1").wait_for(timeout=5000)
+
+
+def test_doubtful_scan_upload_shows_its_warning(app: GloblocApp, page) -> None:
+    ranges = ", ".join(["2.0"] * 100)  # angle_max implies 301 beams
+    odd = (f"header:\n  frame_id: laser\nangle_min: -1.5\nangle_max: 1.5\nangle_increment: 0.01\n"
+           f"range_min: 0.1\nrange_max: 10.0\nranges: [{ranges}]\n---\n").encode()
+    with page.expect_file_chooser() as chooser:
+        page.get_by_role("button", name="Upload scans").click()
+    chooser.value.set_files(files=[{"name": "odd_scan.yaml", "mimeType": "text/yaml", "buffer": odd}])
+    page.get_by_text("Scan warning").wait_for(timeout=10000)
+    warning = page.locator(".mantine-Notification-root", has_text="Scan warning")
+    assert "odd_scan.yaml: 1 documents (first: 1) have a ranges length that does not match" in (
+        warning.first.inner_text())
+    assert page.get_by_text("Scans loaded").count() >= 1
+    assert app.state.scan_name == "odd_scan.yaml" and len(app.state.scans) == 1
+    assert app.state.scan_warnings and "ranges length" in app.state.scan_warnings[0]
 
 
 def test_no_request_left_the_machine(requests_seen: list[str]) -> None:

@@ -1,0 +1,83 @@
+"""What a panel may use of the app that owns it: the `Host` interface, and a widget helper.
+
+A panel never touches another panel's widgets; when its change concerns the rest of the
+page (new candidates, a new selection, a new map) it calls the `Host`, which updates
+every panel that shows it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Literal, Protocol
+
+import viser
+
+from localizer import Hypotheses, OccupancyMap
+
+from ..scene import MapLayout
+from ..state import AppState
+from ..worker import SearchWorker
+
+Color = Literal["red", "yellow", "green", "blue"]
+
+
+class Host(Protocol):
+    """The app as its panels see it.
+
+    Attributes
+    ----------
+    state : the page's state; take ``state.lock`` around a change and its drawing.
+    worker : the one background search.
+    scene : where the panels draw (through `app.scene`).
+    layout : where the current map lies in the scene.
+    """
+
+    state: AppState
+    worker: SearchWorker[Hypotheses]
+
+    @property
+    def scene(self) -> viser.SceneApi:
+        """The scene the panels draw in."""
+        ...
+
+    @property
+    def layout(self) -> MapLayout:
+        """Where the current map lies in the scene."""
+        ...
+
+    def notify(self, client: viser.ClientHandle | None, title: str, body: str, color: Color = "red") -> None:
+        """Show a notification to ``client``, or to every page when ``None``."""
+        ...
+
+    def set_map(self, grid: OccupancyMap) -> None:
+        """Use another map everywhere; raises `MapError` (nothing changed) when unusable."""
+        ...
+
+    def set_mode(self, mode: str, client: viser.ClientHandle | None) -> None:
+        """Start a click gesture in the map (`app.state.MODES`)."""
+        ...
+
+    def select(self, k: int | None) -> None:
+        """Select candidate ``k`` and show it everywhere (marker, list, scan, export)."""
+        ...
+
+    def refresh_candidates(self) -> None:
+        """Show the state's candidates and selection everywhere, after they changed."""
+        ...
+
+    def redraw_scan(self) -> None:
+        """Draw the used scans at the selected candidate (after the scans or mount changed)."""
+        ...
+
+    def reset_camera(self, clients: Sequence[viser.ClientHandle] | None = None) -> None:
+        """Top-down on the whole map, for ``clients`` (all, and new pages, when ``None``)."""
+        ...
+
+
+def set_value(handle: Any, value: object) -> None:
+    """``handle.value = value``.
+
+    viser 1.1.1 defines the ``value`` setter apart from its getter, so mypy sees the
+    property as read-only; this one helper keeps that out of every panel.
+    """
+    handle.value = value

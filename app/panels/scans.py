@@ -1,0 +1,142 @@
+"""The **Scans** panel: scan upload, bag topic, the scan range used and the lidar mount.
+
+Scans are read with `localizer.scans.read_scans`; what the reader warns about (doubtful
+but usable input) is shown as a yellow notification.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import viser
+
+from localizer import LocalizerError
+from localizer.scans import ScanRead, Upload, list_scan_topics, read_scans
+
+from .host import Host, set_value
+
+
+class ScansPanel:
+    """The scans' widgets; the overlay itself is drawn by the `Host` (it needs a candidate)."""
+
+    def __init__(self, host: Host, gui: viser.GuiApi) -> None:
+        self.host = host
+        with gui.add_folder("Scans"):
+            self.md_scans = gui.add_markdown("")
+            self.up_scan = gui.add_upload_button(
+                "Upload scans", hint="ros2 topic echo YAML, ROS 1/2 bag (.bag/.db3/.mcap), "
+                "CARMEN log")
+            self.dd_topic = gui.add_dropdown("Topic", ("-",), visible=False,
+                                             hint="LaserScan topic of the bag")
+            self.num_first = gui.add_number("First scan", 0, min=0, step=1,
+                                            hint="index of the first scan used")
+            self.num_last = gui.add_number("Last scan", 0, min=0, step=1,
+                                           hint="index of the last scan used (inclusive)")
+            self.num_lx = gui.add_number("Lidar x [m]", 0.0, step=0.01,
+                                         hint="lidar mount in the base frame")
+            self.num_ly = gui.add_number("Lidar y [m]", 0.0, step=0.01)
+            self.num_lyaw = gui.add_number("Lidar yaw [°]", 0.0, step=0.1)
+        self.up_scan.on_upload(self._on_scan_upload)
+        self.dd_topic.on_update(self._on_topic)
+        self.num_first.on_update(self._on_range_edit)
+        self.num_last.on_update(self._on_range_edit)
+        for handle in (self.num_lx, self.num_ly, self.num_lyaw):
+            handle.on_update(self._on_mount_edit)
+
+    # ------------------------------------------------------------------ showing
+    def show_scans(self) -> None:
+        """Show the state's scans: range limits and values, the mount, the summary."""
+        state = self.host.state
+        with state.lock:
+            for handle in (self.num_first, self.num_last):
+                handle.max = max(len(state.scans) - 1, 0)
+            mx, my, myaw = state.mount
+            set_value(self.num_lx, round(mx, 4))
+            set_value(self.num_ly, round(my, 4))
+            set_value(self.num_lyaw, round(math.degrees(myaw), 3))
+            self._show_range()
+
+    def _show_range(self) -> None:
+        state = self.host.state
+        with state.lock:
+            lo, hi = state.first, state.last
+            set_value(self.num_first, lo)
+            set_value(self.num_last, hi)
+            n = len(state.scans)
+            if n == 0:
+                self.md_scans.content = "No scans: upload a scan file."
+            else:
+                beams = sum(int(s.valid.sum()) for s in state.used_scans)
+                self.md_scans.content = (f"**{state.scan_name}**: {n} scan(s); "
+                                         f"using {lo}..{hi} ({beams} valid beams).")
+            self.host.redraw_scan()
+
+    def set_range(self, first: int, last: int) -> None:
+        """Use scans ``first..last`` (inclusive, clamped to what is loaded)."""
+        with self.host.state.lock:
+            self.host.state.set_scan_range(first, last)
+            self._show_range()
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_range_edit(self, ev: viser.GuiEvent[Any]) -> None:
+        if ev.client is not None:  # set from Python: the state has it already
+            self.set_range(int(self.num_first.value), int(self.num_last.value))
+
+    def _on_mount_edit(self, ev: viser.GuiEvent[Any]) -> None:
+        if ev.client is None:
+            return
+        with self.host.state.lock:
+            self.host.state.set_mount((float(self.num_lx.value), float(self.num_ly.value),
+                                       math.radians(float(self.num_lyaw.value))))
+            self.host.redraw_scan()
+
+    def _on_scan_upload(self, ev: viser.GuiEvent[Any]) -> None:
+        self.upload_scans(self.up_scan.value.name, self.up_scan.value.content, ev.client)
+
+    def _on_topic(self, ev: viser.GuiEvent[Any]) -> None:
+        if ev.client is not None:
+            self.choose_topic(str(self.dd_topic.value), ev.client)
+
+    # ------------------------------------------------------------------ reading
+    def upload_scans(self, name: str, content: bytes, client: viser.ClientHandle | None) -> None:
+        """Read an uploaded scan file (the bag's first LaserScan topic until one is picked)."""
+        upload = Upload(name, content)
+        try:
+            topics = list_scan_topics(upload)
+            read = read_scans(upload, topics[0] if topics else None)
+        except LocalizerError as err:
+            self.host.notify(client, "Scan file rejected", str(err))
+            return
+        state = self.host.state
+        with state.lock:
+            state.scan_upload = upload
+            self.dd_topic.visible = bool(topics)
+            if topics:
+                self.dd_topic.options = tuple(topics)
+                set_value(self.dd_topic, topics[0])
+            self._use(read, f"{name} {topics[0]}" if topics else name)
+        self.host.notify(client, "Scans loaded", self.md_scans.content, color="green")
+        self._warn(read, client)
+
+    def choose_topic(self, topic: str, client: viser.ClientHandle | None) -> None:
+        """Read the uploaded bag again, from ``topic``."""
+        upload = self.host.state.scan_upload
+        if upload is None:
+            return
+        try:
+            read = read_scans(upload, topic)
+        except LocalizerError as err:
+            self.host.notify(client, "Topic not read", str(err))
+            return
+        self._use(read, f"{upload.name} {topic}")
+        self._warn(read, client)
+
+    def _use(self, read: ScanRead, name: str) -> None:
+        with self.host.state.lock:
+            self.host.state.set_scans(read, name, read.warnings)
+            self.show_scans()
+
+    def _warn(self, read: ScanRead, client: viser.ClientHandle | None) -> None:
+        for warning in read.warnings:
+            self.host.notify(client, "Scan warning", warning, color="yellow")

@@ -1,0 +1,159 @@
+"""The **Search** panel: the settings, the region, Run and Cancel, progress and status.
+
+**Run search** takes one snapshot of the state under its lock (`AppState.search_job`),
+so a map loaded meanwhile either cancels that search or comes after it; a result whose
+map was replaced meanwhile is dropped. The `Host`'s worker runs one search at a time.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import viser
+
+from localizer import LOSSES, METHODS, Hypotheses, LocalizerError, SearchCancelled, localize
+
+from .. import scene as draw
+from .. import warmup
+from ..state import SearchInputs, SearchJob
+from ..worker import Progress
+from .host import Color, Host, set_value
+
+
+class SearchPanel:
+    """The search's widgets, and the search region in the scene."""
+
+    def __init__(self, host: Host, gui: viser.GuiApi) -> None:
+        self.host = host
+        i = host.state.inputs
+        with gui.add_folder("Search"):
+            self.num_sr = gui.add_number("σ_r [m]", i.sigma_r, min=0.0, step=0.001,
+                                         hint="range noise of the lidar")
+            self.num_st = gui.add_number("σ_θ [rad]", i.sigma_theta, min=0.0, step=0.0005,
+                                         hint="beam angle noise")
+            self.num_sm = gui.add_number("σ_map [m]", i.sigma_map, min=0.0, step=0.005,
+                                         hint="map uncertainty, about one cell")
+            self.dd_loss = gui.add_dropdown("Loss", tuple(LOSSES), initial_value=i.loss,
+                                            hint="truncated/mixture bound the cost of clutter")
+            self.num_yaw = gui.add_number("Angular step [°]", i.yaw_step_deg,
+                                          min=0.1, max=90.0, step=0.5,
+                                          hint="grid: coarse heading step; also a manual refine's first step")
+            self.num_xy = gui.add_number("Position step [m]", i.xy_step, min=0.01, step=0.05,
+                                         hint="grid: coarse grid step; also a manual refine's first step")
+            self.dd_method = gui.add_dropdown("Method", METHODS, initial_value=i.method,
+                                              hint="bnb: exact branch and bound; grid: the seed's coarse grid")
+            self.num_topk = gui.add_number("Top K", i.top_k, min=1, max=50, step=1,
+                                           hint="hypotheses returned")
+            self.dd_region = gui.add_dropdown("Region", ("Whole map", "Box"),
+                                              hint="where the robot may be")
+            self.btn_box = gui.add_button("Draw box (2 clicks)")
+            self.btn_run = gui.add_button("Run search", color="green")
+            self.btn_cancel = gui.add_button("Cancel", color="red", disabled=True)
+            self.progress = gui.add_progress_bar(0.0)
+            self.md_status = gui.add_markdown("Ready.")
+        for handle in (self.num_sr, self.num_st, self.num_sm, self.dd_loss, self.num_yaw,
+                       self.num_xy, self.dd_method, self.num_topk):
+            handle.on_update(lambda _: self._store_inputs())
+        self.dd_region.on_update(self._on_region_choice)
+        self.btn_box.on_click(self._on_box)
+        self.btn_run.on_click(self._on_run)
+        self.btn_cancel.on_click(lambda _: self.host.worker.cancel())
+
+    def _store_inputs(self) -> None:
+        """Copy the settings widgets into the state (checked when a search or refine uses them)."""
+        self.host.state.set_inputs(SearchInputs(
+            sigma_r=float(self.num_sr.value), sigma_theta=float(self.num_st.value),
+            sigma_map=float(self.num_sm.value), loss=str(self.dd_loss.value),
+            yaw_step_deg=float(self.num_yaw.value), xy_step=float(self.num_xy.value),
+            method=str(self.dd_method.value), top_k=int(self.num_topk.value)))
+
+    # ------------------------------------------------------------------ region
+    def show_region(self) -> None:
+        """Show the state's region: the dropdown and the box in the scene."""
+        state = self.host.state
+        with state.lock:
+            set_value(self.dd_region, "Whole map" if state.region is None else "Box")
+            draw.draw_region(self.host.scene, state.region)
+
+    def _on_region_choice(self, ev: viser.GuiEvent[Any]) -> None:
+        if ev.client is None:  # set from Python by `show_region`
+            return
+        state = self.host.state
+        with state.lock:
+            if self.dd_region.value == "Whole map":
+                state.set_region(None)
+                draw.draw_region(self.host.scene, None)
+            elif state.region is None:
+                self.host.set_mode("box", ev.client)
+
+    def _on_box(self, ev: viser.GuiEvent[Any]) -> None:
+        self.host.set_mode("box", ev.client)
+
+    # ------------------------------------------------------------------ run
+    def _on_run(self, ev: viser.GuiEvent[Any]) -> None:
+        self.run(ev.client)
+
+    def run(self, client: viser.ClientHandle | None) -> None:
+        """What **Run search** does: start a search unless one runs or the inputs are bad."""
+        notice: tuple[str, str, Color]
+        with self.host.state.lock:  # one consistent snapshot: `Host.set_map` changes it under the lock
+            self._store_inputs()
+            try:
+                job = self.host.state.search_job()
+            except LocalizerError as err:
+                notice = ("Settings rejected", str(err), "red")
+            else:
+                if not job.scans:
+                    notice = ("No scans", "upload a scan file first", "red")
+                elif self._start(job, client):
+                    return
+                else:
+                    notice = ("Search running", "wait for it or press Cancel", "yellow")
+        self.host.notify(client, *notice)
+
+    def _start(self, job: SearchJob, client: viser.ClientHandle | None) -> bool:
+        """Start the search of ``job`` in the worker; returns whether it started."""
+
+        def work(progress: Progress) -> Hypotheses:
+            self.btn_run.disabled, self.btn_cancel.disabled = True, False
+            while not warmup.KERNELS_WARM.wait(0.1):  # share the CPU with no half-done warm-up
+                if not progress(0.0, "loading the search kernels"):
+                    raise SearchCancelled("search cancelled")
+            progress(0.0, "starting")
+            return localize(job.prepared, job.scans, job.settings, T_base_lidar=job.T_base_lidar,
+                            progress=progress)
+
+        def on_progress(fraction: float, stage: str) -> None:
+            set_value(self.progress, float(np.clip(100.0 * fraction, 0.0, 100.0)))
+            self.md_status.content = f"Searching: {stage} ({fraction:.0%})"
+
+        def on_done(hyps: Hypotheses) -> None:
+            state = self.host.state
+            with state.lock:  # check and draw in one step: no new map in between
+                self._ended()
+                if not state.is_current(job):
+                    set_value(self.progress, 0.0)
+                    self.md_status.content = "The map changed during the search: run it again."
+                    return
+                state.set_result(hyps)
+                self.host.refresh_candidates()
+                t = hyps.timing.get("total_s", float("nan"))
+                self.md_status.content = f"Done in {t:.2f} s: {len(hyps.candidates)} candidates."
+            if hyps.ambiguous:
+                self.host.notify(client, "Ambiguous result", hyps.ambiguity_note, color="yellow")
+
+        def on_error(message: str) -> None:
+            self._ended()
+            self.md_status.content = f"Search failed: {message}"
+            self.host.notify(client, "Search failed", message)
+
+        def on_cancelled() -> None:
+            self._ended()
+            set_value(self.progress, 0.0)
+            self.md_status.content = "Search cancelled."
+
+        return self.host.worker.start(work, on_progress, on_done, on_error, on_cancelled)
+
+    def _ended(self) -> None:
+        self.btn_run.disabled, self.btn_cancel.disabled = False, True

@@ -1,0 +1,359 @@
+"""What the browser tool knows, as plain Python: no viser, no threads other than its lock.
+
+`AppState` holds the map, the scans, the search inputs and region, the candidates and
+the selection, the click gesture in progress and the map generation that tells a stale
+search result from a current one. Its methods are the page's state transitions; the
+panels (`app.panels`) call them and then draw what changed. Nothing here knows about
+clients: a later version can hold one `AppState` per browser tab.
+
+Every method takes `AppState.lock` (an `RLock`); callers that change the state and draw
+the change take it around both, so that no other thread draws in between.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from localizer import (
+    Candidate,
+    Hypotheses,
+    LaserScan,
+    LocalizerError,
+    OccupancyMap,
+    Pose,
+    PreparedMap,
+    Region,
+    Settings,
+    prepare,
+)
+from localizer.export import candidate_pose_yaml
+from localizer.scans import Upload
+
+#: Files with more scans than this start with only the first one selected (a moving robot).
+MAX_DEFAULT_SCANS = 10
+#: What a click on the map does in each mode, as the page says it.
+MODES = {
+    "select": "click a candidate to select it",
+    "box": "click two corners of the box",
+    "pose": "click the robot position, then a point it faces",
+}
+
+
+@dataclass(frozen=True)
+class SearchInputs:
+    """The search settings as the page shows them (the yaw step in degrees).
+
+    `settings` turns them into the library's `Settings`, which checks them.
+    """
+
+    sigma_r: float
+    sigma_theta: float
+    sigma_map: float
+    loss: str
+    yaw_step_deg: float
+    xy_step: float
+    method: str
+    top_k: int
+
+    @classmethod
+    def defaults(cls) -> SearchInputs:
+        """The library's defaults (`Settings()`)."""
+        s = Settings()
+        return cls(
+            sigma_r=s.model.sigma_r,
+            sigma_theta=s.model.sigma_theta,
+            sigma_map=s.model.sigma_map,
+            loss=s.model.loss,
+            yaw_step_deg=round(math.degrees(s.grid.yaw_step), 3),
+            xy_step=s.grid.xy_step,
+            method=s.search.method,
+            top_k=s.search.top_k,
+        )
+
+    def settings(self, region: Region | None = None) -> Settings:
+        """Every stage's settings, searching ``region``; raises `ConfigError`."""
+        return Settings.from_options(
+            sigma_r=self.sigma_r,
+            sigma_theta=self.sigma_theta,
+            sigma_map=self.sigma_map,
+            loss=self.loss,
+            method=self.method,
+            region=region,
+            xy_step=self.xy_step,
+            yaw_step=math.radians(self.yaw_step_deg),
+            top_k=self.top_k,
+        )
+
+
+@dataclass(frozen=True)
+class SearchJob:
+    """A consistent snapshot of what one search reads, taken by `AppState.search_job`."""
+
+    prepared: PreparedMap
+    scans: tuple[LaserScan, ...]
+    T_base_lidar: Pose
+    settings: Settings
+    generation: int
+
+
+@dataclass(frozen=True)
+class Click:
+    """What a click on the map did (`AppState.click`).
+
+    Attributes
+    ----------
+    kind : ``"select"`` (``index`` is the candidate picked, ``None`` when none is near),
+        ``"first"`` (the first of two clicks; `AppState.mode` says which gesture),
+        ``"box"`` (the second corner; ``region`` is the new box, ``None`` when its
+        corners do not differ) or ``"pose"`` (the second click; ``guess`` is the pose).
+    point : the map-frame ``(x, y)`` clicked.
+    """
+
+    kind: Literal["select", "first", "box", "pose"]
+    point: tuple[float, float]
+    index: int | None = None
+    region: Region | None = None
+    guess: Pose | None = None
+
+
+class AppState:
+    """The page's state: map, scans, search inputs, candidates, selection, click gesture.
+
+    Parameters
+    ----------
+    grid : the map (or the map prepared already); raises `MapError` when it cannot be
+        searched (no occupied cell).
+    scans : the scans loaded at start (may be empty).
+    scan_name : how the page names them.
+    scan_warnings : what the scan readers said about them.
+    """
+
+    def __init__(
+        self,
+        grid: OccupancyMap | PreparedMap,
+        scans: Sequence[LaserScan] = (),
+        scan_name: str = "",
+        scan_warnings: Sequence[str] = (),
+    ) -> None:
+        self.lock = threading.RLock()
+        self.prepared = grid if isinstance(grid, PreparedMap) else prepare(grid)
+        #: Bumped by every `set_map`: a search result of an older generation is stale.
+        self.generation = 0
+        self.scans: list[LaserScan] = []
+        self.scan_name = ""
+        self.scan_warnings: tuple[str, ...] = ()
+        self.first = self.last = 0
+        self.mount: Pose = (0.0, 0.0, 0.0)
+        #: The last scan upload, read again when another bag topic is chosen.
+        self.scan_upload: Upload | None = None
+        #: A map YAML ``(name, text)`` and image ``(name, bytes)`` waiting for each other.
+        self.pending_yaml: tuple[str, str] | None = None
+        self.pending_image: tuple[str, bytes] | None = None
+        self.inputs = SearchInputs.defaults()
+        self.region: Region | None = None
+        self.candidates: list[Candidate] = []
+        #: What the last search said about its result (kept while manual poses are added).
+        self.ambiguous = False
+        self.ambiguity_note = ""
+        self.selected: int | None = None
+        self.mode = "select"
+        self.first_click: tuple[float, float] | None = None
+        self.last_click: tuple[float, float] | None = None
+        self.set_scans(scans, scan_name, scan_warnings)
+
+    # ------------------------------------------------------------------ map
+    @property
+    def grid(self) -> OccupancyMap:
+        """The map (the one `prepared` was built from)."""
+        return self.prepared.grid
+
+    def set_map(self, grid: OccupancyMap | PreparedMap) -> None:
+        """Use another map: drops the region, the candidates and any running search's result.
+
+        Raises `MapError` (state unchanged) when the map cannot be searched. Prepare a
+        map with `localizer.prepare` first to keep the slow part out of the lock.
+        """
+        prepared = grid if isinstance(grid, PreparedMap) else prepare(grid)
+        with self.lock:
+            self.prepared = prepared
+            self.generation += 1
+            self.region = None
+            self.clear_candidates()
+
+    def offer_map_yaml(self, name: str, text: str) -> tuple[tuple[str, str], tuple[str, bytes]] | None:
+        """Keep an uploaded map YAML; returns the YAML and image pair once both are here."""
+        with self.lock:
+            self.pending_yaml = (name, text)
+            return self._take_pending_map()
+
+    def offer_map_image(self, name: str, content: bytes) -> tuple[tuple[str, str], tuple[str, bytes]] | None:
+        """Keep an uploaded map image; returns the YAML and image pair once both are here."""
+        with self.lock:
+            self.pending_image = (name, content)
+            return self._take_pending_map()
+
+    def _take_pending_map(self) -> tuple[tuple[str, str], tuple[str, bytes]] | None:
+        """Both pending uploads, taken (cleared), or ``None`` while one is missing.
+
+        The callers hold `lock` from storing their file to here: the two uploads arrive
+        on two threads, and exactly one of them must take the pair.
+        """
+        if self.pending_yaml is None or self.pending_image is None:
+            return None
+        pair = (self.pending_yaml, self.pending_image)
+        self.pending_yaml = self.pending_image = None
+        return pair
+
+    # ------------------------------------------------------------------ scans
+    def set_scans(self, scans: Sequence[LaserScan], name: str, warnings: Sequence[str] = ()) -> None:
+        """Use ``scans``: all of them when few, else the first one; the mount they carry."""
+        with self.lock:
+            self.scans, self.scan_name, self.scan_warnings = list(scans), name, tuple(warnings)
+            n = len(self.scans)
+            self.first, self.last = 0, (n - 1 if n <= MAX_DEFAULT_SCANS else 0)
+            mount = next((s.T_base_lidar for s in self.scans if s.T_base_lidar is not None), None)
+            self.mount = mount or (0.0, 0.0, 0.0)
+
+    def set_scan_range(self, first: int, last: int) -> tuple[int, int]:
+        """Use scans ``first..last`` (inclusive), clamped to what is loaded; returns the range."""
+        with self.lock:
+            top = max(len(self.scans) - 1, 0)
+            self.first = int(np.clip(int(first), 0, top))
+            self.last = int(np.clip(int(last), self.first, top))
+            return self.first, self.last
+
+    @property
+    def used_scans(self) -> list[LaserScan]:
+        """The scans in the chosen index range."""
+        with self.lock:
+            return self.scans[self.first : self.last + 1]
+
+    def set_mount(self, T_base_lidar: Pose) -> None:
+        """The lidar mount, to base from lidar (overrides what the scans carry)."""
+        with self.lock:
+            self.mount = (float(T_base_lidar[0]), float(T_base_lidar[1]), float(T_base_lidar[2]))
+
+    # ------------------------------------------------------------------ search
+    def set_inputs(self, inputs: SearchInputs) -> None:
+        """The search settings as last entered (checked only when used)."""
+        with self.lock:
+            self.inputs = inputs
+
+    def settings(self) -> Settings:
+        """The settings for a search or a manual refine now; raises `ConfigError`."""
+        with self.lock:
+            return self.inputs.settings(self.region)
+
+    def search_job(self) -> SearchJob:
+        """Everything a search reads, in one consistent snapshot; raises `ConfigError`."""
+        with self.lock:
+            return SearchJob(self.prepared, tuple(self.used_scans), self.mount, self.settings(),
+                             self.generation)
+
+    def is_current(self, job: SearchJob) -> bool:
+        """Whether ``job`` ran on the map in use now (not on one replaced since)."""
+        with self.lock:
+            return job.generation == self.generation
+
+    def set_region(self, region: Region | None) -> None:
+        """Search only ``region``, or the whole map (``None``)."""
+        with self.lock:
+            self.region = region
+
+    # ------------------------------------------------------------------ candidates
+    def set_result(self, hyps: Hypotheses) -> None:
+        """Show a search result: its candidates (the best one selected) and its verdict."""
+        with self.lock:
+            self.candidates = list(hyps.candidates)
+            self.ambiguous, self.ambiguity_note = hyps.ambiguous, hyps.ambiguity_note
+            self.selected = 0 if self.candidates else None
+
+    def clear_candidates(self) -> None:
+        """No candidates, no selection, no verdict."""
+        with self.lock:
+            self.candidates, self.selected = [], None
+            self.ambiguous, self.ambiguity_note = False, ""
+
+    def add_candidate(self, candidate: Candidate) -> int:
+        """Append a (manual) candidate and select it; returns its index."""
+        with self.lock:
+            self.candidates = [*self.candidates, candidate]
+            self.selected = len(self.candidates) - 1
+            return self.selected
+
+    def select(self, k: int | None) -> bool:
+        """Select candidate ``k`` (0-based) or none; returns ``False`` (unchanged) when out of range."""
+        with self.lock:
+            if k is not None and not 0 <= k < len(self.candidates):
+                return False
+            self.selected = k
+            return True
+
+    def nearest_candidate(self, x: float, y: float, radius: float) -> int | None:
+        """Index of the candidate nearest to ``(x, y)``, if it is within ``radius`` [m]."""
+        with self.lock:
+            if not self.candidates:
+                return None
+            xy = np.array([c.pose[:2] for c in self.candidates])
+            dist = np.hypot(xy[:, 0] - x, xy[:, 1] - y)
+            k = int(np.argmin(dist))
+            return k if dist[k] <= radius else None
+
+    def export_yaml(self) -> tuple[int, Candidate, str]:
+        """``(index, candidate, PoseWithCovarianceStamped YAML)`` of the selection.
+
+        Raises `LocalizerError` when nothing is selected, `ExportError` when the selected
+        candidate has no covariance.
+        """
+        with self.lock:
+            k = self.selected
+            if k is None or not 0 <= k < len(self.candidates):
+                raise LocalizerError("no candidate selected")
+            cand = self.candidates[k]
+            return k, cand, candidate_pose_yaml(cand, f"candidate #{k + 1}", self.grid.frame_id)
+
+    # ------------------------------------------------------------------ clicks
+    def set_mode(self, mode: str) -> bool:
+        """Start a click gesture (`MODES`); ``"pose"`` needs scans: returns ``False`` (select mode)."""
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {sorted(MODES)}, got {mode!r}")
+        with self.lock:
+            self.first_click = None
+            if mode == "pose" and not self.scans:
+                self.mode = "select"
+                return False
+            self.mode = mode
+            return True
+
+    def click(self, x: float, y: float, pick_radius: float) -> Click:
+        """A click on the map at ``(x, y)``: select a candidate or go on with the gesture.
+
+        In select mode the nearest candidate within ``pick_radius`` is selected. A box
+        or pose gesture takes two clicks, then goes back to select mode; a box whose
+        corners do not differ in x and y leaves the region as it was.
+        """
+        with self.lock:
+            self.last_click = (x, y)
+            if self.mode == "select":
+                k = self.nearest_candidate(x, y, pick_radius)
+                if k is not None:
+                    self.selected = k
+                return Click("select", (x, y), index=k)
+            if self.first_click is None:
+                self.first_click = (x, y)
+                return Click("first", (x, y))
+            (x0, y0), self.first_click = self.first_click, None
+            mode, self.mode = self.mode, "select"
+            if mode == "box":
+                box = (min(x0, x), min(y0, y), max(x0, x), max(y0, y))
+                if box[2] - box[0] <= 0 or box[3] - box[1] <= 0:
+                    return Click("box", (x, y))
+                self.region = box
+                return Click("box", (x, y), region=box)
+            return Click("pose", (x, y), guess=(x0, y0, math.atan2(y - y0, x - x0)))
