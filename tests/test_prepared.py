@@ -70,6 +70,23 @@ def test_free_pyramids_are_kept_for_the_last_few_regions():
     assert len(p2._free) == FREE_PYRAMIDS_KEPT
 
 
+def _ask_at_once(ask):
+    """Call ``ask`` from two threads released together; returns both results."""
+    start = threading.Barrier(2)
+    got = [None, None]
+
+    def run(k):
+        start.wait()
+        got[k] = ask()
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=30)
+    return got
+
+
 def test_two_threads_build_one_pyramid_once(monkeypatch):
     built = []
 
@@ -80,18 +97,7 @@ def test_two_threads_build_one_pyramid_once(monkeypatch):
 
     monkeypatch.setattr(prepared_mod, "build_pyramid", slow_build)
     p = prepare(_random_map(), pad_m=0.3)
-    start = threading.Barrier(2)
-    got = [None, None]
-
-    def ask(k):
-        start.wait()
-        got[k] = p.pyramid(3)
-
-    threads = [threading.Thread(target=ask, args=(k,)) for k in range(2)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=30)
+    got = _ask_at_once(lambda: p.pyramid(3))
     assert built == [3]
     assert got[0] is got[1] is not None
 
@@ -108,18 +114,7 @@ def test_two_threads_build_one_free_pyramid_once(monkeypatch):
 
     monkeypatch.setattr(prepared_mod, "free_pyramid", racing_build)
     p = prepare(_random_map(), pad_m=0.3)
-    start = threading.Barrier(2)
-    got = [None, None]
-
-    def ask(k):
-        start.wait()
-        got[k] = p.free_pyramid(None, 3)
-
-    threads = [threading.Thread(target=ask, args=(k,)) for k in range(2)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=30)
+    got = _ask_at_once(lambda: p.free_pyramid(None, 3))
     assert built == [3]
     assert got[0] is got[1]
 

@@ -15,20 +15,9 @@ from rosbags.typesys.store import Typestore
 from localizer import readers, scans
 from localizer.errors import ScanError
 from tests.test_scans_bag import LINKS as LINKS
-from tests.test_scans_bag import ros1_store, ros2_store
 from tests.test_scans_bag import write_bag as write_bag
 from tests.test_scans_carmen import HEADER, flaser
 from tests.test_scans_echo import FIVE, echo_doc
-
-
-@pytest.fixture(scope="module")
-def ts2() -> Typestore:
-    return ros2_store()
-
-
-@pytest.fixture(scope="module")
-def ts1() -> Typestore:
-    return ros1_store()
 
 
 def test_aliases_are_the_package_functions() -> None:

@@ -40,16 +40,6 @@ def ros1_store() -> Typestore:
     return store
 
 
-@pytest.fixture(scope="module")
-def ts2() -> Typestore:
-    return ros2_store()
-
-
-@pytest.fixture(scope="module")
-def ts1() -> Typestore:
-    return ros1_store()
-
-
 BAG_RANGES = [1.0, 2.0, math.inf, 4.0, 0.05]
 
 

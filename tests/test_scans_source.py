@@ -30,19 +30,9 @@ from localizer.scans import (
     source,
 )
 from localizer.scans.source import sniff
-from tests.test_scans_bag import LINKS, ros1_store, ros2_store, write_bag
+from tests.test_scans_bag import LINKS, write_bag
 from tests.test_scans_carmen import HEADER, flaser
 from tests.test_scans_echo import FIVE, echo_doc, has_warning, no_python_warnings, write
-
-
-@pytest.fixture(scope="module")
-def ts2() -> Typestore:
-    return ros2_store()
-
-
-@pytest.fixture(scope="module")
-def ts1() -> Typestore:
-    return ros1_store()
 
 
 def test_dispatch_text_formats(tmp_path: Path) -> None:
