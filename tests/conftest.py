@@ -16,3 +16,15 @@ def ts2() -> Typestore:
 def ts1() -> Typestore:
     """The ROS 1 message types (rosbags typestore)."""
     return ros1_store()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _kernels_loaded() -> None:
+    """Load (on a fresh machine: compile, about 1.5 min) the search kernels before any test.
+
+    Tests that wait for a search with a timeout, like the GUI's, would otherwise pay the
+    first compile inside that timeout.
+    """
+    import localizer
+
+    assert localizer.warm_up()
