@@ -15,7 +15,7 @@ from localizer.model import ModelConfig, ScanPoints, grid_costs, scan_points
 from localizer.prepared import prepare
 from localizer.pyramid import QUANTA_PER_CELL, build_pyramid, free_pyramid
 from localizer.search import BnbConfig, SearchCancelled, SearchConfig, branch_and_bound, exhaustive_leaves
-from localizer.search.bnb import _problem, _Roots
+from localizer.search.tree import Roots, problem
 from localizer.search.headings import heading_levels, heading_tables, search_points
 from localizer.settings import Settings
 
@@ -107,7 +107,7 @@ def _setup(prepared, scan, loss, points=40):
     tables = heading_tables(pts.xy[:, 0], pts.xy[:, 1], field.resolution, n_t, top_j)
     pyr = prepared.pyramid(4)
     no_roots = np.zeros(0, np.int64)  # `_node_value` reads no roots
-    prob = _problem(prepared, pts, tables, model, None, _Roots(4, top_j, no_roots, no_roots, no_roots))
+    prob = problem(prepared, pts, tables, model, None, Roots(4, top_j, no_roots, no_roots, no_roots))
     return model, prob, pts, tables, pyr
 
 

@@ -61,25 +61,24 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 
 from .. import frames
-from .._types import FloatArray, IntArray, Region
+from .._types import FloatArray, IntArray
 from ..errors import LocalizerError
 from ..hypotheses import HypothesisConfig
-from ..kernels.bnb import BnbProblem, _bnb_batch, _bnb_dives, _node_value
+from ..kernels.bnb import _bnb_dives, _node_value
 from ..model import ModelConfig, ScanPoints, costs_grid
 from ..prepared import PreparedMap
 from ..stats import BnbStats, SearchStats
 from .common import Progress, SearchResult, refine_grid, report
 from .config import BnbConfig, SearchConfig
-from .headings import HeadingTables, heading_tables, search_points
+from .headings import heading_tables, search_points
+from .tree import Counters, Roots, Tree, distinct, problem, rounds
 
-CALLS_PER_ROUND = 4
 SUB_POINTS_MIN = 24
 
 
@@ -124,127 +123,6 @@ class BnbResult:
     timing: dict[str, float] = field(default_factory=dict)
 
 
-@dataclass
-class _Counters:
-    """Running totals over the kernel calls of one search."""
-
-    lookups: int = 0
-    nodes: int = 0
-    leaves: int = 0
-    searched: int = 0
-    rounds: int = 0
-    per_level: IntArray | None = None
-
-    def add(self, counters: IntArray) -> None:
-        self.lookups += int(counters[:, 0].sum() + counters[:, 1].sum())
-        self.nodes += int(counters[:, 2].sum())
-        self.leaves += int(counters[:, 3].sum())
-        level = counters[:, 4:].sum(axis=0)
-        self.per_level = level if self.per_level is None else self.per_level + level
-
-
-@dataclass(frozen=True)
-class _Tree:
-    """What every round over one set of points reads."""
-
-    problem: BnbProblem
-    n_roots: int
-    top_k: int
-    nms_cells: tuple[float, float]
-    hypotheses: HypothesisConfig
-    to_poses: Callable[[IntArray, IntArray, IntArray], FloatArray]
-
-
-def _distinct(tree: _Tree, poses: FloatArray, cost: FloatArray) -> tuple[IntArray, float]:
-    """The distinct poses kept, and the K-th cost (inf while fewer than K)."""
-    keep = tree.hypotheses.distinct(poses, cost, tree.top_k)
-    tau = float(cost[keep[-1]]) if len(keep) >= tree.top_k else math.inf
-    return keep, tau
-
-
-def _rounds(
-    tree: _Tree, tau: float, schedule: bool, margin: float, worst: float, counters: _Counters,
-    progress: Progress | None, span: tuple[float, float],
-) -> tuple[FloatArray, FloatArray, float]:
-    """Search rounds below every root: ``(poses, cost, exact_below)`` of distinct leaves.
-
-    With ``schedule``, a round that finds no leaf doubles ``tau`` (J* lay above it);
-    without, ``tau`` must already be >= J*. A round whose threshold cut runners-up within
-    ``margin`` of the best is followed by one more up to there.
-    """
-    order = np.arange(tree.n_roots, dtype=np.int64)
-    rad2, yaw_steps = tree.nms_cells
-    k_max = tree.top_k
-    cand_poses = np.empty((0, 3))
-    cand_cost = np.empty(0)
-    rounds = 0
-    while True:
-        rounds += 1
-        counters.rounds += 1
-        tau_run = tau if tau < worst else math.inf
-        # a few calls per round, for progress and cancel; the threshold is shared between
-        # calls only, so the result does not depend on the thread schedule
-        for n_call, tasks in enumerate(np.array_split(order, CALLS_PER_ROUND)):
-            tasks = np.ascontiguousarray(tasks)
-            if len(tasks):
-                counters.searched += len(tasks)
-                out_c, out_r, out_k, out_t, per_task = _bnb_batch(
-                    tree.problem, tasks, tau_run, margin, k_max, rad2, yaw_steps
-                )
-                counters.add(per_task)
-                jj, qq = np.nonzero(np.isfinite(out_c))
-                if len(jj):
-                    new = tree.to_poses(out_r[jj, qq], out_k[jj, qq], out_t[jj, qq])
-                    cand_poses = np.vstack([cand_poses, new])
-                    cand_cost = np.concatenate([cand_cost, out_c[jj, qq]])
-                    keep, tau_k = _distinct(tree, cand_poses, cand_cost)
-                    cand_poses, cand_cost = cand_poses[keep], cand_cost[keep]
-                    tau_run = min(tau_run, tau_k, float(cand_cost[0]) + margin)
-            done = 1.0 - 0.5**rounds * (1.0 - (n_call + 1) / CALLS_PER_ROUND)
-            report(progress, span[0] + (span[1] - span[0]) * done, "branch and bound")
-        if math.isinf(tau_run):
-            break
-        if not len(cand_cost):
-            if not schedule:
-                break
-            tau *= 2.0  # J* lies above this round's threshold
-            continue
-        goal = min(float(cand_cost[0]) + margin, worst)
-        full = len(cand_cost) >= k_max and cand_cost[k_max - 1] <= tau_run
-        if full or tau_run >= goal:
-            break
-        tau = goal  # runners-up up to J* + margin were cut by this round's threshold
-    return cand_poses, cand_cost, float(tau_run)
-
-
-@dataclass(frozen=True)
-class _Roots:
-    """The roots of the tree: nodes ``(depth, top_j, r[m], c[m], u[m])``."""
-
-    depth: int
-    top_j: int
-    r: IntArray
-    c: IntArray
-    u: IntArray
-
-
-def _problem(prepared: PreparedMap, pts: ScanPoints, tables: HeadingTables, model: ModelConfig,
-             region: Region | None, roots: _Roots) -> BnbProblem:
-    """The kernels' bundle for one set of points."""
-    f = prepared.field
-    pyramid = prepared.pyramid(roots.depth)
-    free = prepared.free_pyramid(region, roots.depth)
-    loss = model.view()
-    return BnbProblem(
-        f.distance, f.pad, f.n_rows, f.n_cols, f.outside,
-        pyramid.levels, pyramid.outside, pyramid.quantum,
-        tables.offsets, tables.lo_r, tables.lo_c, tables.span, tables.fr, tables.fc,
-        np.ascontiguousarray(0.5 / pts.sigma2), loss.loss_id, loss.param,
-        free.flat, free.offsets, free.widths, free.heights,
-        roots.depth, roots.top_j, roots.r, roots.c, roots.u,
-    )
-
-
 def branch_and_bound(
     prepared: PreparedMap,
     points: ScanPoints,
@@ -278,7 +156,7 @@ def branch_and_bound(
     tables = heading_tables(pts.xy[:, 0], pts.xy[:, 1], res, n_t, top_j)
     br, bc = np.nonzero(free.level(depth))
     n_ang = n_t >> top_j
-    roots = _Roots(
+    roots = Roots(
         depth, top_j,
         np.ascontiguousarray(np.repeat(br.astype(np.int64) << depth, n_ang)),
         np.ascontiguousarray(np.repeat(bc.astype(np.int64) << depth, n_ang)),
@@ -286,7 +164,7 @@ def branch_and_bound(
     )
     n_roots = len(roots.r)
     step = tables.step
-    counters = _Counters()
+    counters = Counters()
 
     def to_poses(r: IntArray, c: IntArray, t: IntArray) -> FloatArray:
         u, v = frames.cell_to_grid(frame, r, c)
@@ -300,15 +178,15 @@ def branch_and_bound(
     #    margin: only an incumbent is wanted, the full search below is exact on its own)
     n_sub = min(len(pts), max(SUB_POINTS_MIN, len(pts) // 4))
     sub = pts.subset(np.arange(n_sub))
-    sub_tree = _Tree(_problem(prepared, sub, tables.first_points(n_sub), model, search.region, roots),
+    sub_tree = Tree(problem(prepared, sub, tables.first_points(n_sub), model, search.region, roots),
                      n_roots, search.top_k, nms, hypotheses, to_poses)
     with numba.parallel_chunksize(1):
-        sub_poses, _, _ = _rounds(sub_tree, config.tau_start * n_sub, True, 0.0, _max_cost(model, len(sub)),
+        sub_poses, _, _ = rounds(sub_tree, config.tau_start * n_sub, True, 0.0, _max_cost(model, len(sub)),
                                   counters, progress, (0.02, 0.3))
     sub_rounds, sub_lookups = counters.rounds, counters.lookups
 
     # 2. the full J of those poses bounds J*: one full search from there
-    tree = _Tree(_problem(prepared, pts, tables, model, search.region, roots),
+    tree = Tree(problem(prepared, pts, tables, model, search.region, roots),
                  n_roots, search.top_k, nms, hypotheses, to_poses)
     picks = np.unique(np.linspace(0, n_roots - 1, min(n_roots, config.dives)).astype(np.int64))
     _, dive_leaf, reads = _bnb_dives(tree.problem, np.ascontiguousarray(picks))
@@ -322,7 +200,7 @@ def branch_and_bound(
     margin = per_point * len(pts)
     worst = _max_cost(model, len(pts))
     with numba.parallel_chunksize(1):
-        cand_poses, cand_cost, exact_below = _rounds(
+        cand_poses, cand_cost, exact_below = rounds(
             tree, (incumbent + margin) * (1 + 1e-12) + 1e-12, True, margin, worst, counters, progress, (0.3, 0.8)
         )
     n_exact = len(cand_cost)
@@ -331,7 +209,7 @@ def branch_and_bound(
         extra_poses = to_poses(dive_leaf[found, 1], dive_leaf[found, 2], dive_leaf[found, 3])
         all_poses = np.vstack([cand_poses, extra_poses])
         all_cost = np.concatenate([cand_cost, dive_leaf[found, 0]])
-        keep, _ = _distinct(tree, all_poses, all_cost)
+        keep, _ = distinct(tree, all_poses, all_cost)
         cand_poses, cand_cost = all_poses[keep], all_cost[keep]
     if not len(cand_cost):
         raise LocalizerError("branch and bound found no pose (no free cell could be scored)")
