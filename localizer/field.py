@@ -11,15 +11,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
+from . import limits
 from ._types import BoolArray, FloatArray
 from .errors import ConfigError, MapError
 from .frames import GridFrame
 from .geometry import Pose
 from .kernels.common import FieldView
-from .maps import MAX_CELLS, OccupancyMap
+from .kernels.edt import squared_distances
+from .maps import OccupancyMap
 
 DEFAULT_PAD_M = 2.0
 
@@ -76,8 +77,8 @@ class DistanceField:
 def build_field(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> DistanceField:
     """Exact Euclidean distance transform of ``grid``'s occupied cells.
 
-    Unknown cells are not occupied (seed §3). Uses OpenCV's ``DIST_L2`` with the precise
-    mask, which is the exact EDT (Felzenszwalb & Huttenlocher) and runs multithreaded.
+    Unknown cells are not occupied (seed §3). The EDT is exact (Felzenszwalb & Huttenlocher,
+    `localizer.kernels.edt`) and bit-for-bit the same on every run, which OpenCV's is not.
 
     Examples
     --------
@@ -93,16 +94,18 @@ def build_field(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> DistanceFie
     occupied = grid.occupied
     if not occupied.any():
         raise MapError(f"{grid.source}: map has no occupied cells, nothing to match a scan against")
-    pad = int(math.ceil(pad_m / grid.resolution))
+    pad_cells = pad_m / grid.resolution if grid.resolution > 0 else math.inf
+    if not math.isfinite(pad_cells) or pad_cells > limits.active().cells:
+        raise MapError(f"{grid.source}: {pad_m} m of padding at resolution {grid.resolution} m is too many cells")
+    pad = int(math.ceil(pad_cells))
     rows, cols = grid.shape
-    if (rows + 2 * pad) * (cols + 2 * pad) > MAX_CELLS:
+    if (rows + 2 * pad) * (cols + 2 * pad) > limits.active().cells:
         raise MapError(
             f"{grid.source}: {cols}x{rows} cells at resolution {grid.resolution} m plus {pad_m} m of "
-            f"padding is too large a distance field; is the resolution right?"
+            f"padding is too large a distance field ({limits.over('cells')}); is the resolution right?"
         )
-    not_obstacle = np.pad(~occupied, pad, constant_values=True).astype(np.uint8)
-    dist_cells = cv2.distanceTransform(not_obstacle, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    distance = np.ascontiguousarray(dist_cells, dtype=np.float64) * grid.resolution
+    obstacle = np.pad(occupied, pad, constant_values=False)
+    distance = np.sqrt(squared_distances(obstacle)) * grid.resolution  # exact, the same on every run
     return DistanceField(
         distance=distance, pad=pad, frame=grid.frame, free=grid.free, outside=float(distance.max())
     )

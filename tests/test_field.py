@@ -7,6 +7,7 @@ import scipy.ndimage as ndi
 from localizer.errors import ConfigError, MapError
 from localizer.field import build_field
 from localizer.kernels.common import _sample
+from localizer.kernels.edt import squared_distances
 from localizer.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap, cell_to_world
 
 
@@ -18,6 +19,26 @@ def test_edt_is_exact_against_scipy_and_unknown_is_not_occupied():
     expected = ndi.distance_transform_edt(~np.pad(data == OCCUPIED, f.pad)) * 0.05
     np.testing.assert_allclose(f.distance, expected, atol=1e-6)
     assert f.pad == 10
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 9), (9, 1), (5, 130), (130, 5), (61, 47)])
+@pytest.mark.parametrize("share", [0.001, 0.05, 0.5, 1.0])
+def test_squared_distances_are_the_exact_integers(shape, share):
+    rng = np.random.default_rng(shape[0] * 1000 + shape[1])
+    obstacle = rng.random(shape) < share
+    obstacle.flat[rng.integers(obstacle.size)] = True
+    expected = np.round(ndi.distance_transform_edt(~obstacle) ** 2)
+    np.testing.assert_array_equal(squared_distances(obstacle), expected)
+
+
+def test_the_field_is_the_same_on_every_call():
+    """OpenCV's precise EDT differed in the last float32 bit between calls on one image."""
+    rng = np.random.default_rng(1)
+    data = rng.choice([FREE, OCCUPIED, UNKNOWN], size=(23, 31), p=[0.7, 0.1, 0.2]).astype(np.int8)
+    grid = OccupancyMap(data, 0.1, (0.0, 0.0, 0.0))
+    first = build_field(grid).distance
+    for _ in range(20):
+        assert np.array_equal(build_field(grid).distance, first)
 
 
 def test_padding_keeps_field_smooth_beyond_map_edge():
