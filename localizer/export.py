@@ -323,10 +323,14 @@ def ros2_pub_command(yaml_text: str) -> str:
 def write_pose_yaml(path: str | os.PathLike[str], yaml_text: str) -> Path:
     """Write ``yaml_text`` (UTF-8, ending in a newline) to ``path`` atomically.
 
-    Readers see the old file or the new one, never a mix (see `atomic_write`).
+    Readers see the old file or the new one, never a mix. Only a regular file is
+    written: a device or other special file is refused, a symlink is written through
+    to its target, a missing folder is created (see `localizer.fileio`).
 
     Raises
     ------
+    OutputError
+        If ``path`` is not to be written (a device, FIFO, socket, folder, symlink loop).
     ExportError
         If the file cannot be written; the previous content, if any, is left as it was.
     """
@@ -337,4 +341,4 @@ def write_pose_yaml(path: str | os.PathLike[str], yaml_text: str) -> Path:
     try:
         return atomic_write(path, yaml_text.encode("utf-8"))
     except OSError as err:
-        raise ExportError(f"{path}: cannot write pose file ({err})") from err
+        raise ExportError(f"{path}: cannot write pose file ({err.strerror or err})") from err

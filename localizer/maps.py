@@ -19,6 +19,7 @@ through `localizer.frames`; `cell_to_world` / `world_to_cell` are its two most u
 
 from __future__ import annotations
 
+import io
 import math
 import os
 from dataclasses import dataclass, field
@@ -29,10 +30,12 @@ import cv2
 import numpy as np
 import yaml
 
-from . import frames
+from . import frames, images, limits
 from ._types import BoolArray, FloatArray
-from .errors import MapError
-from .fileio import atomic_write
+from ._validate import check_coordinate, check_resolution, check_yaw
+from ._yaml import Refused, TooManyNodes, load_document
+from .errors import MapError, shown
+from .fileio import atomic_write, is_file, read_limited
 from .frames import GridFrame, HasFrame
 from .geometry import Pose
 
@@ -40,7 +43,9 @@ OCCUPIED = 100
 FREE = 0
 UNKNOWN = -1
 MODES = ("trinary", "scale", "raw")
-MAX_CELLS = 100_000_000  # 10k x 10k: beyond this a map is almost surely a mistake
+MAX_CELLS = limits.DEFAULTS.cells
+"""The default limit on map cells; the limit in force is ``limits.active().cells``."""
+_ROWS_PER_CHUNK_PIXELS = 1 << 20  # occupancy_from_image converts about this many pixels at a time
 
 
 @dataclass(frozen=True)
@@ -131,15 +136,32 @@ def _require(doc: dict[str, Any], key: str, where: str) -> Any:
 
 
 def _as_float(value: Any, key: str, where: str) -> float:
-    if isinstance(value, bool):
-        raise MapError(f"{where}: '{key}' must be a number, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise MapError(f"{where}: '{key}' must be a number, got {shown(value)}")
     try:
         out = float(value)
     except (TypeError, ValueError, OverflowError) as err:
-        raise MapError(f"{where}: '{key}' must be a number, got {str(value)[:40]!r}") from err
+        raise MapError(f"{where}: '{key}' must be a number, got {shown(str(value)[:40])}") from err
     if not math.isfinite(out):
-        raise MapError(f"{where}: '{key}' must be finite, got {value!r}")
+        raise MapError(f"{where}: '{key}' must be finite, got {shown(value)}")
     return out
+
+
+def _load_yaml(text: str, where: str) -> Any:
+    """The YAML document of a map, refusing aliases and documents over the size limits."""
+    if len(text) > limits.active().record_bytes:
+        raise MapError(f"{where}: map YAML of {len(text)} characters is too long, {limits.over('record_bytes')}")
+    try:
+        return load_document(text, limits.active().yaml_nodes)
+    except yaml.YAMLError as err:
+        first = str(err).splitlines()[0] if str(err) else "syntax error"
+        raise MapError(f"{where}: not valid YAML ({first})") from err
+    except Refused as err:
+        raise MapError(f"{where}: not a plain map YAML ({err})") from err
+    except TooManyNodes as err:
+        raise MapError(
+            f"{where}: map YAML holds more than {err.max_nodes} values, {limits.over('yaml_nodes')}"
+        ) from err
 
 
 def parse_map_yaml(text: str, where: str) -> dict[str, Any]:
@@ -147,31 +169,33 @@ def parse_map_yaml(text: str, where: str) -> dict[str, Any]:
 
     Required, as map_server requires them: ``image``, ``resolution``, ``origin``,
     ``negate``, ``occupied_thresh``, ``free_thresh``. ``mode`` defaults to trinary.
+    Beyond map_server's checks, the numbers must lie within physical bounds
+    (`localizer.limits`): ``resolution`` in 1e-4..100 m, the origin's x and y within
+    ±1e7 m and its yaw within ±2π; and the YAML may not use aliases (``*name``) or be
+    larger than the ``record_bytes`` and ``yaml_nodes`` limits.
     """
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        first = str(err).splitlines()[0] if str(err) else "syntax error"
-        raise MapError(f"{where}: not valid YAML ({first})") from err
+    doc = _load_yaml(text, where)
     if not isinstance(doc, dict):
         raise MapError(f"{where}: expected a YAML mapping with 'image', 'resolution', 'origin'")
     image = _require(doc, "image", where)
     if not isinstance(image, str) or not image.strip():
-        raise MapError(f"{where}: 'image' must be a file name, got {image!r}")
+        raise MapError(f"{where}: 'image' must be a file name, got {shown(image)}")
     resolution = _as_float(_require(doc, "resolution", where), "resolution", where)
-    if resolution <= 0:
-        raise MapError(f"{where}: 'resolution' must be > 0, got {resolution}")
+    check_resolution("'resolution'", resolution, where=f"{where}: ", error=MapError)
     origin = _require(doc, "origin", where)
     if not isinstance(origin, list) or len(origin) != 3:
-        raise MapError(f"{where}: 'origin' must be a list [x, y, yaw], got {origin!r}")
+        raise MapError(f"{where}: 'origin' must be a list [x, y, yaw], got {shown(origin)}")
     origin_t = tuple(_as_float(v, "origin", where) for v in origin)
+    check_coordinate("'origin' x", origin_t[0], where=f"{where}: ", error=MapError)
+    check_coordinate("'origin' y", origin_t[1], where=f"{where}: ", error=MapError)
+    check_yaw("'origin' yaw", origin_t[2], where=f"{where}: ", error=MapError)
     negate_raw = _require(doc, "negate", where)
     if isinstance(negate_raw, bool):
         negate = negate_raw
     elif isinstance(negate_raw, int) and negate_raw in (0, 1):
         negate = bool(negate_raw)
     else:
-        raise MapError(f"{where}: 'negate' must be 0 or 1, got {negate_raw!r}")
+        raise MapError(f"{where}: 'negate' must be 0 or 1, got {shown(negate_raw)}")
     occ_th = _as_float(_require(doc, "occupied_thresh", where), "occupied_thresh", where)
     free_th = _as_float(_require(doc, "free_thresh", where), "free_thresh", where)
     if not 0.0 <= free_th <= occ_th <= 1.0:
@@ -181,7 +205,7 @@ def parse_map_yaml(text: str, where: str) -> dict[str, Any]:
         )
     mode = doc.get("mode", "trinary")
     if not isinstance(mode, str) or mode.lower() not in MODES:
-        raise MapError(f"{where}: 'mode' must be one of trinary, scale, raw; got {mode!r}")
+        raise MapError(f"{where}: 'mode' must be one of trinary, scale, raw; got {shown(mode)}")
     known = {"image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode"}
     return {
         "image": image.strip(),
@@ -196,20 +220,25 @@ def parse_map_yaml(text: str, where: str) -> dict[str, Any]:
 
 
 def decode_image(content: bytes, where: str) -> np.ndarray:
-    """Decode PGM/PNG bytes to a (rows, cols) or (rows, cols, C) array, row 0 at the top."""
+    """Decode PGM/PNG bytes to a (rows, cols) or (rows, cols, C) array, row 0 at the top.
+
+    PNG, PGM, PPM, PBM, BMP and JPEG are read. The header is checked first (the size
+    against the ``cells`` limit, PNG chunk CRCs, the pixel bytes of a binary PGM; see
+    `localizer.images`), then the image is decoded with OpenCV, which prints nothing:
+    every problem is one `MapError`.
+    """
     if not content:
         raise MapError(f"{where}: image file is empty")
-    buf = np.frombuffer(content, dtype=np.uint8)
-    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise MapError(f"{where}: cannot decode image (not a valid PGM/PNG, or truncated)")
+    if len(content) > limits.active().image_bytes:
+        raise MapError(f"{where}: image file has {len(content)} bytes, {limits.over('image_bytes', 'bytes')}")
+    img = images.decode(content, images.read_header(content, where), where)
     if img.ndim == 3 and img.shape[2] not in (1, 2, 3, 4):
         raise MapError(f"{where}: unsupported image with {img.shape[2]} channels")
     if img.size == 0:
         raise MapError(f"{where}: image has no pixels")
-    if img.shape[0] * img.shape[1] > MAX_CELLS:
+    if img.shape[0] * img.shape[1] > limits.active().cells:
         raise MapError(f"{where}: image of {img.shape[1]}x{img.shape[0]} pixels is too large")
-    maxval = _pgm_maxval(content) if content[:2] == b"P5" else None
+    maxval = images.pgm_maxval(content) if content[:2] == b"P5" else None
     if maxval is not None and maxval not in (255, 65535) and maxval > 0:
         # OpenCV keeps raw binary-PGM samples (it scales ASCII P2 itself); map_server
         # (GraphicsMagick) scales them to the full range.
@@ -219,25 +248,28 @@ def decode_image(content: bytes, where: str) -> np.ndarray:
     return img
 
 
-def _pgm_maxval(content: bytes) -> int | None:
-    """The maxval of a binary or ASCII PGM header, or ``None`` for other formats."""
-    if content[:2] not in (b"P5", b"P2"):
-        return None
-    tokens: list[bytes] = []
-    for line in content[2:1024].split(b"\n"):
-        tokens += line.split(b"#", 1)[0].split()
-        if len(tokens) >= 3:
-            break
-    try:
-        return int(tokens[2])
-    except (IndexError, ValueError):
-        return None
-
-
 def occupancy_from_image(
     img: np.ndarray, negate: bool, occupied_thresh: float, free_thresh: float, mode: str
 ) -> np.ndarray:
-    """Apply map_server's pixel rule to a decoded image; returns int8 cells in image order."""
+    """Apply map_server's pixel rule to a decoded image; returns int8 cells in image order.
+
+    The rule runs on bands of rows (about a million pixels each), so that its float64
+    temporaries stay small whatever the image's size; each pixel gets the same arithmetic.
+    """
+    rows_per_band = max(1, _ROWS_PER_CHUNK_PIXELS // max(1, img.shape[1]))
+    if img.shape[0] <= rows_per_band:
+        return _occupancy_band(img, negate, occupied_thresh, free_thresh, mode)
+    out = np.empty(img.shape[:2], dtype=np.int8)
+    for top in range(0, img.shape[0], rows_per_band):
+        band = img[top : top + rows_per_band]
+        out[top : top + rows_per_band] = _occupancy_band(band, negate, occupied_thresh, free_thresh, mode)
+    return out
+
+
+def _occupancy_band(
+    img: np.ndarray, negate: bool, occupied_thresh: float, free_thresh: float, mode: str
+) -> np.ndarray:
+    """`occupancy_from_image` of a band of rows."""
     full = 65535.0 if img.dtype == np.uint16 else 255.0
     px = img.astype(np.float64)
     alpha: np.ndarray | None = None
@@ -295,28 +327,37 @@ def map_from_bytes(yaml_text: str, image_bytes: bytes, source: str = "<upload>")
 def load_map(yaml_path: str | os.PathLike[str]) -> OccupancyMap:
     """Load a map_server YAML and its image (``image`` is relative to the YAML)."""
     path = Path(yaml_path)
-    if not path.is_file():
+    if not is_file(path, "map YAML", MapError):
         raise MapError(f"{path}: map YAML not found")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
+    try:  # as Path.read_text: UTF-8, universal newlines
+        text = io.TextIOWrapper(io.BytesIO(
+            read_limited(path, "map YAML", "record_bytes", MapError)), encoding="utf-8").read()
+    except UnicodeDecodeError as err:
         raise MapError(f"{path}: cannot read map YAML ({err})") from err
     fields = parse_map_yaml(text, str(path))
     image_path = Path(fields["image"])
     if not image_path.is_absolute():
         image_path = path.parent / image_path
-    if not image_path.is_file():
+    if not is_file(image_path, "image", MapError):
         raise MapError(f"{path}: image '{fields['image']}' not found at {image_path}")
-    try:
-        content = image_path.read_bytes()
-    except OSError as err:
-        raise MapError(f"{image_path}: cannot read image ({err})") from err
+    content = read_limited(image_path, "image", "image_bytes", MapError)
     return map_from_bytes(text, content, source=str(path))
 
 
 def save_map(grid: OccupancyMap, yaml_path: str | os.PathLike[str]) -> Path:
-    """Write ``grid`` as map_saver does: trinary PGM (0 occupied, 254 free, 205 unknown)."""
+    """Write ``grid`` as map_saver does: trinary PGM (0 occupied, 254 free, 205 unknown).
+
+    Both files are written as `localizer.fileio.atomic_write` writes (regular files only);
+    a failure is a `MapError` (or `OutputError`), and leaves any old files as they were.
+    """
     path = Path(yaml_path)
+    try:
+        return _save_map(grid, path)
+    except OSError as err:
+        raise MapError(f"{path}: cannot save the map ({err.strerror or err})") from err
+
+
+def _save_map(grid: OccupancyMap, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     image_path = path.with_suffix(".pgm")
     img = np.full(grid.shape, 205, dtype=np.uint8)

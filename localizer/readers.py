@@ -2,7 +2,8 @@
 
 No logic lives here: `read_scans_bytes` and `list_scan_topics_bytes` are `read_scans` and
 `list_scan_topics` of an `Upload`, and every other name is the one in `localizer.scans`.
-The limits are copies: patch them in `localizer.scans.source`, where the readers look.
+`MAX_BEAMS` and `MAX_FILE_BYTES` are the default limits; change the limits in force with
+`localizer.limits.configure` or `override` (the CLI: the `--max-*` flags).
 """
 
 from __future__ import annotations

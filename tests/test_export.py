@@ -17,7 +17,7 @@ from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_typestore
 
 from localizer import export
-from localizer.errors import ExportError, LocalizerError
+from localizer.errors import ExportError, LocalizerError, OutputError
 from localizer.export import (
     amcl_initial_pose_yaml,
     candidate_pose_yaml,
@@ -26,6 +26,7 @@ from localizer.export import (
     ros2_pub_command,
     write_pose_yaml,
 )
+from localizer.fileio import TEMP_SUFFIX, atomic_write, check_target
 from localizer.geometry import quaternion_to_yaw, wrap_angle
 from localizer.hypotheses import Candidate
 
@@ -428,3 +429,142 @@ def test_failed_write_keeps_the_old_file(
 def test_write_pose_yaml_rejects_bytes(tmp_path: Path) -> None:
     with pytest.raises(ExportError, match="must be text"):
         write_pose_yaml(tmp_path / "p.yaml", b"a: 1\n")  # type: ignore[arg-type]
+
+
+# --- --out writes only regular files (localizer.fileio) ----------------------------------
+
+
+def _pose_text() -> str:
+    return pose_with_covariance_yaml((1.0, 2.0, 3.0), COV)
+
+
+def test_refuses_special_files(tmp_path: Path) -> None:
+    import socket
+
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    sock_path = tmp_path / "sock"
+    sock = socket.socket(socket.AF_UNIX)
+    sock.bind(str(sock_path))
+    try:
+        for path, kind in ((fifo, "a FIFO"), (sock_path, "a socket"), (tmp_path, "a folder")):
+            with pytest.raises(OutputError, match=f"not a regular file but {kind}"):
+                write_pose_yaml(path, _pose_text())
+    finally:
+        sock.close()
+    assert fifo.exists() and not fifo.is_file()  # untouched
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fifo", "sock"]  # and no temp file
+
+
+@pytest.mark.parametrize("device", ["/dev/null", "/dev/zero", "/dev/stdout", "/proc/self/status"])
+def test_refuses_devices_without_writing(device: str) -> None:
+    with pytest.raises(OutputError, match="not a regular file"):
+        check_target(device)  # the check alone: a test must never risk replacing /dev/null
+
+
+def test_symlink_is_written_through(tmp_path: Path) -> None:
+    target = tmp_path / "real" / "pose.yaml"
+    target.parent.mkdir()
+    target.write_text("old\n")
+    link = tmp_path / "link.yaml"
+    link.symlink_to(target)
+    assert write_pose_yaml(link, _pose_text()) == link
+    assert link.is_symlink() and target.read_text() == _pose_text()
+    dangling = tmp_path / "new.yaml"
+    dangling.symlink_to(tmp_path / "real" / "fresh.yaml")
+    write_pose_yaml(dangling, _pose_text())
+    assert (tmp_path / "real" / "fresh.yaml").read_text() == _pose_text()
+
+
+def test_symlink_to_a_device_a_missing_folder_or_itself_is_refused(tmp_path: Path) -> None:
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    to_fifo = tmp_path / "to_fifo"
+    to_fifo.symlink_to(fifo)
+    with pytest.raises(OutputError, match=r"a FIFO \(the symlink points to"):
+        write_pose_yaml(to_fifo, _pose_text())
+    to_dev = tmp_path / "to_null"
+    to_dev.symlink_to("/dev/null")
+    with pytest.raises(OutputError, match="character device"):
+        check_target(to_dev)
+    nowhere = tmp_path / "nowhere"
+    nowhere.symlink_to(tmp_path / "missing" / "p.yaml")
+    with pytest.raises(OutputError, match="points into a missing folder"):
+        write_pose_yaml(nowhere, _pose_text())
+    loop = tmp_path / "loop"
+    loop.symlink_to(loop)
+    with pytest.raises(OutputError, match="symlink loop"):
+        write_pose_yaml(loop, _pose_text())
+
+
+def test_missing_folder_is_created_and_said(tmp_path: Path) -> None:
+    out = tmp_path / "a" / "b" / "pose.yaml"
+    assert check_target(out).missing_folder == tmp_path / "a" / "b"
+    with pytest.raises(OutputError, match="does not exist"):
+        atomic_write(out, b"x", create_parents=False)
+    atomic_write(out, b"x")
+    assert out.read_bytes() == b"x" and check_target(out).missing_folder is None
+
+
+def test_stale_temporaries_are_removed(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead = int(done.stdout)
+    target = tmp_path / "pose.yaml"
+    stale = tmp_path / f".pose.yaml.{dead}.abc123{TEMP_SUFFIX}"
+    old = tmp_path / f".pose.yaml.{os.getppid()}.def456{TEMP_SUFFIX}"
+    live = tmp_path / f".pose.yaml.{os.getpid()}.ghi789{TEMP_SUFFIX}"
+    other = tmp_path / f".other.yaml.{dead}.jkl000{TEMP_SUFFIX}"
+    for path in (stale, old, live, other):
+        path.write_text("half")
+    os.utime(old, (0, 0))
+    write_pose_yaml(target, _pose_text())
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["pose.yaml", live.name, other.name])
+
+
+def test_a_killed_write_leaves_the_old_file_and_its_temporary_is_cleaned(tmp_path: Path) -> None:
+    target = tmp_path / "pose.yaml"
+    target.write_text("old\n")
+    code = (
+        "import os, sys, time\n"
+        "from localizer import fileio\n"
+        "os.fsync = lambda fd: (print('writing', flush=True), time.sleep(60))\n"
+        f"fileio.atomic_write({str(target)!r}, b'new' * 1000)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                            cwd=Path(__file__).resolve().parent.parent)
+    assert proc.stdout is not None and proc.stdout.readline() == "writing\n"
+    proc.kill()
+    proc.wait()
+    proc.stdout.close()
+    left = [p.name for p in tmp_path.iterdir() if p.name.endswith(TEMP_SUFFIX)]
+    assert len(left) == 1 and target.read_text() == "old\n"
+    write_pose_yaml(target, _pose_text())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pose.yaml"]
+    assert target.read_text() == _pose_text()
+
+
+def test_a_full_disk_keeps_the_old_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    target = tmp_path / "pose.yaml"
+    target.write_text("old\n")
+    real_fdopen = os.fdopen
+
+    class Full:
+        def __init__(self, fd: int) -> None:
+            self.file = real_fdopen(fd, "wb")
+
+        def __enter__(self) -> Full:
+            return self
+
+        def __exit__(self, *exc: object) -> None:
+            self.file.close()
+
+        def write(self, data: bytes) -> int:
+            self.file.write(data[: len(data) // 2])
+            raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fdopen", lambda fd, mode: Full(fd))
+    with pytest.raises(ExportError, match=r"pose\.yaml: cannot write pose file \(No space left on device\)"):
+        write_pose_yaml(target, _pose_text())
+    monkeypatch.undo()
+    assert target.read_text() == "old\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pose.yaml"]

@@ -7,7 +7,9 @@ a plain transcription of the pixel rule; tiny hand-made maps against exact cell 
 from __future__ import annotations
 
 import math
+import os
 import re
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +19,7 @@ import pytest
 import yaml
 from PIL import Image
 
-from localizer import maps
+from localizer import limits, maps
 from localizer.errors import LocalizerError, MapError
 from localizer.maps import (
     OccupancyMap,
@@ -616,11 +618,11 @@ def test_image_garbage(map_dir: Path) -> None:
     _raises(path, "image 'm.pgm': cannot decode image")
 
 
-def test_image_too_large(map_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(maps, "MAX_CELLS", 11)
+def test_image_too_large(map_dir: Path) -> None:
     path = map_dir / "m.yaml"
     path.write_text(_yaml_text())
-    _raises(path, "image 'm.pgm': image of 4x3 pixels is too large")
+    with limits.override(cells=11):
+        _raises(path, "image 'm.pgm': image of 4x3 pixels is too large")
 
 
 def test_image_path_is_a_directory(map_dir: Path) -> None:
@@ -649,3 +651,121 @@ def test_integer_too_big_for_a_float_is_a_map_error(tmp_path: Path) -> None:
     )
     with pytest.raises(MapError, match="m.yaml: 'resolution' must be a number"):
         load_map(tmp_path / "m.yaml")
+
+
+# --- hostile input: limits first, one line ----------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["gray", "rgb", "rgba", "gray_alpha"])
+@pytest.mark.parametrize("mode", ["trinary", "scale", "raw"])
+def test_banded_occupancy_is_the_same_as_whole(kind: str, mode: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(7)
+    channels = {"gray": (), "rgb": (3,), "rgba": (4,), "gray_alpha": (2,)}[kind]
+    for dtype, top in ((np.uint8, 256), (np.uint16, 65536)):
+        img = rng.integers(0, top, size=(37, 23, *channels)).astype(dtype)
+        whole = maps.occupancy_from_image(img, False, 0.65, 0.196, mode)
+        monkeypatch.setattr(maps, "_ROWS_PER_CHUNK_PIXELS", 50)  # bands of 2 rows
+        banded = maps.occupancy_from_image(img, False, 0.65, 0.196, mode)
+        monkeypatch.undo()
+        assert banded.tobytes() == whole.tobytes()
+
+
+@pytest.mark.parametrize(
+    ("fields", "pattern"),
+    [
+        ({"resolution": "1.0e+300"}, r"'resolution' must lie in \[0.0001, 100\] m per cell, got 1e\+300"),
+        ({"resolution": "1e-300"}, r"'resolution' must lie in \[0.0001, 100\]"),
+        ({"origin": "[1e308, 0, 0]"}, r"'origin' x must lie in \[-1e\+07, 1e\+07\] m, got 1e\+308"),
+        ({"origin": "[0, -1e300, 0]"}, r"'origin' y must lie in"),
+        ({"origin": "[0, 0, 90]"}, r"'origin' yaw must lie in \[-2π, 2π\] rad, got 90.0 \(radians, not degrees\?\)"),
+        ({"origin": "[0, 0, .nan]"}, "'origin' must be finite"),
+        ({"occupied_thresh": "1e300"}, "need 0 <= free_thresh <="),
+        ({"image": '"\\e[31m\\nx.pgm"'}, r"image '\x1b\[31m\nx.pgm' not found"),
+    ],
+)
+def test_absurd_numbers(map_dir: Path, fields: dict[str, str], pattern: str) -> None:
+    path = map_dir / "m.yaml"
+    path.write_text(_yaml_text(**fields))
+    _raises(path, pattern)
+
+
+def test_alias_bombs_and_big_yaml(map_dir: Path) -> None:
+    from tests.test_hostile_files import alias_bomb
+
+    path = map_dir / "m.yaml"
+    path.write_text(alias_bomb(9))
+    _raises(path, r"not a plain map YAML \(line 3: YAML aliases \(\*a9\) are not allowed\)")
+    path.write_text(_yaml_text() + "extra: [" + "1, " * 2000 + "]\n")
+    with limits.override(yaml_nodes=1000):
+        _raises(path, r"map YAML holds more than 1000 values, over the limit of 1000 \(--max-yaml-nodes\)")
+    with limits.override(record_bytes=100):
+        _raises(path, r"map YAML file has \d+ bytes, over the limit of 100 bytes \(--max-record-bytes\)")
+        with pytest.raises(MapError, match="map YAML of .* characters is too long"):
+            maps.parse_map_yaml(path.read_text(), "upload.yaml")
+    with limits.override(image_bytes=10), pytest.raises(
+        MapError, match=r"m.pgm: image file has \d+ bytes, over the limit of 10 bytes \(--max-image-bytes\)"
+    ):
+        load_map(path)
+
+
+def test_headers_are_read_before_decoding(map_dir: Path) -> None:
+    from tests.test_hostile_files import blank_png
+
+    path = map_dir / "m.yaml"
+    for name, image, pattern in [
+        ("h.png", blank_png(10000, 10000), "image of 10000x10000 pixels is too large: 100000000 cells, over"),
+        ("h.pgm", b"P5\n100000 100000\n255\n", "image of 100000x100000 pixels is too large"),
+        ("h.pgm", b"P5\n4 4\n0\n" + bytes(16), "PGM maxval 0 must lie in 1..65535"),
+        ("h.pgm", b"P5\n4 4\n70000\n" + bytes(32), "PGM maxval 70000 must lie in 1..65535"),
+        ("h.pgm", b"P6\n4 4\n255\n" + bytes(47), r"PPM truncated: 47 of 48 bytes"),
+        ("h.pgm", b"P5\n0 4\n255\n", r"PGM header claims 0x4 pixels"),
+        ("h.png", blank_png(4, 4)[:-12], "PNG truncated at byte"),
+        ("h.png", blank_png(4, 4)[:-1], "runs past the end"),
+        ("h.png", blank_png(4, 4).replace(b"IHDR", b"IHDr"), "PNG does not start with IHDR"),
+        ("h.bmp", b"BM" + bytes(12) + b"\x28\x00\x00\x00" + b"\x40\x9c\x00\x00" * 2, "image of 40000x40000"),
+        ("h.jpg", b"\xff\xd8\xff\xc0\x00\x11\x08\xff\xff\xff\xff\x01\x01\x11\x00", "image of 65535x65535"),
+        ("h.tif", b"II*\x00" + bytes(100), r"cannot decode image \(not a PNG, PGM, PPM, PBM, BMP or JPEG file\)"),
+    ]:
+        (map_dir / name).write_bytes(image)
+        path.write_text(_yaml_text(image=name))
+        _raises(path, pattern)
+
+
+def test_a_bad_png_crc_is_named_and_nothing_is_printed(map_dir: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    noise = np.random.default_rng(3).integers(0, 256, size=(32, 32), dtype=np.uint8)
+    png = bytearray(cv2.imencode(".png", noise)[1].tobytes())
+    png[60] ^= 1
+    (map_dir / "m.png").write_bytes(bytes(png))
+    path = map_dir / "m.yaml"
+    path.write_text(_yaml_text(image="m.png"))
+    _raises(path, r"PNG chunk IDAT at byte 33 has a bad CRC")
+    from tests.test_hostile_files import png_chunk
+
+    at = bytes(png).index(b"IDAT")
+    (length,) = struct.unpack(">I", png[at - 4 : at])
+    idat = png_chunk(b"IDAT", bytes(png[at + 4 : at + 4 + length]))
+    fixed = bytes(png[: at - 4]) + idat + bytes(png[at + 8 + length :])
+    (map_dir / "m.png").write_bytes(fixed)
+    _raises(path, r"cannot decode image \(not a valid PNG, or truncated: libpng error: .*\)")
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
+
+
+@pytest.mark.parametrize("suffix", [".bmp", ".jpg", ".ppm"])
+def test_other_formats_still_load(tmp_path: Path, suffix: str) -> None:
+    img = np.full((6, 9, 3), 254, np.uint8)
+    img[2, 3] = 0
+    assert cv2.imwrite(str(tmp_path / f"m{suffix}"), img)
+    path = tmp_path / "m.yaml"
+    path.write_text(_yaml_text(image=f"m{suffix}"))
+    grid = load_map(path)
+    assert grid.shape == (6, 9) and grid.data[2, 3] == 100
+
+
+def test_special_and_long_paths(tmp_path: Path) -> None:
+    fifo = tmp_path / "f.yaml"
+    os.mkfifo(fifo)
+    _raises(fifo, "map YAML not found")  # never opened: a FIFO would block
+    long = tmp_path / ("x" * 300 + ".yaml")
+    with pytest.raises(MapError, match="cannot read map YAML"):
+        load_map(long)

@@ -19,7 +19,8 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from localizer.errors import ScanError
+from localizer import limits
+from localizer.errors import ScanError, format_error
 from localizer.geometry import compose, yaw_to_quaternion
 from localizer.scans import Format, Upload, list_scan_topics, read_bag, read_scans
 from tests.test_scans_carmen import flaser
@@ -347,3 +348,79 @@ def test_read_bag_on_uploaded_text() -> None:
         read_bag(Upload("scan.yaml", echo_doc(FIVE).encode()))
     with pytest.raises(ScanError, match=r"^a.log: not a ROS bag .*CARMEN log"):
         read_bag(Upload("a.log", flaser([1, 2, 3], (0, 0, 0)).encode()))
+
+
+# --- hostile input: limits first, one line ----------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["bag1", "db3", "mcap"])
+def test_bag_limits(tmp_path: Path, kind: str, ts1: Typestore, ts2: Typestore) -> None:
+    path = write_bag(tmp_path / BAG_NAMES[kind], kind, ts1, ts2, count=5)
+    with limits.override(beams=4), pytest.raises(ScanError, match=r"/scan message 1: 5 beams in one scan, over"):
+        read_scans(path)
+    with limits.override(scans=3), pytest.raises(ScanError, match=r"more than 3 scans in one file.*--max-scans"):
+        read_scans(path)
+    with limits.override(total_beams=12), pytest.raises(ScanError, match=r"--max-total-beams"):
+        read_scans(path)
+
+
+@pytest.mark.parametrize(
+    ("links", "match"),
+    [
+        ([("base_link", "laser", 1e300, 0.0, 0.0)], r"transform 'base_link' -> 'laser' x and y must lie in"),
+        ([("base_link", "laser", 500.0, 0.0, 0.0)], r"T_base_lidar of 'laser' from /tf_static x and y must lie in "
+                                                    r"\[-100, 100\] m"),
+    ],
+)
+def test_absurd_tf(tmp_path: Path, ts1: Typestore, ts2: Typestore, links: list[tuple[str, str, float, float, float]],
+                   match: str) -> None:
+    path = write_bag(tmp_path / "b", "mcap", ts1, ts2, tf=links)
+    with pytest.raises(ScanError, match=match):
+        read_scans(path)
+
+
+def test_huge_ranges_are_not_valid_beams(tmp_path: Path, ts1: Typestore, ts2: Typestore) -> None:
+    path = write_bag(tmp_path / "b", "db3", ts1, ts2, ranges=[1e30, 1e30, 2.0])
+    (scan, _) = read_scans(path)
+    np.testing.assert_array_equal(scan.valid, [False, False, True])
+
+
+def test_metadata_alias_bomb_is_refused_before_rosbags(tmp_path: Path, ts1: Typestore, ts2: Typestore) -> None:
+    from tests.test_hostile_files import alias_bomb
+
+    folder = write_bag(tmp_path / "b", "mcap", ts1, ts2)
+    meta = folder / "metadata.yaml"
+    meta.write_text(meta.read_text() + alias_bomb(10).replace("image:", "x_image:"))
+    with pytest.raises(ScanError, match=r"metadata.yaml is not a plain bag description \(line \d+: YAML aliases"):
+        read_scans(folder)
+
+
+def test_bitflipped_mcap_is_one_short_line(tmp_path: Path) -> None:
+    from tests.test_hostile_files import flipped_mcap
+
+    with pytest.raises(ScanError, match="cannot read bag: Could not parse") as info:
+        read_scans(flipped_mcap(tmp_path))
+    line = format_error(info.value)
+    assert "\n" not in str(info.value) and "\\x12" in line and len(str(info.value)) < 300
+
+
+@pytest.mark.parametrize("kind", ["bag1", "mcap"])
+def test_a_chunk_that_claims_too_much_is_refused(tmp_path: Path, kind: str, ts1: Typestore, ts2: Typestore) -> None:
+    path = write_bag(tmp_path / BAG_NAMES[kind], kind, ts1, ts2, count=3)
+    assert len(read_scans(path)) == 3
+    with limits.override(chunk_bytes=64), pytest.raises(ScanError, match=r"the chunk at byte \d+ inflates to \d+ "
+                                                        r"bytes, over the limit of 64 bytes \(--max-chunk-bytes\)"):
+        read_scans(path)
+    with limits.override(chunk_bytes=64), pytest.raises(ScanError, match="--max-chunk-bytes"):
+        list_scan_topics(path)
+
+
+def test_a_record_length_past_any_file_is_a_scan_error(tmp_path: Path, ts1: Typestore, ts2: Typestore) -> None:
+    folder = write_bag(tmp_path / "b", "mcap", ts1, ts2)
+    (src,) = [f for f in folder.iterdir() if f.suffix == ".mcap"]
+    data = bytearray(src.read_bytes())
+    data[9:17] = (2**62).to_bytes(8, "little")  # the first record's length
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(ScanError, match="cannot read bag"):
+        read_scans(bad)

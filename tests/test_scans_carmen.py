@@ -8,13 +8,15 @@ from __future__ import annotations
 import gzip
 import math
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
 
-from localizer.errors import ScanError
+from localizer import limits
+from localizer.errors import ScanError, format_error
 from localizer.geometry import compose, invert
-from localizer.scans import Format, read_carmen, read_scans
+from localizer.scans import Format, read_carmen, read_scans, source
 from tests.test_scans_echo import no_python_warnings, write
 
 DATA = Path(__file__).parent.parent.parent / "shared" / "data"
@@ -205,3 +207,69 @@ def test_real_logs(name: str, count: int, beams: int, saturation: float, offset:
     assert scans[0].angle_min == pytest.approx(-math.pi / 2, abs=1e-6)
     span = scans[0].angles[-1] - scans[0].angles[0]
     assert span == pytest.approx(math.pi if beams % 2 else math.pi - math.pi / beams, abs=1e-3)
+
+
+# --- hostile input: limits first, one line ----------------------------------------------
+
+
+@pytest.mark.parametrize("block", [3, 50, 1 << 20])
+def test_reading_in_small_blocks_gives_the_same_scans(tmp_path: Path, block: int) -> None:
+    text = HEADER + "PARAM robot_frontlaser_offset 0.1 nohost 0\n# FLASER in a comment\n"
+    text += "  FLASER 3 1 2 3 0 0 0 0 0 0 1.0 h 1.0\n" + flaser([1, 2, 3, 4, 5], (1.0, 2.0, 0.5)) * 3
+    text += robotlaser1([1.0, 2.0, 3.0], (0.2, 0, 0), (0, 0, 0)) + "FLASER 3 1 2 3 0 0 0 0 0 0 1.0 h 1.0"
+    path = write(tmp_path, "run.log.gz", gzip.compress(text.encode()))
+    whole = read_carmen(path)
+    with mock.patch.object(source, "TEXT_BLOCK", block):
+        part = read_carmen(path)
+    assert [s.source for s in part] == [s.source for s in whole] == [f"{path}:{n}" for n in (6, 7, 8, 9, 10, 11)]
+    assert all(a.ranges.tobytes() == b.ranges.tobytes() and a.T_base_lidar == b.T_base_lidar
+               for a, b in zip(part, whole, strict=True))
+
+
+@pytest.mark.parametrize(
+    ("text", "limit", "message"),
+    [
+        (flaser([1, 2, 3], (0, 0, 0)) * 5, {"scans": 3}, r"more than 3 scans in one file.*\(--max-scans\)"),
+        (flaser([1, 2, 3], (0, 0, 0)) * 5, {"total_beams": 10}, r"more than 10 beams.*\(--max-total-beams\)"),
+        ("# " + "x" * 500 + "\n" + flaser([1, 2, 3], (0, 0, 0)), {"record_bytes": 100},
+         r"line 1 has more than 100 bytes.*\(--max-record-bytes\)"),
+        ("# comment\n" * 100 + flaser([1, 2, 3], (0, 0, 0)), {"text_bytes": 500}, r"\(--max-text-bytes\)"),
+        ("PARAM robot_frontlaser_offset 0.1 h 0\n" * 5 + flaser([1, 2, 3], (0, 0, 0)), {"scans": 3},
+         r"more than 3 PARAM robot_frontlaser lines"),
+        ("FLASER 99999999 1 2\n", {}, r"line 1: 99999999 beams in one scan, over the limit of 100000"),
+    ],
+)
+def test_carmen_limits(tmp_path: Path, text: str, limit: dict[str, int], message: str) -> None:
+    path = write(tmp_path, "big.log", text)
+    with limits.override(**limit), pytest.raises(ScanError, match=message):
+        read_scans(path)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("", "empty file"),
+        (flaser([1, 2, 3], (1e300, 0, 0)), r"line 1: reference_pose x and y must lie in \[-1e\+07, 1e\+07\] m"),
+        (flaser([1, 2, 3], (0, 0, 0), ts="1e300"), "stamp must be a finite time"),
+        (flaser([1e300, 1e300, 1e300], (0, 0, 0)), "no valid ranges in any of the 1 scans"),
+        (flaser([math.nan] * 3, (0, 0, 0)), "no valid ranges in any of the 1 scans"),
+        (robotlaser1([1.0, 2.0], (500.0, 0, 0), (0, 0, 0)), r"ROBOTLASER1 laser pose on the robot x and y"),
+        ("PARAM robot_frontlaser_offset 1e300 h 0\n" + flaser([1, 2, 3], (0, 0, 0)),
+         "PARAM robot_frontlaser offsets x and y must lie in"),
+        ("FLASER 3 1 2 \x1b[2J 0 0 0 0 0 0 1.0 h 1.0\n", r"field 5 is not a number: '\\x1b\[2J'"),
+    ],
+)
+def test_carmen_hostile_values(tmp_path: Path, text: str, message: str) -> None:
+    path = write(tmp_path, "bad.log", text)
+    with pytest.raises(ScanError, match=message) as info:
+        read_scans(path)
+    assert "\n" not in format_error(info.value)
+
+
+def test_a_gzip_bomb_is_refused_early(tmp_path: Path) -> None:
+    """3 GiB of comments in a 4 MB gzip: refused at the text limit, without reading it all."""
+    from tests.test_hostile_files import gzip_repeat
+
+    path = write(tmp_path, "bomb.log.gz", gzip_repeat(b"# comment, no laser here\n" * 40_000, 3 << 30))
+    with limits.override(text_bytes=32 << 20), pytest.raises(ScanError, match="decompressed data has more than"):
+        read_scans(path)

@@ -8,17 +8,23 @@ from __future__ import annotations
 
 import contextlib
 import gzip
+import io
 import math
 import re
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from localizer.errors import ScanError
-from localizer.scans import LaserScan, ScanRead, read_echo_yaml, read_scans, to_echo_yaml
+from localizer import limits
+from localizer.errors import ScanError, format_error
+from localizer.scans import LaserScan, ScanRead, read_echo_yaml, read_scans, source, to_echo_yaml
+from localizer.scans.documents import chunks
 
 
 @contextlib.contextmanager
@@ -256,3 +262,100 @@ def test_to_echo_yaml_reads_back(tmp_path: Path) -> None:
     assert (back.angle_min, back.angle_increment) == (scan.angle_min, scan.angle_increment)
     assert (back.range_min, back.range_max) == (scan.range_min, scan.range_max)
     assert back.frame_id == "laser" and back.stamp == scan.stamp
+
+
+# --- hostile input: limits first, one line ----------------------------------------------
+
+
+def _regex_chunks(text: str) -> list[tuple[int, str, bool]]:
+    """The split the reader used to make over the whole text (the reference for `chunks`)."""
+    sep = re.compile(r"^(?:---|\.\.\.)[ \t]*\r?$", re.MULTILINE)
+    out, line, last = [], 1, 0
+    bounds, pos = [], 0
+    for m in sep.finditer(text):
+        bounds.append((pos, m.start(), True))
+        pos = m.end()
+    bounds.append((pos, len(text), False))
+    for start, end, closed in bounds:
+        line += text.count("\n", last, start)
+        last = start
+        out.append((line, text[start:end], closed))
+    return out
+
+
+@settings(max_examples=300, deadline=None, derandomize=True, database=None)
+@given(parts=st.lists(st.sampled_from(["---", "...", "\n", "\r\n", " ", "\t", "a: 1", "- x", "#", "----", "..x",
+                                       "\ufeff", "é"]), max_size=40),
+       block=st.sampled_from([1, 2, 3, 7, 64, 1 << 20]))
+def test_streamed_split_is_the_regex_split(parts: list[str], block: int) -> None:
+    text = "".join(parts)
+    data = text.encode()
+    if not data.strip():
+        return  # an empty file: refused before any split
+    body = data[3:] if data.startswith(b"\xef\xbb\xbf") else data
+    with mock.patch.object(source, "TEXT_BLOCK", block):
+        got = list(chunks(io.BytesIO(data), "t"))
+    assert got == _regex_chunks(body.decode())
+
+
+@pytest.mark.parametrize("block", [5, 64, 1 << 20])
+def test_reading_in_small_blocks_gives_the_same_scans(tmp_path: Path, block: int) -> None:
+    text = echo_doc(FIVE) + "# a comment\n---\n" + echo_doc(FIVE, flow=True, angle_max="3.0") + echo_doc(FIVE)
+    path = write(tmp_path, "many.yaml.gz", gzip.compress(text.encode()))
+    whole = read_echo_yaml(path)
+    with mock.patch.object(source, "TEXT_BLOCK", block):
+        part = read_echo_yaml(path)
+    assert [s.source for s in part] == [s.source for s in whole] and part.warnings == whole.warnings
+    assert all(a.ranges.tobytes() == b.ranges.tobytes() for a, b in zip(part, whole, strict=True))
+
+
+@pytest.mark.parametrize(
+    ("text", "limit", "message"),
+    [
+        (echo_doc(FIVE) * 4, {"scans": 2}, r"more than 2 YAML documents, over the limit of 2 \(--max-scans\)"),
+        (echo_doc(FIVE), {"record_bytes": 100}, r"document at line 1 has more than 100 bytes.*--max-record-bytes"),
+        (echo_doc(FIVE) * 3, {"text_bytes": 300}, r"file has more than 300 bytes of text.*--max-text-bytes"),
+        (echo_doc(["1.0"] * 3000, flow=True), {"yaml_nodes": 100, "beams": 10},
+         r"line 13: ranges holds more than 1020 values, over the limit of 10 \(--max-beams\)"),
+        ("a: [" + "1, " * 4000 + "]\n", {"yaml_nodes": 100, "beams": 10}, r"more than 1020 values in one YAML doc"),
+        (echo_doc(FIVE) * 3, {"total_beams": 12}, r"more than 12 beams in the scans of one file"),
+    ],
+)
+def test_echo_limits(tmp_path: Path, text: str, limit: dict[str, int], message: str) -> None:
+    path = write(tmp_path, "big.yaml", text)
+    with limits.override(**limit), pytest.raises(ScanError, match=message):
+        read_scans(path)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("", "empty file"),
+        (" \n\t\n", "empty file"),
+        (echo_doc(FIVE, angle_min="1e300"), r"angle_min is 1e\+300 rad, beyond ±2π"),
+        (echo_doc(FIVE, sec=10**300), r"stamp must be a finite time within ±1e\+11 s, got 1e\+300"),
+        (echo_doc(FIVE, sec=10**15), "stamp must be a finite time"),
+        (echo_doc(["1e300", ".inf", "1e300"], increment="1e-300", angle_max=None, range_max="1e308"),
+         "no valid ranges in any of the 1 scans"),
+        (echo_doc([".nan"] * 5), "no valid ranges in any of the 1 scans"),
+        ("a: &x [1]\nb: *x\n", r"line 2: not a plain YAML dump: YAML aliases \(\*x\) are not allowed"),
+        (echo_doc(FIVE, frame="\x1b[31m"), "control characters are not allowed|not valid YAML"),
+        (echo_doc(FIVE).replace("- 1.0", "- 1" + "0" * 5000), "ranges\\[0\\] is not a number|not valid YAML"),
+        ("ranges: [1, 2]\nangle_min: 0\nangle_increment: 0.1\nrange_min: 0\nrange_max: 5\n"
+         "<<: {a: 1}\n", "merge keys"),
+    ],
+)
+def test_echo_hostile_values(tmp_path: Path, text: str, message: str) -> None:
+    path = write(tmp_path, "bad.yaml", text)
+    with pytest.raises(ScanError, match=message) as info:
+        read_scans(path)
+    assert "\n" not in format_error(info.value)
+
+
+def test_binary_utf8_and_bom(tmp_path: Path) -> None:
+    with pytest.raises(ScanError, match="binary data"):
+        read_echo_yaml(write(tmp_path, "nul.yaml", echo_doc(FIVE) + "\x00"))
+    with pytest.raises(ScanError, match=r"not UTF-8 text \(byte 3\)"):
+        read_echo_yaml(write(tmp_path, "latin.yaml", b"a: \xe9\n" + echo_doc(FIVE).encode()))
+    bom = read_echo_yaml(write(tmp_path, "bom.yaml", b"\xef\xbb\xbf" + echo_doc(FIVE).encode()))
+    assert len(bom) == 1

@@ -10,13 +10,14 @@ import re
 import shutil
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 import pytest
 from rosbags.typesys.store import Typestore
 
+from localizer import limits
 from localizer.errors import ScanError
 from localizer.scans import (
     Format,
@@ -78,19 +79,26 @@ def test_missing_path(tmp_path: Path) -> None:
         read_scans(tmp_path / "nope.bag")
 
 
-def test_huge_file_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_huge_file_refused(tmp_path: Path) -> None:
     path = write(tmp_path, "big.log", flaser([1, 2, 3], (0, 0, 0)) * 10)
-    monkeypatch.setattr(source, "MAX_FILE_BYTES", 100)
-    with pytest.raises(ScanError, match="over the limit of 100 bytes"):
+    with limits.override(file_bytes=100, text_bytes=100), pytest.raises(ScanError, match="over the limit of 100 bytes"):
         read_scans(path)
     gz = write(tmp_path, "big.gz", gzip.compress(path.read_bytes()))
     assert gz.stat().st_size < 100
-    with pytest.raises(ScanError, match=r"decompressed data has .* over the limit"):
+    with limits.override(file_bytes=100, text_bytes=100), pytest.raises(
+        ScanError, match=r"decompressed data has .* over the limit"
+    ):
         read_scans(gz)
 
 
-def test_huge_scan_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(source, "MAX_BEAMS", 4)
+@pytest.fixture
+def four_beams() -> Iterator[None]:
+    with limits.override(beams=4):
+        yield
+
+
+@pytest.mark.usefixtures("four_beams")
+def test_huge_scan_refused(tmp_path: Path) -> None:
     with pytest.raises(ScanError, match="5 beams in one scan, over the limit of 4"):
         read_scans(write(tmp_path, "wide.log", flaser([1, 2, 3, 4, 5], (0, 0, 0))))
     with pytest.raises(ScanError, match="5 beams in one scan"):

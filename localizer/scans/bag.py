@@ -14,13 +14,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
-from ..errors import ScanError
+from .. import limits
+from .._validate import check_stamp
+from .._yaml import Refused, TooManyNodes, load_document
+from ..errors import ScanError, shown
 from ..geometry import Pose
 from .bagio import _call, _field, _guarded, _open_bag
 from .common import ScanRead, _count_mismatch, _make_scan
 from .laserscan import LaserScan
-from .source import Format, Input, ScanSource, _check_beams, _check_file, _check_size, open_input
+from .source import Format, Input, ScanBudget, ScanSource, _check_file, _check_size, open_input
 from .tf import _lidar_mount, _read_static_tf
 
 _LASERSCAN_TYPE = "sensor_msgs/msg/LaserScan"
@@ -151,6 +155,7 @@ def _resolve_dir(path: Path, label: str) -> Path:
     """A ROS 2 bag folder (with ``metadata.yaml``), or its one storage file (without)."""
     if (path / "metadata.yaml").is_file():
         _check_size(sum(f.stat().st_size for f in path.iterdir() if f.is_file()), label, "bag")
+        _check_metadata(path / "metadata.yaml", label)
         return path
     storage = sorted(f for f in path.iterdir() if f.suffix in (".db3", ".mcap"))
     if len(storage) == 1:
@@ -196,21 +201,21 @@ def _read_bag_at(bag: Path, topic: str | None, label: str, warnings: list[str]) 
         T_cache: dict[str, Pose | None] = {}
         scans: list[LaserScan] = []
         mismatched = 0
+        budget = ScanBudget(label)
         messages = _guarded(reader.messages(connections=topics[name].connections), label, bag)
         for connection, t_ns, raw in messages:
             msg = _call(label, bag, reader.deserialize, raw, connection.msgtype)
             where = f"{label}: {name} message {len(scans) + 1}"
             header = _field(msg, "header", where)
             stamp_msg = _field(header, "stamp", where)
-            stamp = int(_field(stamp_msg, "sec", where)) + 1e-9 * int(
-                _field(stamp_msg, "nanosec", where)
-            )
+            stamp = _number(stamp_msg, "sec", where) + 1e-9 * _number(stamp_msg, "nanosec", where)
+            check_stamp("header.stamp", stamp, where=f"{where}: ", error=ScanError)
             frame = str(_field(header, "frame_id", where))
-            ranges = np.asarray(_field(msg, "ranges", where), dtype=np.float64)
-            _check_beams(ranges.size, where)
-            angle_min = float(_field(msg, "angle_min", where))
-            angle_max = float(_field(msg, "angle_max", where))
-            increment = float(_field(msg, "angle_increment", where))
+            ranges = _ranges(_field(msg, "ranges", where), where)
+            budget.add(ranges.size, where)
+            angle_min = _number(msg, "angle_min", where)
+            angle_max = _number(msg, "angle_max", where)
+            increment = _number(msg, "angle_increment", where)
             if not math.isfinite(angle_max):
                 raise ScanError(f"{where}: angle_max is {angle_max}")
             if math.isfinite(angle_min) and math.isfinite(increment) and increment != 0.0:
@@ -222,8 +227,8 @@ def _read_bag_at(bag: Path, topic: str | None, label: str, warnings: list[str]) 
                     ranges,
                     angle_min,
                     increment,
-                    float(_field(msg, "range_min", where)),
-                    float(_field(msg, "range_max", where)),
+                    _number(msg, "range_min", where),
+                    _number(msg, "range_max", where),
                     where,
                     frame_id=frame,
                     stamp=stamp if stamp > 0.0 else 1e-9 * t_ns,
@@ -239,3 +244,43 @@ def _read_bag_at(bag: Path, topic: str | None, label: str, warnings: list[str]) 
             "angle_min/angle_max/angle_increment; using len(ranges)"
         )
     return scans
+
+
+def _check_metadata(path: Path, label: str) -> None:
+    """Refuse a ``metadata.yaml`` that ``rosbags`` should not parse: too large, aliases, too many values."""
+    active = limits.active()
+    try:
+        if path.stat().st_size > active.record_bytes:
+            raise ScanError(f"{label}: metadata.yaml is larger than {active.record_bytes} bytes, "
+                            f"{limits.over('record_bytes', 'bytes')}")
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise ScanError(f"{label}: cannot read metadata.yaml ({getattr(err, 'strerror', None) or err})") from err
+    try:
+        load_document(text, active.yaml_nodes)
+    except yaml.YAMLError as err:
+        first = str(err).splitlines()[0] if str(err) else "syntax error"
+        raise ScanError(f"{label}: metadata.yaml is not valid YAML ({first})") from err
+    except (Refused, TooManyNodes) as err:
+        raise ScanError(f"{label}: metadata.yaml is not a plain bag description ({err})") from err
+
+
+def _number(obj: object, name: str, where: str) -> float:
+    """A numeric message field as a float, as a `ScanError` when it is not one."""
+    value = _field(obj, name, where)
+    try:
+        return float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise ScanError(f"{where}: field {name} is not a number: {shown(value)}") from None
+
+
+def _ranges(value: object, where: str) -> np.ndarray:
+    """The ``ranges`` field as a 1-D float64 array."""
+    try:
+        with np.errstate(all="ignore"):
+            ranges = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise ScanError(f"{where}: ranges is not a list of numbers: {shown(value)}") from None
+    if ranges.ndim != 1:
+        raise ScanError(f"{where}: ranges is not a list of numbers (shape {ranges.shape})")
+    return ranges

@@ -14,7 +14,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from ..errors import ScanError
+from ..errors import ScanError, summarize
+from .bagcheck import check_chunks
 
 if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
@@ -29,14 +30,19 @@ def _bag_errors(label: str, bag: Path) -> Iterator[None]:
 
     Used only around calls into the library: a bag is third-party binary data and the
     library's readers raise many types (their ``ReaderError``, ``apsw`` errors, ``struct``
-    and decompression errors, ...) for damaged input.
+    and decompression errors, ...) for damaged input. Their message is summarised on one
+    short line (`summarize`): a damaged bag's message can hold its raw bytes.
     """
     try:
         yield
     except ScanError:
         raise
     except Exception as err:
-        detail = str(err).replace(str(bag), label) or type(err).__name__
+        try:
+            text = str(err)[:4096].replace(str(bag), label)
+        except Exception:
+            text = ""
+        detail = summarize(text or type(err).__name__)
         hint = ""
         if "index" in detail.lower() and bag.suffix == ".bag":
             hint = " (a bag cut short needs `rosbag reindex`)"
@@ -73,6 +79,7 @@ def _open_bag(bag: Path, label: str) -> Iterator[AnyReader]:
     """An open ``AnyReader`` on ``bag``, closed on exit."""
     from rosbags.highlevel import AnyReader
 
+    check_chunks(bag, label)
     with _bag_errors(label, bag):
         reader = AnyReader([bag], default_typestore=_default_typestore())
         reader.open()

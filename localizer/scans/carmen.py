@@ -8,17 +8,20 @@ from the file-wide saturation rule.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+import re
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import BinaryIO
 
 import numpy as np
 
+from .. import limits
+from .._validate import check_lidar_pose
 from ..errors import ScanError
 from ..geometry import Pose, compose, invert, wrap_angle
 from .common import ScanRead, _make_scan
 from .laserscan import LaserScan
-from .source import Format, Input, ScanSource, _check_beams, _numbered_lines, open_input
+from .source import Format, Input, ScanBudget, ScanSource, _check_beams, open_input, text_blocks
 
 _CARMEN_RANGE_MIN = math.nextafter(0.0, 1.0)
 """Smallest positive float: with ``valid`` testing ``r >= range_min`` it keeps every r > 0."""
@@ -28,6 +31,15 @@ _FRONTLASER_PARAMS = {
     b"robot_frontlaser_side_offset": 1,
     b"robot_frontlaser_angular_offset": 2,
 }
+_WS = rb"[ \t\r\x0b\x0c]"  # bytes.split() whitespace, less the line break
+_KEYWORDS = (b"LASER", b"frontlaser_")  # in every line `_READ_LINE` picks
+_READ_LINE = re.compile(
+    rb"\n" + _WS + rb"*(?:FLASER|ROBOTLASER1|PARAM" + _WS
+    + rb"+robot_frontlaser_(?:offset|side_offset|angular_offset))(?=[ \t\n\r\x0b\x0c])"
+)
+"""A line the reader parses, after the newline before it: first token FLASER or
+ROBOTLASER1, or a PARAM line of the front laser's mounting. Every other line is skipped
+without being split, so that a log of comments or odometry costs only the scan of its bytes."""
 
 
 def read_carmen(source: ScanSource) -> ScanRead:
@@ -65,6 +77,10 @@ def read_carmen(source: ScanSource) -> ScanRead:
     laser_x laser_y laser_theta robot_x robot_y robot_theta tv rv fwd side turn_axis ipc_ts
     host logger_ts``: beam i at ``start + i·res`` (``fov`` is ignored: the logs write n·res);
     ``reference_pose`` = robot pose, ``T_base_lidar = invert(robot) ∘ laser``.
+
+    Only the laser lines and the ``PARAM robot_frontlaser_*`` lines are split and parsed;
+    the text is scanned in blocks, so a log of comments costs only the scan of its bytes,
+    and a line over the ``record_bytes`` limit is refused as it grows.
 
     ``range_min`` keeps every reading r > 0 (zeros are dropped). ``range_max`` comes from
     the *saturation rule*, applied to all beams of one line type in the file: let M be the
@@ -141,7 +157,7 @@ def _carmen_stamp(tokens: Sequence[bytes], where: str, kind: str) -> float:
 
 
 def _carmen_pose(values: np.ndarray, where: str, what: str) -> Pose:
-    """A finite ``(x, y, theta)`` with theta wrapped."""
+    """A finite ``(x, y, theta)`` with theta wrapped (`_make_scan` checks the bounds)."""
     if not np.isfinite(values).all():
         raise ScanError(f"{where}: {what} is not finite: {values.tolist()}")
     return (float(values[0]), float(values[1]), wrap_angle(float(values[2])))
@@ -205,7 +221,9 @@ def _parse_robotlaser1(tokens: list[bytes], lineno: int, where: str, hint: str) 
         declared_max=declared if declared > 0.0 and math.isfinite(declared) else math.inf,
         stamp=_carmen_stamp(tokens, where, "ROBOTLASER1"),
         reference_pose=robot,
-        T_base_lidar=compose(invert(robot), laser),
+        T_base_lidar=check_lidar_pose(
+            "ROBOTLASER1 laser pose on the robot", compose(invert(robot), laser), where=f"{where}: ", error=ScanError
+        ),
     )
 
 
@@ -228,17 +246,22 @@ def _read_carmen_stream(raw: BinaryIO, label: str) -> list[LaserScan]:
     """Parse a CARMEN log stream (see `read_carmen`)."""
     records: list[_CarmenRecord] = []
     offset: list[float | None] = [None, None, None]
-    for lineno, line in _numbered_lines(raw, label):
+    budget = ScanBudget(label)
+    params = 0
+    for lineno, line in _read_lines(raw, label):
         tokens = line.split()
-        if not tokens or tokens[0].startswith(b"#"):
-            continue
         where = f"{label}: line {lineno}"
         hint = "" if line.endswith(b"\n") else " (the file ends mid-line: truncated?)"
         if tokens[0] == b"FLASER":
             records.append(_parse_flaser(tokens, lineno, where, hint))
+            budget.add(len(records[-1].ranges), where)
         elif tokens[0] == b"ROBOTLASER1":
             records.append(_parse_robotlaser1(tokens, lineno, where, hint))
-        elif tokens[0] == b"PARAM" and len(tokens) >= 3 and tokens[1] in _FRONTLASER_PARAMS:
+            budget.add(len(records[-1].ranges), where)
+        elif len(tokens) >= 3 and tokens[1] in _FRONTLASER_PARAMS:
+            params += 1
+            if params > limits.active().scans:
+                raise ScanError(f"{label}: more than {params - 1} PARAM robot_frontlaser lines, {limits.over('scans')}")
             value = _floats(tokens[2:3], 3, where, "PARAM")[0]
             if not math.isfinite(value):
                 raise ScanError(f"{where}: PARAM {tokens[1].decode()} is {value}")
@@ -249,6 +272,7 @@ def _read_carmen_stream(raw: BinaryIO, label: str) -> list[LaserScan]:
     if any(v is not None for v in offset):
         x, y, th = (v or 0.0 for v in offset)
         T_flaser = (x, y, wrap_angle(th))
+        check_lidar_pose("PARAM robot_frontlaser offsets", T_flaser, where=f"{label}: ", error=ScanError)
     saturation = {
         kind: _saturation_range_max(r.ranges for r in records if r.kind == kind)
         for kind in {r.kind for r in records}
@@ -272,3 +296,58 @@ def _read_carmen_stream(raw: BinaryIO, label: str) -> list[LaserScan]:
             )
         )
     return scans
+
+
+def _read_lines(raw: BinaryIO, label: str) -> Iterator[tuple[int, bytes]]:
+    """Yield ``(line number, line)`` of the lines `_READ_LINE` picks, in file order.
+
+    The text is read in blocks (`text_blocks`: gunzip, the ``text_bytes`` limit); only
+    blocks that hold a keyword are searched, line numbers come from counting newlines.
+    A line longer than the ``record_bytes`` limit is refused as it grows. The last line
+    keeps its missing newline (a cut file), and is yielded only once the stream ended
+    cleanly, so a truncated gzip stream is reported as such.
+    """
+    limit = limits.active().record_bytes
+    tail = b""
+    lineno = 0  # lines before ``tail``
+    for block in text_blocks(raw, label):
+        data = tail + block
+        cut = data.rfind(b"\n") + 1
+        if cut:
+            whole = data[:cut]
+            if len(whole) > limit:  # a line within the block may be over the limit too
+                ends = np.flatnonzero(np.frombuffer(whole, dtype=np.uint8) == 0x0A)
+                lengths = np.diff(ends, prepend=-1)
+                longest = int(np.argmax(lengths))
+                if lengths[longest] > limit:
+                    raise ScanError(f"{label}: line {lineno + longest + 1} has more than {limit} bytes, "
+                                    f"{limits.over('record_bytes', 'bytes')}")
+            if any(k in whole for k in _KEYWORDS):
+                yield from _picked(whole, lineno, limit, label)
+            lineno += whole.count(b"\n")
+            tail = data[cut:]
+        else:
+            tail = data
+        if len(tail) > limit:
+            raise ScanError(
+                f"{label}: line {lineno + 1} has more than {limit} bytes, {limits.over('record_bytes', 'bytes')}"
+            )
+    if tail and any(k in tail for k in _KEYWORDS):
+        for number, line in _picked(tail + b"\n", lineno, limit, label):
+            yield number, line[:-1]
+
+
+def _picked(whole: bytes, lineno: int, limit: int, label: str) -> Iterator[tuple[int, bytes]]:
+    """The `_READ_LINE` lines of ``whole`` (complete lines; ``lineno`` lines come before it)."""
+    text = b"\n" + whole
+    counted = 0
+    for m in _READ_LINE.finditer(text):
+        start = m.start()  # in ``whole``: where the line begins
+        lineno += whole.count(b"\n", counted, start)
+        counted = start
+        end = whole.index(b"\n", start) + 1
+        if end - start > limit:
+            raise ScanError(
+                f"{label}: line {lineno + 1} has more than {limit} bytes, {limits.over('record_bytes', 'bytes')}"
+            )
+        yield lineno + 1, whole[start:end]

@@ -15,9 +15,14 @@ from typing import Any, overload
 
 import numpy as np
 
+from .. import limits
+from .._validate import check_lidar_pose, check_pose, check_stamp
 from ..errors import ScanError
 from .laserscan import LaserScan
 from .source import Format, _check_beams
+
+_MAX_FRAME_ID = 1024
+"""Longest frame id accepted (a tf frame name is a short identifier)."""
 
 _COUNT_TOLERANCE = 1.5
 """Beams by which ``len(ranges)`` may differ from ``(angle_max - angle_min) / inc + 1``."""
@@ -99,6 +104,8 @@ def _make_scan(
     _check_beams(n, where)
     if not math.isfinite(angle_min):
         raise ScanError(f"{where}: angle_min is {angle_min}")
+    if abs(angle_min) > limits.ANGLE_MIN_RAD * (1.0 + 1e-9):
+        raise ScanError(f"{where}: angle_min is {angle_min!r} rad, beyond ±2π (degrees?)")
     if not math.isfinite(angle_increment) or angle_increment == 0.0:
         raise ScanError(
             f"{where}: angle_increment is {angle_increment}, need a finite non-zero value"
@@ -113,6 +120,15 @@ def _make_scan(
         raise ScanError(f"{where}: range_min {range_min} / range_max {range_max} are not usable")
     if range_max < range_min:
         raise ScanError(f"{where}: range_max {range_max} is below range_min {range_min}")
+    frame_id = extra.get("frame_id")
+    if isinstance(frame_id, str) and len(frame_id) > _MAX_FRAME_ID:
+        raise ScanError(f"{where}: frame_id of {len(frame_id)} characters, more than {_MAX_FRAME_ID}")
+    stamp = extra.get("stamp")
+    if stamp is not None:
+        check_stamp("stamp", stamp, where=f"{where}: ", error=ScanError)
+    for key, check in (("T_base_lidar", check_lidar_pose), ("reference_pose", check_pose)):
+        if extra.get(key) is not None:
+            check(key, extra[key], where=f"{where}: ", error=ScanError)
     return LaserScan(
         ranges=np.ascontiguousarray(ranges, dtype=np.float64),
         angle_min=float(angle_min),

@@ -51,7 +51,10 @@ def read_scans(source: ScanSource, topic: str | None = None) -> ScanRead:
     ------
     ScanError
         If the format is unknown, the file is empty, truncated, corrupt or too large, or
-        no scan in it has a single valid range.
+        no scan in it has a single valid range; or when it passes a limit of
+        `localizer.limits` (file and text bytes, line or document bytes, YAML values,
+        beams per scan, scans and beams per file, bag chunk bytes). Limits are checked
+        while reading, before the memory they bound is taken.
 
     Notes
     -----

@@ -8,21 +8,21 @@ a user saves a scan for ``globloc localize --scan``.
 from __future__ import annotations
 
 import math
-import re
-from collections.abc import Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from typing import Any
 
 import numpy as np
 import yaml
 
-from ..errors import ScanError
+from .. import limits
+from .._yaml import Refused, TooManyNodes, load_document
+from ..errors import ScanError, shown
 from ..export import yaml_float
 from .common import ScanRead, _count_mismatch, _make_scan
+from .documents import chunks
 from .laserscan import LaserScan
-from .source import Format, Input, ScanSource, _check_beams, _decode_text, _read_payload, open_input
+from .source import Format, Input, ScanBudget, ScanSource, _check_beams, open_input
 
-_DOC_SEPARATOR = re.compile(r"^(?:---|\.\.\.)[ \t]*\r?$", re.MULTILINE)
-_YAML_LOADER: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 _LASERSCAN_KEYS = frozenset(
     {
         "header",
@@ -65,20 +65,21 @@ def read_echo_yaml(source: ScanSource) -> ScanRead:
     ``inf``/``nan`` (ROS 1) values; no ``intensities``. Documents without ``ranges`` (other
     messages, stray text) are skipped when LaserScan documents exist. ``ranges`` ending in
     ``'...'`` (``ros2 topic echo`` without ``--full-length`` prints only 128 values) is an
-    error. When ``len(ranges)`` differs from ``(angle_max - angle_min) / angle_increment + 1``
-    by more than one beam, the ranges are trusted and a warning is returned; in a last
-    document that is not closed by ``---`` the mismatch means the file was cut, and is an
-    error.
+    error. The YAML may not use aliases, merge keys or tags on collections (a dump never
+    does), and each document is parsed from the stream as it arrives, within the
+    ``record_bytes`` and ``yaml_nodes`` limits. When ``len(ranges)`` differs from
+    ``(angle_max - angle_min) / angle_increment + 1`` by more than one beam, the ranges
+    are trusted and a warning is returned; in a last document that is not closed by
+    ``---`` the mismatch means the file was cut, and is an error.
     """
     return _read_echo(open_input(source))
 
 
 def _read_echo(inp: Input, topic: str | None = None) -> ScanRead:
     """The echo reader of the `read_scans` registry (``topic`` is ignored)."""
-    with inp.open_binary() as raw:
-        text = _decode_text(_read_payload(raw, inp.label), inp.label)
     warnings: list[str] = []
-    scans = _read_echo_text(text, inp.label, warnings)
+    with inp.open_binary() as raw:
+        scans = _read_echo_chunks(chunks(raw, inp.label), inp.label, warnings)
     return ScanRead(tuple(scans), tuple(warnings), Format.ECHO, inp.label)
 
 
@@ -147,15 +148,18 @@ def _yaml_number(doc: Mapping[str, Any], key: str, where: str) -> float:
         raise ScanError(f"{where}: no {key}")
     value = _yaml_float(doc[key])
     if value is None:
-        raise ScanError(f"{where}: {key} is not a number: {doc[key]!r}")
+        raise ScanError(f"{where}: {key} is not a number: {shown(doc[key])}")
     return value
 
 
 def _yaml_ranges(value: object, where: str) -> np.ndarray:
     """The ``ranges`` list of a LaserScan document as float64."""
+    if isinstance(value, np.ndarray):  # compacted while reading (`_compact`)
+        _check_beams(len(value), where)
+        return value
     if isinstance(value, str):
         raise ScanError(
-            f"{where}: ranges is the text {value[:60]!r}, not a list (echo run with --no-arr?)"
+            f"{where}: ranges is the text {shown(value)}, not a list (echo run with --no-arr?)"
         )
     if not isinstance(value, list):
         raise ScanError(f"{where}: ranges is a {type(value).__name__}, not a list")
@@ -171,7 +175,7 @@ def _yaml_ranges(value: object, where: str) -> np.ndarray:
     for i, v in enumerate(value):
         f = _yaml_float(v)
         if f is None:
-            raise ScanError(f"{where}: ranges[{i}] is not a number: {v!r}")
+            raise ScanError(f"{where}: ranges[{i}] is not a number: {shown(v)}")
         out[i] = f
     return out
 
@@ -182,48 +186,78 @@ def _yaml_header(doc: Mapping[str, Any], where: str) -> tuple[float, str]:
     if header is None:
         return 0.0, "laser"
     if not isinstance(header, dict):
-        raise ScanError(f"{where}: header is not a mapping: {header!r}")
+        raise ScanError(f"{where}: header is not a mapping: {shown(header)}")
     frame_id = header.get("frame_id", "laser")
     frame = "laser" if frame_id is None else str(frame_id)
     stamp = header.get("stamp")
     if stamp is None:
         return 0.0, frame
     if not isinstance(stamp, dict):
-        raise ScanError(f"{where}: header.stamp is not a mapping: {stamp!r}")
+        raise ScanError(f"{where}: header.stamp is not a mapping: {shown(stamp)}")
     sec_key, nsec_key = ("secs", "nsecs") if "secs" in stamp else ("sec", "nanosec")
     sec = _yaml_float(stamp.get(sec_key, 0))
     nsec = _yaml_float(stamp.get(nsec_key, 0))
     if sec is None or nsec is None or not math.isfinite(sec + nsec):
-        raise ScanError(f"{where}: header.stamp is not a time: {stamp!r}")
+        raise ScanError(f"{where}: header.stamp is not a time: {shown(stamp)}")
     return sec + 1e-9 * nsec, frame
 
 
-def _read_echo_text(text: str, label: str, warnings: list[str]) -> list[LaserScan]:
+def _total_lines(line: int, text: str) -> int:
+    """Lines of the whole dump, given its last text and the line that text starts on."""
+    return line - 1 + text.count("\n") + (not text.endswith("\n"))
+
+
+def _load_chunk(
+    chunk: str, line: int, closed: bool, rest: Iterator[tuple[int, str, bool]], label: str
+) -> object:
+    """The YAML value of one chunk (see `read_echo_yaml` for the messages); ``rest`` are the chunks after it."""
+    try:
+        return load_document(chunk, limits.active().echo_nodes())
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        at = line + mark.line if mark is not None else line
+        if at > line + chunk.count("\n"):  # libyaml: EOF + 1; never past the dump's last line
+            total = _total_lines(line, chunk)
+            if closed:
+                try:
+                    for last_line, last, _ in rest:
+                        total = _total_lines(last_line, last)
+                except ScanError:
+                    total = at
+            at = min(at, total)
+        problem = getattr(err, "problem", None) or type(err).__name__
+        cut = "" if closed else " (the file ends here: truncated?)"
+        raise ScanError(f"{label}: line {at}: not valid YAML: {shown(problem, 120)[1:-1]}{cut}") from err
+    except Refused as err:
+        raise ScanError(f"{label}: line {line + err.line - 1}: not a plain YAML dump: {err.reason}") from err
+    except TooManyNodes as err:
+        at = line + err.line - 1
+        if err.path and err.path[0] in ("ranges", "intensities"):
+            raise ScanError(f"{label}: line {at}: {err.path[0]} holds more than {err.max_nodes} values, "
+                            f"{limits.over('beams')}") from err
+        raise ScanError(f"{label}: line {at}: more than {err.max_nodes} values in one YAML document, "
+                        f"{limits.over('yaml_nodes')}") from err
+
+
+def _compact(value: object) -> object:
+    """Keep a LaserScan document small while the others are read: float ranges as an array."""
+    if isinstance(value, dict):
+        ranges = value.get("ranges")
+        if isinstance(ranges, list) and len(ranges) <= limits.active().beams and all(type(v) is float for v in ranges):
+            value["ranges"] = np.array(ranges, dtype=np.float64)
+        if "intensities" in value:
+            value["intensities"] = None  # never read
+    return value
+
+
+def _read_echo_chunks(chunks: Iterable[tuple[int, str, bool]], label: str, warnings: list[str]) -> list[LaserScan]:
     """Parse the documents of an echo dump (see `read_echo_yaml`), appending to ``warnings``."""
     docs: list[tuple[int, int, object, bool]] = []  # (number, first line, value, closed)
-    pos = 0
-    line = 1
-    chunks: list[tuple[int, int, bool]] = []
-    for m in _DOC_SEPARATOR.finditer(text):
-        chunks.append((pos, m.start(), True))
-        pos = m.end()
-    chunks.append((pos, len(text), False))
-    last_end = 0
-    for start, end, closed in chunks:
-        line += text.count("\n", last_end, start)
-        last_end = start
-        chunk = text[start:end]
+    rest = iter(chunks)
+    for line, chunk, closed in rest:
         if not chunk.strip():
             continue
-        try:
-            value = yaml.load(chunk, Loader=_YAML_LOADER)
-        except yaml.YAMLError as err:
-            mark = getattr(err, "problem_mark", None)
-            at = line + mark.line if mark is not None else line
-            at = min(at, text.count("\n") + (not text.endswith("\n")))  # libyaml: EOF + 1
-            problem = getattr(err, "problem", None) or type(err).__name__
-            cut = "" if closed else " (the file ends here: truncated?)"
-            raise ScanError(f"{label}: line {at}: not valid YAML: {problem}{cut}") from err
+        value = _compact(_load_chunk(chunk, line, closed, rest, label))
         if value is not None:
             first = line + chunk[: len(chunk) - len(chunk.lstrip())].count("\n")
             docs.append((len(docs) + 1, first, value, closed))
@@ -252,9 +286,11 @@ def _read_echo_text(text: str, label: str, warnings: list[str]) -> list[LaserSca
         )
     scans = []
     mismatched = []
+    budget = ScanBudget(label)
     for number, first_line, value, closed in shaped:
         where = f"{label}: document {number} (line {first_line})"
         ranges = _yaml_ranges(value["ranges"], where)
+        budget.add(len(ranges), where)
         angle_min = _yaml_number(value, "angle_min", where)
         increment = _yaml_number(value, "angle_increment", where)
         if "angle_max" in value:

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import Pose
+from ..limits import RANGE_M
 
 
 @dataclass(frozen=True)
@@ -47,10 +48,15 @@ class LaserScan:
 
     @property
     def valid(self) -> np.ndarray:
-        """Mask of beams with a finite range inside ``[range_min, range_max]``."""
+        """Mask of beams with a finite range inside ``[range_min, range_max]``.
+
+        A reading beyond `localizer.limits.RANGE_M` (1 km) is never valid, whatever
+        ``range_max`` says: no 2-D lidar measures that far, and such a value would only
+        overflow the search's arithmetic.
+        """
         r = self.ranges
         with np.errstate(invalid="ignore"):
-            mask: np.ndarray = np.isfinite(r) & (r >= self.range_min) & (r <= self.range_max)
+            mask: np.ndarray = np.isfinite(r) & (r >= self.range_min) & (r <= self.range_max) & (r <= RANGE_M)
         return mask
 
     def points(self) -> np.ndarray:

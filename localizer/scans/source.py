@@ -2,11 +2,12 @@
 
 A source is a path (a file, or a ROS 2 bag folder) or an `Upload` (a file name with its
 bytes, from the GUI). `open_input` checks it once (it exists, is a regular file or a
-folder, is not empty, is within `MAX_FILE_BYTES`) and gives an `Input`, the one thing
+folder, is not empty, is within the ``file_bytes`` limit) and gives an `Input`, the one thing
 every format reader takes: it opens the bytes as a binary stream, reads the head that
 `sniff` detects the `Format` from (once, on first use), and puts an upload on disk for
-``rosbags``. The helpers below read payloads (gunzipped when the magic says so) and text,
-and enforce the size and beam limits, so that every format reads them the same way.
+``rosbags``. `text_blocks` reads a text input block by block (gunzipped when the magic
+says so) within the ``text_bytes`` limit, and `ScanBudget` counts the scans and beams of
+a file against theirs (`localizer.limits`), so that every format reads them the same way.
 """
 
 from __future__ import annotations
@@ -25,13 +26,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, TypeAlias, cast
 
-from ..errors import ScanError
+from .. import limits
+from ..errors import ScanError, summarize
 
-MAX_FILE_BYTES = 2 * 1024**3
-"""Largest scan file (or bag folder, or decompressed gzip stream) accepted, in bytes."""
+MAX_FILE_BYTES = limits.DEFAULTS.file_bytes
+"""The default limit on a scan file (or bag folder); in force: ``limits.active().file_bytes``."""
 
-MAX_BEAMS = 1_000_000
-"""Most beams accepted in one scan."""
+MAX_BEAMS = limits.DEFAULTS.beams
+"""The default limit on beams in one scan; in force: ``limits.active().beams``."""
+
+TEXT_BLOCK = 1 << 20
+"""Bytes the text readers take from a stream at a time."""
 
 _GZIP_MAGIC = b"\x1f\x8b"
 _BAG1_MAGIC = b"#ROSBAG V2.0"
@@ -193,8 +198,8 @@ def open_input(source: ScanSource) -> Input:
     ------
     ScanError
         If the file does not exist, cannot be read, is not a regular file, is empty or is
-        over `MAX_FILE_BYTES`; if the upload is empty or over `MAX_FILE_BYTES`. A folder is
-        checked by the bag reader.
+        over the ``file_bytes`` limit (`localizer.limits`); if the upload is empty or over
+        it. A folder is checked by the bag reader.
     """
     if isinstance(source, Upload):
         label = source.name or "upload"
@@ -204,7 +209,11 @@ def open_input(source: ScanSource) -> Input:
         return Input(label, Path(label).name, content=source.content)
     path = Path(source)
     label = str(source)
-    if path.is_dir():
+    try:
+        is_dir = path.is_dir()
+    except (OSError, ValueError) as err:  # a name too long, a NUL byte
+        raise ScanError(f"{label}: cannot read ({getattr(err, 'strerror', None) or err})") from err
+    if is_dir:
         return Input(label, path.name, path=path, is_dir=True)
     _check_file(path, label)
     return Input(label, path.name, path=path)
@@ -300,17 +309,38 @@ def _check_file(path: Path, label: str) -> None:
 
 
 def _check_size(size: int, label: str, what: str = "file") -> None:
-    """Refuse inputs over `MAX_FILE_BYTES`."""
-    if size > MAX_FILE_BYTES:
-        raise ScanError(
-            f"{label}: {what} has {size} bytes, over the limit of {MAX_FILE_BYTES} bytes"
-        )
+    """Refuse inputs over the ``file_bytes`` limit."""
+    if size > limits.active().file_bytes:
+        raise ScanError(f"{label}: {what} has {size} bytes, {limits.over('file_bytes', 'bytes')}")
 
 
 def _check_beams(n: int, where: str) -> None:
-    """Refuse scans over `MAX_BEAMS` beams."""
-    if n > MAX_BEAMS:
-        raise ScanError(f"{where}: {n} beams in one scan, over the limit of {MAX_BEAMS}")
+    """Refuse scans over the ``beams`` limit."""
+    if n > limits.active().beams:
+        raise ScanError(f"{where}: {n} beams in one scan, {limits.over('beams')}")
+
+
+class ScanBudget:
+    """The ``scans`` and ``total_beams`` limits of one file, counted as a reader goes."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.scans = 0
+        self.beams = 0
+
+    def add(self, beams: int, where: str) -> None:
+        """Count one more scan of ``beams`` beams; raise `ScanError` when a limit is passed."""
+        _check_beams(beams, where)
+        self.scans += 1
+        self.beams += beams
+        active = limits.active()
+        if self.scans > active.scans:
+            raise ScanError(f"{self.label}: more than {active.scans} scans in one file, {limits.over('scans')}")
+        if self.beams > active.total_beams:
+            raise ScanError(
+                f"{self.label}: more than {active.total_beams} beams in the scans of one file, "
+                f"{limits.over('total_beams')}"
+            )
 
 
 def _open_binary(path: Path, label: str) -> BinaryIO:
@@ -328,59 +358,29 @@ def _maybe_gunzip(raw: BinaryIO) -> tuple[BinaryIO, bool]:
     return (cast(BinaryIO, gzip.GzipFile(fileobj=raw, mode="rb")) if gz else raw), gz
 
 
-def _read_payload(raw: BinaryIO, label: str) -> bytes:
-    """All bytes of a stream, gunzipped when it starts with the gzip magic."""
-    gz = False
-    try:
-        stream, gz = _maybe_gunzip(raw)
-        data = stream.read(MAX_FILE_BYTES + 1)
-    except (EOFError, OSError, zlib.error) as err:
-        what = "truncated or corrupt gzip data" if gz else "read error"
-        raise ScanError(f"{label}: {what} ({err})") from err
-    _check_size(len(data), label, "decompressed data")
-    if not data.strip():
-        raise ScanError(f"{label}: empty file")
-    return data
+def text_blocks(raw: BinaryIO, label: str) -> Iterator[bytes]:
+    """The bytes of a text input in blocks of `TEXT_BLOCK` bytes, gunzipped when it starts with the magic.
 
-
-def _decode_text(data: bytes, label: str) -> str:
-    """Decode UTF-8 text, as a `ScanError` when it is not."""
-    if b"\x00" in data:
-        raise ScanError(f"{label}: binary data, not a YAML text dump")
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as err:
-        raise ScanError(f"{label}: not UTF-8 text (byte {err.start})") from err
-
-
-def _numbered_lines(raw: BinaryIO, label: str) -> Iterator[tuple[int, bytes]]:
-    """Yield ``(line number, line)``, gunzipping when needed.
-
-    A line is yielded only once the next one was read, so a gzip stream cut short is
-    reported as truncated rather than as a malformed last line.
+    Raises `ScanError` when the text passes the ``text_bytes`` limit (counted after
+    gunzip), when the gzip data is truncated or corrupt (saying how much text came before),
+    or on a read error. Memory stays at one block whatever the input.
     """
     try:
         stream, gz = _maybe_gunzip(raw)
     except OSError as err:
         raise ScanError(f"{label}: cannot read ({err.strerror or err})") from err
-    held: tuple[int, bytes] | None = None
-    lineno = 0
+    limit = limits.active().text_bytes
     total = 0
-    lines = iter(stream)
     while True:
         try:
-            line = next(lines)
-        except StopIteration:
-            break
+            block = stream.read(TEXT_BLOCK)
         except (EOFError, OSError, zlib.error) as err:
             what = "truncated or corrupt gzip data" if gz else "read error"
-            raise ScanError(f"{label}: {what} after line {lineno} ({err})") from err
-        total += len(line)
-        if total > MAX_FILE_BYTES:
-            _check_size(total, label, "decompressed data" if gz else "file")
-        if held is not None:
-            yield held
-        lineno += 1
-        held = (lineno, line)
-    if held is not None:
-        yield held
+            raise ScanError(f"{label}: {what} after {total} bytes of text ({summarize(err)})") from err
+        if not block:
+            return
+        total += len(block)
+        if total > limit:
+            what = "decompressed data has" if gz else "file has"
+            raise ScanError(f"{label}: {what} more than {limit} bytes of text, {limits.over('text_bytes', 'bytes')}")
+        yield block

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..errors import ScanError
+from .._validate import check_lidar_pose, check_pose
+from ..errors import ScanError, shown
 from ..geometry import Pose, compose, invert, quaternion_to_yaw
 from .bagio import _call, _field, _guarded
 
@@ -90,15 +91,20 @@ def _read_static_tf(
             transform = _field(tf, "transform", where)
             t = _field(transform, "translation", where)
             q = _field(transform, "rotation", where)
-            qx, qy, qz, qw = (float(_field(q, c, where)) for c in "xyzw")
-            norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+            link = f"transform {shown(frame)} -> {shown(child)}"
+            try:
+                qx, qy, qz, qw = (float(_field(q, c, where)) for c in "xyzw")
+                norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+                pose = (float(_field(t, "x", where)), float(_field(t, "y", where)))
+            except (TypeError, ValueError, OverflowError):
+                raise ScanError(f"{where}: {link} is not made of numbers") from None
             if not math.isfinite(norm) or norm == 0.0:
-                raise ScanError(f"{where}: transform {frame} -> {child} has a bad rotation")
+                raise ScanError(f"{where}: {link} has a bad rotation")
             qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
             tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
-            pose = (float(_field(t, "x", where)), float(_field(t, "y", where)))
             if not all(math.isfinite(v) for v in pose):
-                raise ScanError(f"{where}: transform {frame} -> {child} is not finite")
+                raise ScanError(f"{where}: {link} is not finite")
+            check_pose(link, (*pose, 0.0), where=f"{where}: ", error=ScanError)
             parent[child] = (frame, (*pose, quaternion_to_yaw(qx, qy, qz, qw)), tilt)
     return _StaticTf(parent)
 
@@ -112,14 +118,17 @@ def _lidar_mount(
     found = static_tf.base_to(_frame(frame))
     if found is None:
         warnings.append(
-            f"{label}: /tf_static has no path from a base frame to {frame!r}; T_base_lidar unknown"
+            f"{label}: /tf_static has no path from a base frame to {shown(frame)}; T_base_lidar unknown"
         )
         return None
     base, T_base_lidar, tilt = found
+    check_lidar_pose(
+        f"T_base_lidar of {shown(frame)} from /tf_static", T_base_lidar, where=f"{label}: ", error=ScanError
+    )
     if tilt > _TILT_WARN_RAD:
         flipped = " (upside down: beams are mirrored)" if tilt > math.pi / 2.0 else ""
         warnings.append(
-            f"{label}: a transform between {base!r} and {frame!r} is tilted by {tilt:.2f} rad"
+            f"{label}: a transform between {shown(base)} and {shown(frame)} is tilted by {tilt:.2f} rad"
             f"{flipped}; T_base_lidar keeps only x, y and yaw"
         )
     return T_base_lidar
