@@ -4,10 +4,11 @@ Importing this package is cheap: it compiles nothing (Numba kernels compile, or 
 from cache, on first use; `warm_up` does it ahead of time).
 """
 
+from . import limits
 from ._types import Region
 from .api import localize, refine_pose, scan_endpoints_in_map, warm_up
 from .covariance import CovarianceConfig
-from .errors import ConfigError, ExportError, LocalizerError, MapError, ScanError
+from .errors import ConfigError, ExportError, LocalizerError, MapError, OutputError, ScanError, format_error
 from .field import DistanceField, build_field
 from .frames import GridFrame
 from .geometry import Pose
@@ -46,6 +47,7 @@ __all__ = [
     "MapError",
     "ModelConfig",
     "OccupancyMap",
+    "OutputError",
     "Pose",
     "PreparedMap",
     "Region",
@@ -58,6 +60,8 @@ __all__ = [
     "build_field",
     "cell_to_world",
     "decode_image",
+    "format_error",
+    "limits",
     "load_map",
     "localize",
     "map_from_bytes",

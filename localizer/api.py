@@ -18,16 +18,19 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from . import verdicts
 from ._types import FloatArray
 from .covariance import pose_covariance
 from .geometry import Pose, transform_points
-from .hypotheses import Candidate, Hypotheses, ambiguity, probabilities
+from .hypotheses import Candidate, Hypotheses, probabilities
 from .maps import OccupancyMap
-from .model import ModelConfig, ScanPoints, inlier_fraction, scan_points
+from .model import ModelConfig, ScanPoints, fit_quality, scan_points
 from .prepared import PreparedMap, prepare
+from .rank import RayRanker
 from .scans import LaserScan
 from .search import Progress, SearchResult, bnb_search, grid_search, local_refine
 from .settings import Settings
+from .stack import check_stack
 
 _log = logging.getLogger(__name__)
 
@@ -38,29 +41,38 @@ def _prepared(map_: OccupancyMap | PreparedMap) -> PreparedMap:
 
 def _candidate(
     prepared: PreparedMap, points: ScanPoints, settings: Settings, pose: Pose, cost: float, probability: float,
-    source: str,
+    source: str, ranked_cost: float = math.nan, beams: tuple[int, int, int, int] | None = None,
 ) -> Candidate:
     field = prepared.field
-    cov = pose_covariance(field, points, settings.model, pose, settings.covariance.steps(field.resolution))
+    cov = pose_covariance(field, points, settings.model, pose, settings.covariance)
+    inliers, rms = fit_quality(field, points, settings.model, pose)
     return Candidate(
         pose=pose,
         cost=cost,
         probability=probability,
-        inlier_fraction=inlier_fraction(field, points, settings.model, pose),
+        inlier_fraction=inliers,
+        inlier_rms=rms,
         covariance=cov.covariance,
         covariance_ok=cov.ok,
         covariance_note=cov.reason,
         source=source,
+        ranked_cost=cost if math.isnan(ranked_cost) else ranked_cost,
+        beams=beams,
     )
+
+
+def _ranker(prepared: PreparedMap, settings: Settings) -> RayRanker | None:
+    return RayRanker(prepared, settings.model, settings.rank) if settings.rank.enabled else None
 
 
 def _search(
     prepared: PreparedMap, points: ScanPoints, settings: Settings, progress: Progress | None
 ) -> SearchResult:
     s = settings
+    ranker = _ranker(prepared, s)
     if s.search.method == "bnb":
-        return bnb_search(prepared, points, s.model, s.search, s.bnb, s.hypotheses, progress)
-    return grid_search(prepared, points, s.model, s.search, s.grid, s.hypotheses, progress)
+        return bnb_search(prepared, points, s.model, s.search, s.bnb, s.hypotheses, ranker, progress)
+    return grid_search(prepared, points, s.model, s.search, s.grid, s.hypotheses, ranker, progress)
 
 
 def localize(
@@ -91,21 +103,38 @@ def localize(
     t0 = time.perf_counter()
     prepared = _prepared(map_)
     t_edt = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    check = settings.stack.enabled and len(scans) > 1
+    stack = check_stack(scans, settings.model, T_base_lidar, settings.stack) if check else None
+    if stack is not None and stack.moved:
+        # never search a smear: search the scans that agree with the first, and say so
+        scans = [s for k, s in enumerate(scans) if k not in stack.moved_scans]
+    t_stack = time.perf_counter() - t1
     points = scan_points(scans, settings.model, T_base_lidar)
     result = _search(prepared, points, settings, progress)
     t2 = time.perf_counter()
     fine = result.points
-    probs = probabilities(result.cost, len(fine), settings.hypotheses.effective_points)
+    ranked = result.ranked_cost
+    probs = probabilities(ranked, len(fine), settings.hypotheses.effective_points)
+    beams = [None] * len(ranked) if result.beams is None else [tuple(int(v) for v in b) for b in result.beams]
     candidates = [
-        _candidate(prepared, fine, settings, (float(p[0]), float(p[1]), float(p[2])), float(c), float(pr), "search")
-        for p, c, pr in zip(result.poses, result.cost, probs, strict=True)
+        _candidate(prepared, fine, settings, (float(p[0]), float(p[1]), float(p[2])), float(c), float(pr), "search",
+                   float(rc), b)  # type: ignore[arg-type]
+        for p, c, pr, rc, b in zip(result.poses, result.cost, probs, ranked, beams, strict=True)
     ]
     t_cov = time.perf_counter() - t2
-    flagged, note = ambiguity(probs, settings.hypotheses.ambiguity_ratio)
-    timing = {"edt_s": t_edt, **result.timing, "covariance_s": t_cov, "total_s": time.perf_counter() - t0}
+    h = settings.hypotheses
+    why = verdicts.ambiguity_reasons(candidates, probs, result.flat, h)
+    inconsistent = verdicts.consistency_reasons(candidates[0], h) if candidates else []
+    timing = {"edt_s": t_edt, "stack_s": t_stack, **result.timing, "covariance_s": t_cov,
+              "total_s": time.perf_counter() - t0}
     if progress is not None:
         progress(1.0, "done")
-    return Hypotheses(candidates, flagged, note, timing, result.stats, len(fine))
+    return Hypotheses(
+        candidates, bool(why), " ".join(r.text for r in why), timing, result.stats, len(fine),
+        ambiguity_reasons=tuple(why), consistent=not inconsistent, consistency_reasons=tuple(inconsistent),
+        moved=stack is not None and stack.moved, stack=stack,
+    )
 
 
 def refine_pose(

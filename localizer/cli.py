@@ -1,22 +1,37 @@
 """The ``globloc`` command: ``localize`` and ``bench`` (``serve`` comes from ``app.cli``).
 
-User errors (`LocalizerError`, bad arguments) print one line on stderr and exit with 2.
+Every failure a user can cause (`LocalizerError`, a bad argument) prints one line on
+stderr, ``globloc: error: <file>: <problem>``, with control characters escaped and the
+length capped (`localizer.errors.format_error`), and exits with 2; nothing else is
+printed before it. A reader that goes away (``globloc ... --json | head -c 1``) ends the
+output quietly; the rest of the run (``--out``) still happens. The ``--max-*`` flags set
+the limits of `localizer.limits`.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import sys
-from collections.abc import Callable, Mapping, Sequence
+import warnings
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
 
-from .errors import ConfigError, LocalizerError
+from . import limits
+from ._validate import check_lidar_pose
+from .errors import ConfigError, LocalizerError, format_error, one_line
 from .hypotheses import Hypotheses
 from .model import LOSSES
 from .search.config import METHODS
 from .settings import Settings
+
+if TYPE_CHECKING:
+    from .maps import OccupancyMap
+    from .prepared import PreparedMap
 
 SHARED_LOGS = Path("../shared/data/logs")
 DEFAULT_BENCH_LOGS = [
@@ -38,7 +53,32 @@ class _Parser(argparse.ArgumentParser):
     """argparse that exits with 2 and one line, as every other user error does."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"globloc: error: {message}\n")
+        self.exit(2, f"globloc: error: {one_line(message)}\n")
+
+
+def _count(text: str) -> int:
+    """A limit's value: a positive integer (``_`` allowed, as in ``20_000_000``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def add_limit_args(p: argparse.ArgumentParser) -> None:
+    """The ``--max-*`` flags, one per limit of `localizer.limits` (``serve`` adds them too)."""
+    g = p.add_argument_group("limits (see localizer/limits.py)")
+    for name in limits.NAMES:
+        g.add_argument(limits.flag(name), dest=f"limit_{name}", type=_count, default=None, metavar="N",
+                       help=f"({getattr(limits.DEFAULTS, name)})")
+
+
+def apply_limit_args(args: argparse.Namespace) -> None:
+    """Put the ``--max-*`` flags of ``args`` in force (`localizer.limits.configure`)."""
+    changes = {name: getattr(args, f"limit_{name}", None) for name in limits.NAMES}
+    limits.configure(**{k: v for k, v in changes.items() if v is not None})
 
 
 def _add_model_args(p: argparse.ArgumentParser) -> None:
@@ -87,8 +127,11 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     loc.add_argument("--lidar-pose", type=float, nargs=3, metavar=("X", "Y", "YAW"),
                      help="base→lidar static transform [m, m, rad]")
     loc.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    loc.add_argument("--out", type=Path, help="write the best pose as PoseWithCovarianceStamped YAML")
+    loc.add_argument("--out", type=Path,
+                     help="write the best pose as PoseWithCovarianceStamped YAML (a regular file only: a "
+                          "symlink is written through, a missing folder is created)")
     _add_model_args(loc)
+    add_limit_args(loc)
 
     bench = sub.add_parser("bench", help="success rate and timing on logs with corrected poses")
     bench.add_argument("--log", type=Path, action="append", help="CARMEN log (repeat); default: the four shared logs")
@@ -104,61 +147,132 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     bench.add_argument("--exhaustive", type=int, default=0, metavar="N",
                        help="with --compare, also score every leaf for the first N cases per map (slow)")
     _add_model_args(bench)
+    add_limit_args(bench)
 
     for add_parser, _ in extra_commands.values():
         add_parser(sub)
     return parser
 
 
+class _Stdout:
+    """Lines for stdout, dropped quietly once its reader has gone (a closed pipe)."""
+
+    gone = False
+
+    def print(self, text: str) -> None:
+        if self.gone:
+            return
+        try:
+            print(text)
+        except BrokenPipeError:
+            self.close()
+
+    def flush(self) -> None:
+        if not self.gone:
+            try:
+                sys.stdout.flush()
+            except BrokenPipeError:
+                self.close()
+
+    def close(self) -> None:
+        """Point fd 1 at /dev/null, so that no later flush (the interpreter's at exit) fails."""
+        self.gone = True
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+
+
+_OUT = _Stdout()
+
+
+def _warn(text: str) -> None:
+    print(f"globloc: warning: {one_line(text)}", file=sys.stderr)
+
+
 def _print_human(hyps: Hypotheses) -> None:
-    print(f"{'#':>2} {'x':>9} {'y':>9} {'yaw°':>7} {'σx':>7} {'σy':>7} {'σyaw°':>6} {'prob':>6} {'inl':>5}")
+    out = _OUT.print
+    out(f"{'#':>2} {'x':>9} {'y':>9} {'yaw°':>7} {'σx':>7} {'σy':>7} {'σyaw°':>6} {'prob':>6} {'inl':>5}")
     for k, c in enumerate(hyps.candidates, 1):
         sig = c.sigmas
         sx, sy, st = (f"{sig[0]:.3f}", f"{sig[1]:.3f}", f"{math.degrees(sig[2]):.2f}") if sig else ("-",) * 3
-        print(
+        out(
             f"{k:>2} {c.pose[0]:9.3f} {c.pose[1]:9.3f} {math.degrees(c.pose[2]):7.2f} "
             f"{sx:>7} {sy:>7} {st:>6} {c.probability:6.3f} {c.inlier_fraction:5.2f}"
         )
     if hyps.ambiguous:
-        print(f"AMBIGUOUS: {hyps.ambiguity_note}")
+        out(f"AMBIGUOUS: {hyps.ambiguity_note}")
     t = hyps.timing
-    print(f"time: total {t['total_s']:.3f} s (EDT {t['edt_s']:.3f}, search {t['search_s']:.3f}, "
-          f"covariance {t['covariance_s']:.3f})")
+    out(f"time: total {t['total_s']:.3f} s (EDT {t['edt_s']:.3f}, search {t['search_s']:.3f}, "
+        f"covariance {t['covariance_s']:.3f})")
+
+
+def _prepared_for(grid: OccupancyMap, settings: Settings) -> OccupancyMap | PreparedMap:
+    """The map to search, checked against the ``search_poses`` limit for ``--method grid``.
+
+    A cheap upper bound on the coarse poses (free cells, or blocks of the grid, times the
+    headings) usually suffices; only above the limit are the positions counted exactly,
+    on the prepared map (which the search then reuses).
+    """
+    if settings.search.method != "grid":
+        return grid
+    import numpy as np
+
+    from .prepared import prepare
+    from .search.config import check_grid_poses
+    from .search.grid import candidate_positions
+
+    g = settings.grid
+    rows, cols = grid.shape
+    blocks = (math.ceil(cols * grid.resolution / g.xy_step) + 1) * (math.ceil(rows * grid.resolution / g.xy_step) + 1)
+    if min(int(np.count_nonzero(grid.free)), blocks) * g.n_headings <= limits.active().search_poses:
+        return grid
+    prepared = prepare(grid)
+    positions = candidate_positions(prepared.frame, g.xy_step, prepared.allowed(settings.search.region))
+    check_grid_poses(len(positions), g.n_headings, g)
+    return prepared
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
     from .api import localize
     from .export import candidate_pose_yaml, write_pose_yaml
+    from .fileio import check_target
     from .maps import load_map
     from .scans import read_scans
 
+    apply_limit_args(args)
     settings = _settings(args)
+    lidar = check_lidar_pose("--lidar-pose", args.lidar_pose) if args.lidar_pose else None
+    target = check_target(args.out) if args.out else None  # fail before the search, not after
     grid = load_map(args.map)
     scans = []
     for path in args.scan:
         read = read_scans(path, topic=args.topic)
         for warning in read.warnings:
-            print(f"globloc: warning: {warning}", file=sys.stderr)
+            _warn(warning)
         scans += list(read)
-    lidar = tuple(args.lidar_pose) if args.lidar_pose else None
-    hyps = localize(grid, scans, settings, T_base_lidar=lidar)
+    hyps = localize(_prepared_for(grid, settings), scans, settings, T_base_lidar=lidar)
     if args.json:
-        print(json.dumps(hyps.to_dict()))
+        _OUT.print(json.dumps(hyps.to_dict(), allow_nan=False))
     else:
         _print_human(hyps)
     if args.out:
         text = candidate_pose_yaml(hyps.best, f"not writing {args.out}: candidate #1", grid.frame_id)
         write_pose_yaml(args.out, text)
+        if target is not None and target.missing_folder is not None:
+            print(f"globloc: note: created folder {one_line(str(target.missing_folder))}", file=sys.stderr)
         if not args.json:
-            print(f"wrote {args.out}; publish it with:")
+            _OUT.print(f"wrote {args.out}; publish it with:")
             msg_type = "geometry_msgs/msg/PoseWithCovarianceStamped"
-            print(f'  ros2 topic pub --once /initialpose {msg_type} "$(cat {args.out})"')
+            _OUT.print(f'  ros2 topic pub --once /initialpose {msg_type} "$(cat {args.out})"')
+    _OUT.flush()
     return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import run_bench
 
+    apply_limit_args(args)
     logs = [] if args.no_logs else (args.log or DEFAULT_BENCH_LOGS)
     sim_maps = args.sim_map if args.sim_map is not None else (DEFAULT_SIM_MAPS if args.compare else [])
     for log in logs:
@@ -171,8 +285,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise ConfigError(f"--cases must be >= 1, got {args.cases}")
     if args.exhaustive < 0 or (args.exhaustive and not args.compare):
         raise ConfigError(f"--exhaustive N needs --compare and N >= 0, got {args.exhaustive}")
-    print(run_bench(logs, args.out_dir, args.cases, args.seed, _settings(args),
-                    sim_maps=sim_maps, compare=args.compare, exhaustive=args.exhaustive))
+    _OUT.print(run_bench(logs, args.out_dir, args.cases, args.seed, _settings(args),
+                         sim_maps=sim_maps, compare=args.compare, exhaustive=args.exhaustive))
+    _OUT.flush()
     return 0
 
 
@@ -188,13 +303,46 @@ def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCo
         "bench": _cmd_bench,
         **{name: handler for name, (_, handler) in extra_commands.items()},
     }
+    previous = limits.active()
+    _OUT.gone = False
+    with _one_line_warnings():
+        try:
+            return handlers[args.command](args)
+        except LocalizerError as err:
+            print(f"globloc: error: {format_error(err)}", file=sys.stderr)
+            return 2
+        except BrokenPipeError:
+            _OUT.close()
+            return 0
+        except KeyboardInterrupt:
+            return 130
+        except MemoryError:
+            print("globloc: error: out of memory (lower a --max-* limit, or free memory)", file=sys.stderr)
+            return 2
+        except Exception as err:
+            if os.environ.get("GLOBLOC_DEBUG"):
+                raise
+            print(f"globloc: error: {format_error(err)}; please report it (GLOBLOC_DEBUG=1 shows the traceback)",
+                  file=sys.stderr)
+            return 1
+        finally:
+            limits.configure(previous)
+
+
+@contextlib.contextmanager
+def _one_line_warnings() -> Iterator[None]:
+    """Show Python warnings (from numpy, rosbags, ...) as one escaped line each."""
+
+    def show(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+             file: TextIO | None = None, line: str | None = None) -> None:
+        _warn(f"{category.__name__}: {message}")
+
+    saved: Any = warnings.showwarning
+    warnings.showwarning = show
     try:
-        return handlers[args.command](args)
-    except LocalizerError as err:
-        print(f"globloc: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
+        yield
+    finally:
+        warnings.showwarning = saved
 
 
 if __name__ == "__main__":

@@ -16,10 +16,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._types import FloatArray
+from ._validate import check_choice, check_positive
 from .errors import ConfigError
 from .field import DistanceField
-from .geometry import Pose
-from .model import ModelConfig, ScanPoints, costs
+from .geometry import Pose, transform_points
+from .model import ModelConfig, ScanPoints, costs, point_distances
+
+CALIBRATIONS = ("cells", "neff", "none")
 
 
 @dataclass(frozen=True)
@@ -30,15 +33,26 @@ class CovarianceConfig:
     ----------
     fd_steps : ``(h_x, h_y, h_θ)`` [m, m, rad] for the finite differences; ``None`` = one
         map cell in x and y and 1° in yaw (method.md §7's typical values).
+    calibration : how ``H⁻¹`` is corrected for correlated beams (`calibration_scale`):
+        ``"cells"`` (default), ``"neff"`` or ``"none"`` (eq 17 as it stands).
+    cell_m : for ``"cells"``, the size of the map blocks whose errors the points in them
+        share [m].
+    neff_points : for ``"neff"``, independent observations per scan.
     """
 
     fd_steps: tuple[float, float, float] | None = None
+    calibration: str = "cells"
+    cell_m: float = 0.5
+    neff_points: float = 30.0
 
     def __post_init__(self) -> None:
         if self.fd_steps is not None and (
             len(self.fd_steps) != 3 or not all(math.isfinite(h) and h > 0 for h in self.fd_steps)
         ):
             raise ConfigError(f"fd_steps must be three steps h_x h_y h_theta > 0, got {self.fd_steps}")
+        check_choice("calibration", self.calibration, CALIBRATIONS)
+        check_positive("cell_m", self.cell_m)
+        check_positive("neff_points", self.neff_points)
 
     def steps(self, resolution: float) -> tuple[float, float, float]:
         """The steps on a map of ``resolution`` metres per cell."""
@@ -55,12 +69,14 @@ class CovarianceResult:
     covariance : (3, 3) ``H⁻¹``, or ``None`` when H is not positive definite.
     ok : True when ``covariance`` is valid.
     reason : why it is not, in words, for the user.
+    scale : the calibration factor κ in ``covariance = κ H⁻¹``.
     """
 
     hessian: FloatArray
     covariance: FloatArray | None
     ok: bool
     reason: str = ""
+    scale: float = 1.0
 
 
 def fd_hessian(
@@ -124,7 +140,36 @@ def pose_covariance(
     points: ScanPoints,
     model: ModelConfig,
     pose: Pose,
-    steps: tuple[float, float, float],
+    config: CovarianceConfig,
 ) -> CovarianceResult:
-    """Hessian at ``pose`` and the covariance it implies."""
-    return covariance_from_hessian(fd_hessian(field, points, model, pose, steps))
+    """Hessian at ``pose`` and the calibrated covariance it implies (`calibration_scale`)."""
+    result = covariance_from_hessian(fd_hessian(field, points, model, pose, config.steps(field.resolution)))
+    if result.covariance is None:
+        return result
+    scale = calibration_scale(field, points, model, pose, config)
+    return CovarianceResult(result.hessian, scale * result.covariance, True, scale=scale)
+
+
+def calibration_scale(
+    field: DistanceField, points: ScanPoints, model: ModelConfig, pose: Pose, config: CovarianceConfig
+) -> float:
+    r"""The factor κ >= 1 of the calibrated covariance :math:`\Sigma = \kappa H^{-1}`.
+
+    H sums the curvature of every point as if their errors were independent; they are
+    not: the points that fall on one stretch of wall share that stretch's map error
+    (σ_map is a property of the map, not of the beam), so together they carry about one
+    point's information. ``"cells"``: κ = (inliers) / (distinct ``cell_m`` blocks that hold
+    an inlier endpoint), the mean number of points per block; ``"neff"``: κ = N / n_eff;
+    ``"none"``: κ = 1.
+    """
+    if config.calibration == "none":
+        return 1.0
+    if config.calibration == "neff":
+        return max(1.0, len(points) / config.neff_points)
+    d = point_distances(field, points, pose)
+    inlier = d * d <= model.inlier_sigmas**2 * points.sigma2
+    if not inlier.any():
+        return 1.0
+    xy = transform_points(pose, points.xy[inlier])
+    blocks = np.unique(np.floor(xy / config.cell_m).astype(np.int64), axis=0)
+    return max(1.0, float(inlier.sum()) / len(blocks))

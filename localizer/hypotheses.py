@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -11,6 +12,26 @@ from ._types import FloatArray, IntArray
 from ._validate import check_positive, check_range
 from .geometry import Pose, wrap_angles
 from .stats import SearchStats
+
+if TYPE_CHECKING:
+    from .stack import StackCheck
+
+
+def json_number(value: float) -> float | None:
+    """``value``, or ``None`` where JSON has no number (NaN, inf)."""
+    return float(value) if math.isfinite(value) else None
+
+
+@dataclass(frozen=True)
+class Reason:
+    """One reason for a verdict: a stable ``code`` for scripts, a ``text`` for people."""
+
+    code: str
+    text: str
+
+    def to_dict(self) -> dict[str, str]:
+        """As ``--json`` prints it."""
+        return {"code": self.code, "text": self.text}
 
 
 @dataclass(frozen=True)
@@ -21,19 +42,38 @@ class HypothesisConfig:
     ----------
     nms_radius, nms_yaw : two poses closer than both [m, rad] are the same hypothesis.
     effective_points : independent observations per scan, for probabilities.
-    ambiguity_ratio : flag the result when #2 is at least this times as likely as #1.
+    ambiguity_ratio : ambiguous when #2 is at least this times as likely as #1.
+    max_sigma_xy, max_sigma_yaw : ambiguous when the best pose's 1σ along its worst
+        direction exceeds this [m, rad] (a corridor).
+    min_inliers : not consistent when fewer of the best pose's points are inliers.
+    max_see_through : not consistent when more of the best pose's beams see through walls.
+    max_misfit : not consistent when the best pose's misfit, its inliers' RMS in σ plus
+        1.5 times its see-through share (`Candidate.misfit`), exceeds this.
+
+    The thresholds were chosen on the shared logs (README, "Verdicts"); the verdicts and
+    their reasons are `localizer.verdicts`.
     """
 
     nms_radius: float = 0.5
     nms_yaw: float = math.radians(20.0)
     effective_points: float = 30.0
     ambiguity_ratio: float = 0.3
+    max_sigma_xy: float = 0.1
+    max_sigma_yaw: float = math.radians(1.5)
+    min_inliers: float = 0.55
+    max_see_through: float = 0.25
+    max_misfit: float = 1.15
 
     def __post_init__(self) -> None:
         check_positive("nms_radius", self.nms_radius)
         check_positive("nms_yaw", self.nms_yaw)
         check_positive("effective_points", self.effective_points)
         check_range("ambiguity_ratio", self.ambiguity_ratio, 0.0, 1.0, low_open=True)
+        check_positive("max_sigma_xy", self.max_sigma_xy)
+        check_positive("max_sigma_yaw", self.max_sigma_yaw)
+        check_range("min_inliers", self.min_inliers, 0.0, 1.0)
+        check_range("max_see_through", self.max_see_through, 0.0, 1.0)
+        check_positive("max_misfit", self.max_misfit)
 
     def distinct(self, poses: FloatArray, cost: FloatArray, limit: int) -> IntArray:
         """Indices of up to ``limit`` mutually distinct poses, lowest cost first (the one rule).
@@ -66,6 +106,11 @@ class Candidate:
     covariance : (3, 3) over (x, y, yaw), ``None`` when the Hessian is not positive definite.
     covariance_ok : whether ``covariance`` is valid; ``covariance_note`` says why not.
     source : ``"search"`` or ``"manual"`` (refined from a user's guess).
+    ranked_cost : the cost the candidates are ranked by: J plus the ray model's
+        (`localizer.rank`), or J without it.
+    beams : beams per class ``(inlier, through, free, unknown)`` at the pose (the ray
+        model's classes), or ``None`` when it did not run.
+    inlier_rms : RMS of dᵢ/σᵢ over the inliers: how tightly they fit (`model.fit_quality`).
     """
 
     pose: Pose
@@ -76,6 +121,26 @@ class Candidate:
     covariance_ok: bool
     covariance_note: str = ""
     source: str = "search"
+    ranked_cost: float = math.nan
+    beams: tuple[int, int, int, int] | None = None
+    inlier_rms: float = math.nan
+
+    @property
+    def see_through(self) -> float:
+        """Share of the beams that pass through a wall of the map (NaN without the ray model)."""
+        if self.beams is None or sum(self.beams) == 0:
+            return math.nan
+        return self.beams[1] / sum(self.beams)
+
+    @property
+    def misfit(self) -> float:
+        """Inlier RMS in σ plus 1.5 x the see-through share: how badly the scan fits here.
+
+        At the right pose both terms are small (RMS about 0.3, a few % through walls);
+        a scan from elsewhere fits its inliers loosely and sees through walls.
+        """
+        through = self.see_through
+        return self.inlier_rms + 1.5 * (0.0 if math.isnan(through) else through)
 
     @property
     def sigmas(self) -> tuple[float, float, float] | None:
@@ -86,16 +151,22 @@ class Candidate:
         return (float(d[0]), float(d[1]), float(d[2]))
 
     def to_dict(self) -> dict[str, object]:
-        """The candidate as the CLI's JSON prints it."""
+        """The candidate as the CLI's JSON prints it (a number that is not finite is null)."""
         return {
             "x": self.pose[0],
             "y": self.pose[1],
             "yaw": self.pose[2],
-            "cost": self.cost,
-            "probability": self.probability,
-            "inlier_fraction": self.inlier_fraction,
+            "cost": json_number(self.cost),
+            "probability": json_number(self.probability),
+            "inlier_fraction": json_number(self.inlier_fraction),
             "covariance": None if self.covariance is None else self.covariance.tolist(),
             "covariance_ok": self.covariance_ok,
+            "ranked_cost": json_number(self.ranked_cost),
+            "inlier_rms": json_number(self.inlier_rms),
+            "see_through": json_number(self.see_through),
+            "misfit": json_number(self.misfit),
+            "beams": None if self.beams is None else dict(zip(("inlier", "through", "free", "unknown"),
+                                                              self.beams, strict=True)),
         }
 
 
@@ -106,10 +177,13 @@ class Hypotheses:
     Attributes
     ----------
     candidates : best first.
-    ambiguous, ambiguity_note : the flag and why, in words.
+    ambiguous, ambiguity_note : the flag and why, in words (all the reasons' texts).
     timing : seconds per stage (``edt_s``, ``search_s``, ``covariance_s``, ``total_s``, ...).
     stats : the search's counters (`localizer.search.SearchStats`).
     n_points : scan points the costs and covariances are over.
+    ambiguity_reasons : why it is ambiguous (`localizer.verdicts`).
+    consistent, consistency_reasons : whether the best pose explains the scan, and why not.
+    moved, stack : whether stacked scans disagree (`localizer.stack.StackCheck`).
     """
 
     candidates: list[Candidate]
@@ -118,6 +192,21 @@ class Hypotheses:
     timing: dict[str, float] = field(default_factory=dict)
     stats: SearchStats = field(default_factory=lambda: SearchStats(0, 0))
     n_points: int = 0
+    ambiguity_reasons: tuple[Reason, ...] = ()
+    consistent: bool = True
+    consistency_reasons: tuple[Reason, ...] = ()
+    moved: bool = False
+    stack: StackCheck | None = None
+
+    @property
+    def consistency_note(self) -> str:
+        """Why the best pose does not explain the scan, in words ("" when it does)."""
+        return " ".join(r.text for r in self.consistency_reasons)
+
+    @property
+    def trusted(self) -> bool:
+        """Neither ambiguous, nor inconsistent with the map, nor from a moving robot."""
+        return not (self.ambiguous or self.moved or not self.consistent)
 
     @property
     def best(self) -> Candidate:
@@ -133,6 +222,12 @@ class Hypotheses:
             "timing": dict(self.timing),
             "stats": self.stats.to_dict(),
             "n_points": self.n_points,
+            "ambiguity_reasons": [r.to_dict() for r in self.ambiguity_reasons],
+            "consistent": self.consistent,
+            "consistency_note": self.consistency_note,
+            "consistency_reasons": [r.to_dict() for r in self.consistency_reasons],
+            "moved": self.moved,
+            "stack": None if self.stack is None else self.stack.to_dict(),
         }
 
 
@@ -178,16 +273,3 @@ def probabilities(cost: FloatArray, n_points: int, effective_points: float) -> F
     w = np.exp(-(cost - cost.min()) * scale)
     out: FloatArray = w / w.sum()
     return out
-
-
-def ambiguity(probs: FloatArray, ratio: float) -> tuple[bool, str]:
-    """Ambiguous when a runner-up is at least ``ratio`` times as likely as the best."""
-    if len(probs) < 2:
-        return False, ""
-    second = float(probs[1] / probs[0])
-    if second >= ratio:
-        return True, (
-            f"candidate #2 is {second:.0%} as likely as #1: the scan fits several places, "
-            "check the candidates before you choose"
-        )
-    return False, ""

@@ -22,9 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import frames
+from . import frames, limits
 from ._types import FloatArray, IntArray
-from .errors import ConfigError, ScanError
+from ._validate import check_lidar_pose, check_range, check_sigma
+from .errors import ConfigError, ScanError, shown
 from .field import DistanceField
 from .geometry import Pose, transform_points
 from .kernels.common import GAUSSIAN, MIXTURE, TRUNCATED, LossView, PointsView
@@ -32,6 +33,7 @@ from .kernels.cost import _batch_costs, _grid_costs, _point_distances
 from .scans import LaserScan
 
 LOSSES = {"gaussian": GAUSSIAN, "truncated": TRUNCATED, "mixture": MIXTURE}
+_MAX_SIGMAS = 100.0  # truncation and inlier_sigmas [σ]: beyond, every point is an inlier
 
 
 @dataclass(frozen=True)
@@ -40,14 +42,18 @@ class ModelConfig:
 
     Attributes
     ----------
-    sigma_r : radial range noise [m]; SICK LMS-class lidars are about 1-3 cm.
-    sigma_theta : beam angle noise [rad].
-    sigma_map : map uncertainty [m]; about one cell of a 5 cm map plus wall thickness.
+    sigma_r : radial range noise [m], 0..10; SICK LMS-class lidars are about 1-3 cm.
+    sigma_theta : beam angle noise [rad], 0..1.
+    sigma_map : map uncertainty [m], 0..10; about one cell of a 5 cm map plus wall thickness.
     loss : ``"truncated"`` (default, chosen by `globloc bench`), ``"gaussian"`` (seed
         eq 10) or ``"mixture"``.
-    truncation : for ``truncated``, the distance in σ beyond which a point costs no more.
+    truncation : for ``truncated``, the distance in σ (at most 100) beyond which a point
+        costs no more.
     random_weight : for ``mixture``, the weight of the uniform "random return" part.
-    inlier_sigmas : a point is an inlier when its distance is within this many σ.
+    inlier_sigmas : a point is an inlier when its distance is within this many σ (at most 100).
+
+    The bounds are the physical bounds of `localizer.limits`; every value outside them
+    is a `ConfigError`.
     """
 
     sigma_r: float = 0.03
@@ -59,20 +65,21 @@ class ModelConfig:
     inlier_sigmas: float = 3.0
 
     def __post_init__(self) -> None:
-        for name in ("sigma_r", "sigma_theta", "sigma_map"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ConfigError(f"{name} must be a finite value >= 0, got {value}")
+        check_sigma("sigma_r", self.sigma_r, limits.SIGMA_R_M, "m")
+        check_sigma("sigma_theta", self.sigma_theta, limits.SIGMA_THETA_RAD, "rad")
+        check_sigma("sigma_map", self.sigma_map, limits.SIGMA_MAP_M, "m")
         if self.sigma_r == 0 and self.sigma_map == 0:
             raise ConfigError("sigma_r and sigma_map cannot both be 0 (a point would have σ = 0)")
         if self.loss not in LOSSES:
-            raise ConfigError(f"loss must be one of {', '.join(LOSSES)}, got {self.loss!r}")
+            raise ConfigError(f"loss must be one of {', '.join(LOSSES)}, got {shown(self.loss)}")
         if not (math.isfinite(self.truncation) and self.truncation > 0):
             raise ConfigError(f"truncation must be > 0, got {self.truncation}")
+        check_range("truncation", self.truncation, 0.0, _MAX_SIGMAS, low_open=True)
         if not 0.0 < self.random_weight < 1.0:
             raise ConfigError(f"random_weight must lie in (0, 1), got {self.random_weight}")
         if not (math.isfinite(self.inlier_sigmas) and self.inlier_sigmas > 0):
             raise ConfigError(f"inlier_sigmas must be > 0, got {self.inlier_sigmas}")
+        check_range("inlier_sigmas", self.inlier_sigmas, 0.0, _MAX_SIGMAS, low_open=True)
 
     @property
     def loss_id(self) -> int:
@@ -98,11 +105,19 @@ class ScanPoints:
     xy : (N, 2) float64 base-frame points.
     ranges : (N,) measured ranges (distance from the lidar).
     sigma2 : (N,) per-point variance, eqs 11-13.
+    origins : (N, 2) base-frame position of the lidar that measured each point (where
+        its ray starts); ``None`` means the base origin.
     """
 
     xy: FloatArray
     ranges: FloatArray
     sigma2: FloatArray
+    origins: FloatArray | None = None
+
+    @property
+    def ray_origins(self) -> FloatArray:
+        """``origins``, or zeros when the points carry none."""
+        return self.origins if self.origins is not None else np.zeros_like(self.xy)
 
     def __len__(self) -> int:
         return int(self.xy.shape[0])
@@ -117,6 +132,7 @@ class ScanPoints:
             np.ascontiguousarray(self.xy[index]),
             np.ascontiguousarray(self.ranges[index]),
             np.ascontiguousarray(self.sigma2[index]),
+            None if self.origins is None else np.ascontiguousarray(self.origins[index]),
         )
 
     def decimate(self, max_points: int) -> ScanPoints:
@@ -135,7 +151,7 @@ class ScanPoints:
         grid cannot step over it. Refinement levels shrink the inflation by 2 each time.
         """
         extra = extra_sigma_xy**2 + (self.ranges * extra_sigma_theta) ** 2
-        return ScanPoints(self.xy, self.ranges, self.sigma2 + extra)
+        return ScanPoints(self.xy, self.ranges, self.sigma2 + extra, self.origins)
 
 
 def scan_points(
@@ -148,11 +164,9 @@ def scan_points(
     """
     if not scans:
         raise ScanError("no scans given")
-    if T_base_lidar is not None and (
-        len(T_base_lidar) != 3 or not all(math.isfinite(float(v)) for v in T_base_lidar)
-    ):
-        raise ConfigError(f"lidar pose must be three finite numbers x y yaw, got {tuple(T_base_lidar)}")
-    xy_parts, r_parts = [], []
+    if T_base_lidar is not None:
+        T_base_lidar = check_lidar_pose("lidar pose", T_base_lidar)
+    xy_parts, r_parts, o_parts = [], [], []
     for scan in scans:
         mount = T_base_lidar or scan.T_base_lidar or (0.0, 0.0, 0.0)
         pts = scan.points()
@@ -160,13 +174,15 @@ def scan_points(
             continue
         xy_parts.append(transform_points(mount, pts))
         r_parts.append(scan.ranges[scan.valid])
+        o_parts.append(np.tile([float(mount[0]), float(mount[1])], (len(pts), 1)))
     if not xy_parts:
         sources = ", ".join(sorted({s.source or "<scan>" for s in scans}))
         raise ScanError(f"{sources}: no valid ranges (all beams are inf/NaN or outside range limits)")
     xy = np.ascontiguousarray(np.concatenate(xy_parts), dtype=np.float64)
     ranges = np.ascontiguousarray(np.concatenate(r_parts), dtype=np.float64)
     sigma2 = model.sigma_r**2 + (ranges * model.sigma_theta) ** 2 + model.sigma_map**2
-    return ScanPoints(xy, ranges, np.ascontiguousarray(sigma2))
+    origins = np.ascontiguousarray(np.concatenate(o_parts), dtype=np.float64)
+    return ScanPoints(xy, ranges, np.ascontiguousarray(sigma2), origins)
 
 
 def costs_grid(
@@ -211,5 +227,19 @@ def point_distances(field: DistanceField, points: ScanPoints, pose_map: Pose) ->
 
 def inlier_fraction(field: DistanceField, points: ScanPoints, model: ModelConfig, pose_map: Pose) -> float:
     """Share of points within ``inlier_sigmas`` σ of an occupied cell at ``pose_map``."""
+    return fit_quality(field, points, model, pose_map)[0]
+
+
+def fit_quality(field: DistanceField, points: ScanPoints, model: ModelConfig, pose_map: Pose) -> tuple[float, float]:
+    """``(inlier share, inlier RMS in σ)`` at ``pose_map``.
+
+    The RMS of dᵢ/σᵢ over the inliers says how tightly they fit: at the right pose the
+    walls line up to within the noise (well under 1 with the default σ), while a scan
+    from elsewhere lands its "inliers" anywhere inside the ``inlier_sigmas`` band, and
+    clutter, being outliers, leaves it alone.
+    """
     d = point_distances(field, points, pose_map)
-    return float(np.mean(d * d <= model.inlier_sigmas**2 * points.sigma2))
+    z2 = d * d / points.sigma2
+    inlier = z2 <= model.inlier_sigmas**2
+    rms = float(np.sqrt(np.mean(z2[inlier]))) if inlier.any() else math.nan
+    return float(np.mean(inlier)), rms

@@ -19,7 +19,7 @@ from dataclasses import field as dc_field
 import numpy as np
 
 from . import frames
-from ._types import BoolArray, Region
+from ._types import AnyArray, BoolArray, Region
 from .errors import LocalizerError
 from .field import DEFAULT_PAD_M, DistanceField, build_field
 from .frames import GridFrame
@@ -59,6 +59,8 @@ class PreparedMap:
     field : its distance field.
     content_hash : `map_content_hash` of ``grid``.
     pad_m : the padding of ``field`` [m], the one setting the field depends on.
+    cells : (rows, cols) uint8, 0 free, 1 occupied, 2 unknown: the map as the ray model
+        reads it (`map_cells`).
 
     The pyramid getters are thread-safe: two searches on one prepared map build each
     pyramid once.
@@ -68,6 +70,7 @@ class PreparedMap:
     field: DistanceField
     content_hash: str
     pad_m: float = DEFAULT_PAD_M
+    cells: AnyArray | None = None
     _pyramids: dict[int, Pyramid] = dc_field(default_factory=dict, repr=False)
     _free: OrderedDict[tuple[Region | None, int], FreePyramid] = dc_field(default_factory=OrderedDict, repr=False)
     _lock: threading.Lock = dc_field(default_factory=threading.Lock, repr=False)
@@ -126,6 +129,14 @@ class PreparedMap:
         return built
 
 
+def map_cells(grid: OccupancyMap) -> AnyArray:
+    """The map as uint8 classes: 0 free, 1 occupied, 2 unknown (scale/raw values in between too)."""
+    cells = np.full(grid.shape, 2, np.uint8)
+    cells[grid.free] = 0
+    cells[grid.occupied] = 1
+    return cells
+
+
 def prepare(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> PreparedMap:
     """Build the distance field of ``grid`` (the pyramids follow on first search).
 
@@ -136,4 +147,4 @@ def prepare(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> PreparedMap:
     """
     if not isinstance(grid, OccupancyMap):
         raise LocalizerError(f"prepare needs an OccupancyMap, got {type(grid).__name__}")
-    return PreparedMap(grid, build_field(grid, pad_m), map_content_hash(grid), float(pad_m))
+    return PreparedMap(grid, build_field(grid, pad_m), map_content_hash(grid), float(pad_m), map_cells(grid))

@@ -9,13 +9,16 @@ Each stage owns a small frozen config, validated where it is defined:
 ``search``                  `localizer.search.SearchConfig`    method, region, top-K
 ``grid``                    `localizer.search.GridConfig`      ``--method grid``, manual
 ``bnb``                     `localizer.search.BnbConfig`       ``--method bnb``
-``hypotheses``              `HypothesisConfig`                 distinctness, ambiguity
+``hypotheses``              `HypothesisConfig`                 distinctness, verdicts
 ``covariance``              `CovarianceConfig`                 the FD Hessian
+``rank``                    `localizer.rank.RankConfig`        the ray model, its pool
+``stack``                   `localizer.stack.StackConfig`      do stacked scans agree
 ==========================  ================================  ==========================
 
 `Settings.from_options` takes flat option names (the CLI's flags without dashes, the
 GUI's fields) and routes each to its stage; the branch-and-bound fields take a ``bnb_``
-prefix. `localizer.api.localize` hands each stage only its own config.
+prefix, the ray model's ``rank_`` and the stack check's ``stack_`` (as its error
+messages name them). `localizer.api.localize` hands each stage only its own config.
 
 Examples
 --------
@@ -38,7 +41,9 @@ from .covariance import CovarianceConfig
 from .errors import ConfigError
 from .hypotheses import HypothesisConfig
 from .model import ModelConfig
+from .rank import RankConfig
 from .search.config import BnbConfig, GridConfig, SearchConfig
+from .stack import StackConfig
 
 _STAGES: dict[str, tuple[type[Any], str]] = {
     "model": (ModelConfig, ""),
@@ -47,6 +52,8 @@ _STAGES: dict[str, tuple[type[Any], str]] = {
     "bnb": (BnbConfig, "bnb_"),
     "hypotheses": (HypothesisConfig, ""),
     "covariance": (CovarianceConfig, ""),
+    "rank": (RankConfig, "rank_"),
+    "stack": (StackConfig, "stack_"),
 }
 
 #: Option name → (stage, field of that stage's config).
@@ -67,6 +74,8 @@ class Settings:
     bnb: BnbConfig = field(default_factory=BnbConfig)
     hypotheses: HypothesisConfig = field(default_factory=HypothesisConfig)
     covariance: CovarianceConfig = field(default_factory=CovarianceConfig)
+    rank: RankConfig = field(default_factory=RankConfig)
+    stack: StackConfig = field(default_factory=StackConfig)
 
     @classmethod
     def from_options(cls, **options: Any) -> Settings:

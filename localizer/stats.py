@@ -56,10 +56,15 @@ class SearchStats:
     lookups: int
     bnb: BnbStats | None = None
 
-    def to_dict(self) -> dict[str, float | int | list[int]]:
-        """Flat, as ``--json`` prints them under ``"stats"``."""
-        out: dict[str, float | int | list[int]] = {"evaluations": self.evaluations, "lookups": self.lookups}
+    def to_dict(self) -> dict[str, float | int | list[int] | None]:
+        """Flat, as ``--json`` prints them under ``"stats"`` (an infinite bound is null)."""
+        out: dict[str, float | int | list[int] | None] = {"evaluations": self.evaluations, "lookups": self.lookups}
         if self.bnb is not None:
             for name, value in vars(self.bnb).items():
-                out[name] = list(value) if isinstance(value, tuple) else value
+                if isinstance(value, tuple):
+                    out[name] = list(value)
+                elif isinstance(value, float) and not math.isfinite(value):
+                    out[name] = None
+                else:
+                    out[name] = value
         return out

@@ -218,3 +218,68 @@ def raycast_counts(shape: tuple[int, int], res: float, ox: np.ndarray, oy: np.nd
         r, c = cell(np.array([ex[k]]), np.array([ey[k]]))
         count(hits, r, c)
     return hits, passes
+
+
+def segment_meets_square(ax: float, ay: float, bx: float, by: float, x0: float, y0: float, size: float) -> bool:
+    """Whether segment (a, b) meets the closed square [x0, x0+size] x [y0, y0+size] (slabs)."""
+    t0, t1 = 0.0, 1.0
+    for a, d, lo in ((ax, bx - ax, x0), (ay, by - ay, y0)):
+        if d == 0.0:
+            if not lo <= a <= lo + size:
+                return False
+            continue
+        ta, tb = (lo - a) / d, (lo + size - a) / d
+        t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
+        if t0 > t1:
+            return False
+    return True
+
+
+def beam_classes(cells: np.ndarray, distance: np.ndarray, pad: int, res: float, outside: float,
+                 pose: tuple[float, float, float], origins: np.ndarray, points: np.ndarray,
+                 far2: np.ndarray, skip: float) -> np.ndarray:
+    """The ray model's class of every beam (`kernels.ray`), by brute force.
+
+    0 inlier, 1 through (the segment from the lidar, short of its last ``skip`` metres,
+    meets an occupied cell's square: tested against every occupied cell), 2 unexplained in
+    a free cell, 3 unexplained in unknown space or off the map.
+    """
+    n_rows, n_cols = cells.shape
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    occ_r, occ_c = np.nonzero(cells == 1)
+    out = np.empty(len(points), np.int64)
+    for i, ((ox, oy), (px, py)) in enumerate(zip(origins, points, strict=True)):
+        ax, ay = x + c * ox - s * oy, y + s * ox + c * oy
+        ex, ey = x + c * px - s * py, y + s * px + c * py
+        length = math.hypot(ex - ax, ey - ay)
+        through = False
+        if length > skip:
+            f = (length - skip) / length
+            bx, by = ax + f * (ex - ax), ay + f * (ey - ay)
+            through = any(
+                segment_meets_square(ax, ay, bx, by, cc * res, (n_rows - 1 - rr) * res, res)
+                for rr, cc in zip(occ_r, occ_c, strict=True)
+            )
+        if through:
+            out[i] = 1
+            continue
+        d = pose_costs_distance(distance, pad, n_rows, res, outside, ex, ey)
+        if d * d <= far2[i]:
+            out[i] = 0
+            continue
+        col, row = math.floor(ex / res), n_rows - 1 - math.floor(ey / res)
+        on_map = 0 <= row < n_rows and 0 <= col < n_cols
+        out[i] = 2 if on_map and cells[row, col] == 0 else 3
+    return out
+
+
+def pose_costs_distance(distance: np.ndarray, pad: int, n_rows: int, res: float, outside: float,
+                        u: float, v: float) -> float:
+    """The distance field at one grid-frame point, bilinear (scipy), ``outside`` off the padded grid."""
+    h, w = distance.shape
+    col = u / res - 0.5 + pad
+    row = n_rows - 0.5 - v / res + pad
+    if not (0 <= col <= w - 1 and 0 <= row <= h - 1):
+        return outside
+    return float(map_coordinates(distance, [[row], [col]], order=1)[0])

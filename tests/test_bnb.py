@@ -15,8 +15,8 @@ from localizer.model import ModelConfig, ScanPoints, grid_costs, scan_points
 from localizer.prepared import prepare
 from localizer.pyramid import QUANTA_PER_CELL, build_pyramid, free_pyramid
 from localizer.search import BnbConfig, SearchCancelled, SearchConfig, branch_and_bound, exhaustive_leaves
-from localizer.search.tree import Roots, problem
 from localizer.search.headings import heading_levels, heading_tables, search_points
+from localizer.search.tree import Roots, problem
 from localizer.settings import Settings
 
 from . import naive

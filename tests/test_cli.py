@@ -40,8 +40,8 @@ def test_localize_json_contract(files, capsys):
     assert {"x", "y", "yaw", "cost", "probability", "inlier_fraction", "covariance"} <= set(best)
     assert np.array(best["covariance"]).shape == (3, 3)
     assert math.hypot(best["x"] - 2.3, best["y"] - 2.1) < 0.08
-    costs = [c["cost"] for c in doc["candidates"]]
-    assert costs == sorted(costs)
+    costs = [c["ranked_cost"] for c in doc["candidates"]]
+    assert costs == sorted(costs)  # best first, by the cost they are ranked by
     msg = yaml.safe_load(out.read_text())
     assert msg["header"]["frame_id"] == "map"
     assert msg["pose"]["pose"]["position"]["x"] == pytest.approx(best["x"])

@@ -14,7 +14,7 @@ from localizer.model import ModelConfig
 from localizer.search import BnbConfig, GridConfig, SearchConfig
 from localizer.settings import OPTIONS, Settings
 
-STAGES = ("model", "search", "grid", "bnb", "hypotheses", "covariance")
+STAGES = ("model", "search", "grid", "bnb", "hypotheses", "covariance", "rank", "stack")
 
 # A valid value, different from the default, for every option.
 NON_DEFAULT = {
@@ -44,7 +44,24 @@ NON_DEFAULT = {
     "nms_yaw": math.radians(10.0),
     "effective_points": 20.0,
     "ambiguity_ratio": 0.5,
+    "max_sigma_xy": 0.2,
+    "max_sigma_yaw": math.radians(3.0),
+    "min_inliers": 0.4,
+    "max_see_through": 0.3,
+    "max_misfit": 1.5,
     "fd_steps": (0.02, 0.03, 0.01),
+    "calibration": "neff",
+    "cell_m": 1.0,
+    "neff_points": 20.0,
+    "rank_pool": 8,
+    "rank_see_through_m": 0.5,
+    "rank_see_through_weight": 1.0,
+    "rank_free_weight": 0.5,
+    "rank_max_margin": 0.1,
+    "stack_tolerance_m": 0.2,
+    "stack_tolerance_yaw": math.radians(4.0),
+    "stack_min_overlap": 0.5,
+    "stack_enabled": False,
 }
 
 
@@ -57,7 +74,8 @@ def test_option_names_do_not_collide():
     fields = [(stage, f.name) for stage in STAGES for f in dataclasses.fields(getattr(Settings(), stage))]
     assert len(OPTIONS) == len(fields)
     assert sorted(OPTIONS.values()) == sorted(fields)
-    assert all(name.startswith("bnb_") for name, (stage, _) in OPTIONS.items() if stage == "bnb")
+    for prefix in ("bnb", "rank", "stack"):
+        assert all(name.startswith(prefix + "_") for name, (stage, _) in OPTIONS.items() if stage == prefix)
 
 
 @pytest.mark.parametrize("name", sorted(NON_DEFAULT))
@@ -85,7 +103,8 @@ def test_from_options_with_every_option_at_once():
     assert s.model == ModelConfig(sigma_r=0.02, sigma_theta=0.01, sigma_map=0.04, loss="mixture", truncation=2.5,
                                   random_weight=0.1, inlier_sigmas=2.0)
     assert s.bnb == BnbConfig(points=40, depth=4, refine_levels=1, margin=math.inf, tau_start=0.2, dives=8)
-    assert s.covariance == CovarianceConfig(fd_steps=(0.02, 0.03, 0.01))
+    assert s.covariance == CovarianceConfig(fd_steps=(0.02, 0.03, 0.01), calibration="neff", cell_m=1.0,
+                                            neff_points=20.0)
 
 
 def test_no_options_are_the_defaults():

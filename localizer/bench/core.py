@@ -25,18 +25,18 @@ from typing import Any
 
 import numpy as np
 
-from ._types import FloatArray
-from .api import localize
-from .errors import LocalizerError
-from .hypotheses import Hypotheses, angle_diff
-from .mapping import build_map
-from .maps import OccupancyMap, load_map, save_map
-from .model import scan_points
-from .prepared import PreparedMap, prepare
-from .scans import LaserScan, read_scans, to_echo_yaml
-from .search import branch_and_bound, exhaustive_leaves, local_refine
-from .settings import Settings
-from .simulate import random_free_poses, simulate_scan
+from .._types import FloatArray
+from ..api import localize
+from ..errors import LocalizerError
+from ..hypotheses import Hypotheses, angle_diff
+from ..mapping import build_map
+from ..maps import OccupancyMap, load_map, save_map
+from ..model import scan_points
+from ..prepared import PreparedMap, prepare
+from ..scans import LaserScan, read_scans, to_echo_yaml
+from ..search import branch_and_bound, exhaustive_leaves, local_refine
+from ..settings import Settings
+from ..simulate import random_free_poses, simulate_scan
 
 SUCCESS_M = 0.25
 SUCCESS_YAW = math.radians(3.0)

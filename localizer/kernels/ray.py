@@ -1,10 +1,17 @@
-"""Ray casting through an occupancy grid; JIT-compiled."""
+"""Ray casting through an occupancy grid; JIT-compiled.
+
+`_raycast_counts` builds maps from logs (`localizer.mapping`); `_ray_counts` and
+`_beam_classes` are the ray model that ranks poses (`localizer.rank`).
+"""
 
 from __future__ import annotations
 
 import math
 
-from numba import njit
+import numpy as np
+from numba import njit, prange
+
+from .common import _sample
 
 
 @njit(cache=True)
@@ -41,3 +48,120 @@ def _raycast_counts(hits, passes, res, n_rows, ox, oy, ex, ey, valid):  # type: 
         r = n_rows - 1 - int(math.floor(ey[k] / res))
         if 0 <= r < h and 0 <= c < w:
             hits[r, c] += 1
+
+
+# ---------------------------------------------------------------------------------------
+# The ray model (`localizer.rank`): what each beam says about a pose beyond its endpoint.
+#
+# ``cells`` (n_rows, n_cols) uint8 is the map: 0 free, 1 occupied, 2 unknown, in image
+# order; a point belongs to the cell that contains it, and off the map is unknown. A beam
+# runs from its lidar's origin to its endpoint. It *sees through* a wall when its ray
+# crosses an occupied cell (the segment meets the cell's square) more than ``skip``
+# metres before its endpoint; otherwise it is an *inlier* when its endpoint lies within
+# sqrt(``far2[i]``) of an occupied cell (the distance field, sampled as J samples it), or
+# an unexplained return in *free* space or in *unknown* space. The ray is walked cell by
+# cell (Amanatides & Woo 1987, "A fast voxel traversal algorithm"), so no cell it
+# crosses is skipped.
+
+BEAM_INLIER, BEAM_THROUGH, BEAM_FREE, BEAM_UNKNOWN = 0, 1, 2, 3
+
+
+@njit(cache=True, inline="always")
+def _class_at(cells, col, k):  # type: ignore[no-untyped-def]
+    """Class of cell column ``col``, row ``k`` counted from the bottom; 2 off the map."""
+    n_rows, n_cols = cells.shape
+    r = n_rows - 1 - k
+    if r < 0 or r >= n_rows or col < 0 or col >= n_cols:
+        return 2
+    return cells[r, col]
+
+
+@njit(cache=True, inline="always")
+def _crosses_wall(cells, res, ax, ay, ex, ey, skip):  # type: ignore[no-untyped-def]
+    """Whether segment (ax, ay) → (ex, ey), less its last ``skip`` metres, meets an occupied cell."""
+    dx = ex - ax
+    dy = ey - ay
+    length = math.sqrt(dx * dx + dy * dy)
+    stop = length - skip
+    if stop <= 0.0:
+        return False
+    ux = dx / length
+    uy = dy / length
+    col = int(math.floor(ax / res))
+    k = int(math.floor(ay / res))
+    step_c = 1 if ux > 0.0 else -1
+    step_k = 1 if uy > 0.0 else -1
+    next_c = (col + (1 if ux > 0.0 else 0)) * res
+    next_k = (k + (1 if uy > 0.0 else 0)) * res
+    t_c = (next_c - ax) / ux if ux != 0.0 else np.inf
+    t_k = (next_k - ay) / uy if uy != 0.0 else np.inf
+    dt_c = res / abs(ux) if ux != 0.0 else np.inf
+    dt_k = res / abs(uy) if uy != 0.0 else np.inf
+    t = 0.0
+    while t < stop:
+        if _class_at(cells, col, k) == 1:
+            return True
+        if t_c < t_k:
+            t = t_c
+            t_c += dt_c
+            col += step_c
+        else:
+            t = t_k
+            t_k += dt_k
+            k += step_k
+    return False
+
+
+@njit(cache=True, inline="always")
+def _beam_class(field, cells, ax, ay, ex, ey, far2, skip):  # type: ignore[no-untyped-def]
+    """Class of one beam from grid-frame lidar origin (ax, ay) to endpoint (ex, ey)."""
+    res = field.res
+    if _crosses_wall(cells, res, ax, ay, ex, ey, skip):
+        return BEAM_THROUGH
+    d = _sample(field, ex, ey)
+    if d * d <= far2:
+        return BEAM_INLIER
+    if _class_at(cells, int(math.floor(ex / res)), int(math.floor(ey / res))) == 0:
+        return BEAM_FREE
+    return BEAM_UNKNOWN
+
+
+@njit(cache=True, inline="always")
+def _pose_beams(field, cells, x, y, th, ox, oy, px, py, far2, skip, out, row):  # type: ignore[no-untyped-def]
+    """Classify every beam at grid-frame pose (x, y, th); count into ``out[row]``."""
+    c = math.cos(th)
+    s = math.sin(th)
+    for i in range(px.shape[0]):
+        ax = x + c * ox[i] - s * oy[i]
+        ay = y + s * ox[i] + c * oy[i]
+        ex = x + c * px[i] - s * py[i]
+        ey = y + s * px[i] + c * py[i]
+        out[row, _beam_class(field, cells, ax, ay, ex, ey, far2[i], skip)] += 1
+
+
+@njit(cache=True, parallel=True)
+def _ray_counts(field, cells, poses, ox, oy, px, py, far2, skip):  # type: ignore[no-untyped-def]
+    """Beams per class (inlier, through, free, unknown) at each grid-frame pose; (P, 4).
+
+    Base-frame beams: lidar origins (ox, oy), endpoints (px, py). Parallel over poses.
+    """
+    n = poses.shape[0]
+    out = np.zeros((n, 4), np.int64)
+    for k in prange(n):
+        _pose_beams(field, cells, poses[k, 0], poses[k, 1], poses[k, 2], ox, oy, px, py, far2, skip, out, k)
+    return out
+
+
+@njit(cache=True)
+def _beam_classes(field, cells, x, y, th, ox, oy, px, py, far2, skip):  # type: ignore[no-untyped-def]
+    """The class of every beam at one grid-frame pose; (N,) int64."""
+    c = math.cos(th)
+    s = math.sin(th)
+    out = np.empty(px.shape[0], np.int64)
+    for i in range(px.shape[0]):
+        ax = x + c * ox[i] - s * oy[i]
+        ay = y + s * ox[i] + c * oy[i]
+        ex = x + c * px[i] - s * py[i]
+        ey = y + s * px[i] + c * py[i]
+        out[i] = _beam_class(field, cells, ax, ay, ex, ey, far2[i], skip)
+    return out

@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numba
@@ -71,10 +72,11 @@ from .._types import FloatArray, IntArray
 from ..errors import LocalizerError
 from ..hypotheses import HypothesisConfig
 from ..kernels.bnb import _bnb_dives, _node_value
-from ..model import ModelConfig, ScanPoints, costs_grid
+from ..model import ModelConfig, ScanPoints
 from ..prepared import PreparedMap
+from ..rank import RayRanker
 from ..stats import BnbStats, SearchStats
-from .common import Progress, SearchResult, refine_grid, report
+from .common import Progress, SearchResult, is_flat, rank_refined, refine_grid, report
 from .config import BnbConfig, SearchConfig
 from .headings import heading_tables, search_points
 from .tree import Counters, Roots, Tree, distinct, problem, rounds
@@ -110,6 +112,7 @@ class BnbResult:
     exact_below : every distinct pose with J below this was searched exactly.
     lookups : pooled reads plus point samples.
     stats : the tree's counters.
+    points : the search points the costs are over.
     timing : ``pyramid_s`` and ``coarse_s``.
     """
 
@@ -120,6 +123,7 @@ class BnbResult:
     exact_below: float
     lookups: int
     stats: BnbStats
+    points: ScanPoints
     timing: dict[str, float] = field(default_factory=dict)
 
 
@@ -131,12 +135,22 @@ def branch_and_bound(
     config: BnbConfig,
     hypotheses: HypothesisConfig,
     progress: Progress | None = None,
+    pool: int | None = None,
+    extra: Callable[[ScanPoints, FloatArray], float] | None = None,
+    extra_cap: float = math.inf,
 ) -> BnbResult:
-    """Up to ``search.top_k`` distinct leaves of lowest J, over all free cells and 360°.
+    """Up to ``pool`` (default ``search.top_k``) distinct leaves of lowest J, over all free
+    cells and 360°.
 
     The best leaf is the exact minimum of J (at the `search_points`) over every allowed
     cell centre and the T headings; the runners-up are exact below
     ``BnbResult.exact_below``. See the module notes.
+
+    ``extra(points, poses)`` (the ray model's cost, >= 0) widens the search: with the
+    incumbent q₀ (the quarter-points search's best), every distinct leaf with
+    J <= J(q₀) + extra(q₀) is searched exactly (up to ``pool`` of them), at most
+    ``extra_cap`` per point above J(q₀), so that the pool holds the leaf of least
+    J + extra whenever it is certified (`bnb_search`).
     """
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -178,30 +192,43 @@ def branch_and_bound(
     #    margin: only an incumbent is wanted, the full search below is exact on its own)
     n_sub = min(len(pts), max(SUB_POINTS_MIN, len(pts) // 4))
     sub = pts.subset(np.arange(n_sub))
+    k_root = search.top_k
+    pool = k_root if pool is None else max(pool, k_root)
     sub_tree = Tree(problem(prepared, sub, tables.first_points(n_sub), model, search.region, roots),
-                     n_roots, search.top_k, nms, hypotheses, to_poses)
+                    n_roots, k_root, k_root, nms, hypotheses, to_poses)
     with numba.parallel_chunksize(1):
-        sub_poses, _, _ = rounds(sub_tree, config.tau_start * n_sub, True, 0.0, _max_cost(model, len(sub)),
-                                  counters, progress, (0.02, 0.3))
+        sub_poses, sub_cost, _ = rounds(sub_tree, config.tau_start * n_sub, True, 0.0, _max_cost(model, len(sub)),
+                                        counters, progress, (0.02, 0.3))
     sub_rounds, sub_lookups = counters.rounds, counters.lookups
 
     # 2. the full J of those poses bounds J*: one full search from there
     tree = Tree(problem(prepared, pts, tables, model, search.region, roots),
-                 n_roots, search.top_k, nms, hypotheses, to_poses)
+                n_roots, k_root, pool, nms, hypotheses, to_poses)
     picks = np.unique(np.linspace(0, n_roots - 1, min(n_roots, config.dives)).astype(np.int64))
     _, dive_leaf, reads = _bnb_dives(tree.problem, np.ascontiguousarray(picks))
     counters.lookups += int(reads.sum())
-    incumbent = math.inf
+    incumbent, incumbent_pose = math.inf, None
     rows, cols = frames.cell_containing(frame, sub_poses[:, 0], sub_poses[:, 1])
     for pose, r, c in zip(sub_poses, rows, cols, strict=True):
         t = int(round(pose[2] / step)) % n_t
-        incumbent = min(incumbent, float(_node_value(tree.problem, 0, 0, int(r), int(c), t)))
+        value = float(_node_value(tree.problem, 0, 0, int(r), int(c), t))
+        if value < incumbent:
+            incumbent, incumbent_pose = value, pose
     counters.lookups += len(sub_poses) * len(pts)
     margin = per_point * len(pts)
     worst = _max_cost(model, len(pts))
+    tau0 = (incumbent + margin) * (1 + 1e-12) + 1e-12
+    target, kernel_margin = -math.inf, margin
+    if extra is not None and incumbent_pose is not None:
+        # every leaf that could beat q0 by J + extra has J below J(q0) + extra(q0); the
+        # quarter-points minimum is <= J*, so each root keeps what lies below that
+        widen = min(float(extra(pts, incumbent_pose[None, :])), extra_cap * len(pts))
+        target = incumbent + widen
+        tau0 = max(tau0, target * (1 + 1e-12) + 1e-12)
+        kernel_margin = max(margin, tau0 - float(sub_cost[0]))
     with numba.parallel_chunksize(1):
         cand_poses, cand_cost, exact_below = rounds(
-            tree, (incumbent + margin) * (1 + 1e-12) + 1e-12, True, margin, worst, counters, progress, (0.3, 0.8)
+            tree, tau0, True, margin, worst, counters, progress, (0.3, 0.8), target, kernel_margin
         )
     n_exact = len(cand_cost)
     found = np.nonzero(np.isfinite(dive_leaf[:, 0]))[0]
@@ -220,7 +247,7 @@ def branch_and_bound(
         incumbent=incumbent, nodes=counters.nodes, leaves=counters.leaves, best_cost=float(cand_cost[0]),
         nodes_per_level=tuple(int(v) for v in counters.per_level) if counters.per_level is not None else (),
     )
-    return BnbResult(cand_poses, cand_cost, step, n_exact, exact_below, counters.lookups, stats, timing)
+    return BnbResult(cand_poses, cand_cost, step, n_exact, exact_below, counters.lookups, stats, pts, timing)
 
 
 def bnb_search(
@@ -230,9 +257,18 @@ def bnb_search(
     search: SearchConfig,
     config: BnbConfig,
     hypotheses: HypothesisConfig,
+    ranker: RayRanker | None = None,
     progress: Progress | None = None,
 ) -> SearchResult:
-    """Top-K distinct poses of lowest J over all free cells and 360°, then refined.
+    """Top-K distinct poses of lowest cost over all free cells and 360°, then refined.
+
+    Without a ``ranker`` the cost is J, and the K poses are the branch and bound's.
+    With one, the branch and bound hands a pool of ``ranker.config.pool`` distinct
+    leaves to the ray model, which re-ranks them by the combined cost C >= J
+    (`localizer.rank`); when the pool's best C lies above what the tree searched
+    exactly, the tree is searched again up to there (at most ``ranker.config.max_margin``
+    per point above J*), so that the pool holds the leaf of least C. The best leaves by
+    C are refined, and the result ranks them by C at the fine points.
 
     Parameters
     ----------
@@ -241,28 +277,50 @@ def bnb_search(
         ``search.fine_points`` the refinement.
     model : the observation model (loss, σ²).
     search, config, hypotheses : region and top-K; the tree; the distinctness rule.
+    ranker : the second stage, or ``None``.
     progress : ``progress(fraction, stage)``; returning ``False`` cancels.
 
     Returns
     -------
     SearchResult with map-frame poses best first. Its ``timing`` has ``pyramid_s``
-    (0 when cached), ``coarse_s`` (the branch and bound), ``refine_s`` and ``search_s``.
+    (0 when cached), ``coarse_s`` (the branch and bound), ``rank_s``, ``refine_s`` and
+    ``search_s``.
     """
     t0 = time.perf_counter()
     field_ = prepared.field
-    found = branch_and_bound(prepared, points, model, search, config, hypotheses, progress)
+    top_k = search.top_k
+    certified = True
+    if ranker is None:
+        found = branch_and_bound(prepared, points, model, search, config, hypotheses, progress)
+        seeds = found.poses
+        t1 = time.perf_counter()
+    else:
+        def extra(pts: ScanPoints, poses: FloatArray) -> float:
+            return float(ranker.extra_cost(ranker.counts(pts, poses))[0])
+
+        found = branch_and_bound(prepared, points, model, search, config, hypotheses, progress,
+                                 pool=ranker.config.pool, extra=extra, extra_cap=ranker.config.max_margin)
+        t1 = time.perf_counter()
+        combined = found.cost + ranker.extra_cost(ranker.counts(found.points, found.poses))
+        certified = float(combined.min()) <= found.exact_below
+        order = hypotheses.distinct(found.poses, combined, min(len(combined), 2 * top_k))
+        seeds = found.poses[order]
+    pool_size = ranker.config.pool if ranker is not None else top_k
+    flat = is_flat(found.cost, max(pool_size, top_k), hypotheses.default_margin * len(found.points))
     timing = dict(found.timing)
+    timing["rank_s"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     fine = points.decimate(search.fine_points)
-    refined, n_eval = refine_grid(field_, fine, model, found.poses, field_.resolution, found.step, config.refine_levels)
-    final_cost = costs_grid(field_, fine, model, refined)
+    allowed = prepared.allowed(search.region) if search.region is not None else None
+    refined, n_eval = refine_grid(field_, fine, model, seeds, field_.resolution, found.step, config.refine_levels,
+                                  allowed=allowed)
+    ranked = rank_refined(field_, fine, model, refined, ranker, hypotheses, top_k)
     lookups = found.lookups + (n_eval + len(refined)) * len(fine)
     report(progress, 0.95, "refine")
-    final = hypotheses.distinct(refined, final_cost, search.top_k)
     timing["refine_s"] = time.perf_counter() - t2
     timing["search_s"] = time.perf_counter() - t0
     evaluations = found.stats.nodes + found.stats.leaves + n_eval + len(refined)
     return SearchResult(
-        frames.poses_grid_to_map(field_.frame, refined[final]), final_cost[final], fine, timing,
-        SearchStats(evaluations, lookups, found.stats),
+        frames.poses_grid_to_map(field_.frame, refined[ranked.order]), ranked.cost, fine, timing,
+        SearchStats(evaluations, lookups, found.stats), ranked.combined, ranked.beams, certified, flat,
     )

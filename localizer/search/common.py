@@ -13,11 +13,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import frames
-from .._types import BoolArray, FloatArray
+from .._types import BoolArray, FloatArray, IntArray
 from ..errors import LocalizerError
 from ..field import DistanceField
 from ..geometry import Pose
+from ..hypotheses import HypothesisConfig
 from ..model import ModelConfig, ScanPoints, costs_grid
+from ..rank import RayRanker
 from ..stats import SearchStats
 from .config import GridConfig
 
@@ -41,12 +43,22 @@ class SearchResult:
 
     Attributes
     ----------
-    poses : (K, 3) map-frame poses.
-    cost : (K,) J of each, at ``points``.
+    poses : (K, 3) map-frame poses, best first by ``combined``.
+    cost : (K,) J of each (the endpoint cost), at ``points``.
     points : the scan points the costs are over (decimated once, here), for the
         probabilities and the covariance.
     timing : seconds per stage (``coarse_s``, ``refine_s``, ``search_s``, ...).
     stats : the counters.
+    combined : (K,) the cost they are ranked by: J plus the ray model's (`localizer.rank`);
+        ``cost`` itself when the second stage is off.
+    beams : (K, 4) beams per class (inlier, through, free, unknown) at each pose, or
+        ``None`` without the second stage.
+    certified : whether the pool provably holds the leaf of least ``combined`` (the
+        branch and bound searched exactly up to it; always true without the second
+        stage, never for the grid method, which claims no exactness).
+    flat : whether the pool filled up with distinct poses all within the ambiguity
+        margin of the best: so many places fit about equally that the right one may lie
+        outside the candidates.
     """
 
     poses: FloatArray
@@ -54,6 +66,63 @@ class SearchResult:
     points: ScanPoints
     timing: dict[str, float] = field(default_factory=dict)
     stats: SearchStats = field(default_factory=lambda: SearchStats(0, 0))
+    combined: FloatArray | None = None
+    beams: IntArray | None = None
+    certified: bool = True
+    flat: bool = False
+
+    @property
+    def ranked_cost(self) -> FloatArray:
+        """``combined``, or ``cost`` when there is none."""
+        return self.cost if self.combined is None else self.combined
+
+
+def is_flat(cost: FloatArray, pool: int, margin: float) -> bool:
+    """Whether ``pool`` distinct poses (``cost`` sorted, best first) all lie within ``margin``."""
+    return len(cost) >= pool and float(cost[pool - 1] - cost[0]) < margin
+
+
+@dataclass(frozen=True)
+class Ranked:
+    """Refined poses in their final order: indices, J, combined cost and beam classes.
+
+    ``flat``: `is_flat` of the refined poses' J (when a pool size was given).
+    """
+
+    order: IntArray
+    cost: FloatArray
+    combined: FloatArray
+    beams: IntArray | None
+    flat: bool = False
+
+
+def rank_refined(
+    field: DistanceField,
+    fine: ScanPoints,
+    model: ModelConfig,
+    refined_grid: FloatArray,
+    ranker: RayRanker | None,
+    hypotheses: HypothesisConfig,
+    top_k: int,
+    pool: int = 0,
+) -> Ranked:
+    """J of refined grid-frame poses at ``fine``, the ray model's cost, and the top-K order.
+
+    The order is by combined cost, distinct by the hypotheses' rule. With ``pool``, also
+    whether ``pool`` distinct refined poses lie within the ambiguity margin by J (`is_flat`).
+    """
+    cost = costs_grid(field, fine, model, refined_grid)
+    beams = None
+    combined = cost
+    if ranker is not None:
+        beams = ranker.counts(fine, refined_grid)
+        combined = cost + ranker.extra_cost(beams)
+    order = hypotheses.distinct(refined_grid, combined, top_k)
+    flat = False
+    if pool:
+        by_j = hypotheses.distinct(refined_grid, cost, pool)
+        flat = is_flat(cost[by_j], pool, hypotheses.default_margin * len(fine))
+    return Ranked(order, cost[order], combined[order], None if beams is None else beams[order], flat)
 
 
 def is_allowed(frame: frames.GridFrame, allowed: BoolArray, poses_grid: FloatArray) -> BoolArray:

@@ -16,24 +16,30 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .. import limits
 from .._types import Region
-from .._validate import check_choice, check_int_range, check_positive
+from .._validate import check_choice, check_int_range, check_positive, check_range, check_region
 from ..errors import ConfigError
 
 METHODS = ("bnb", "grid")
 MIN_YAW_STEP = 1e-4  # rad: 62 832 headings, beyond any lidar's resolution
-MAX_GRID_POSES = 2_000_000_000  # coarse poses; more would take hours and tens of GB
+MAX_REFINE_COUNT = 10_000
+MAX_DIVES = 100_000
 
 
 def _check_region(region: Region | None) -> None:
-    if region is None:
-        return
-    if len(region) != 4:
-        raise ConfigError(f"region must be XMIN YMIN XMAX YMAX, got {region}")
-    xmin, ymin, xmax, ymax = region
-    if not all(math.isfinite(v) for v in region) or xmin >= xmax or ymin >= ymax:
+    if region is not None:
+        check_region("region", region)
+
+
+def check_grid_poses(n_positions: int, n_headings: int, grid: GridConfig) -> None:
+    """Refuse a coarse grid of more poses than the ``search_poses`` limit (`localizer.limits`)."""
+    poses = n_positions * n_headings
+    if poses > limits.active().search_poses:
         raise ConfigError(
-            f"region must be XMIN YMIN XMAX YMAX with XMIN < XMAX and YMIN < YMAX, got {region}"
+            f"coarse grid of {n_positions} positions x {n_headings} headings = {poses} poses is too large, "
+            f"{limits.over('search_poses')}; raise xy_step ({grid.xy_step} m) or yaw_step "
+            f"({math.degrees(grid.yaw_step):.3g}°), or narrow the region"
         )
 
 
@@ -61,6 +67,8 @@ class SearchConfig:
         check_choice("method", self.method, METHODS)
         _check_region(self.region)
         check_int_range("top_k", self.top_k, 1)
+        if self.top_k > limits.active().top_k:
+            raise ConfigError(f"top_k {self.top_k} is {limits.over('top_k')}")
         check_int_range("fine_points", self.fine_points, 1)
 
 
@@ -85,12 +93,25 @@ class GridConfig:
 
     def __post_init__(self) -> None:
         check_positive("xy_step", self.xy_step)
+        check_range("xy_step", self.xy_step, 0.0, limits.STEP_M, low_open=True)
         check_positive("yaw_step", self.yaw_step)
         if self.yaw_step < MIN_YAW_STEP:
             raise ConfigError(f"yaw_step must be >= {MIN_YAW_STEP} rad, got {self.yaw_step}")
+        check_range("yaw_step", self.yaw_step, 0.0, 2.0 * math.pi, low_open=True)
+        headings = self.n_headings
+        if headings > limits.active().headings:
+            raise ConfigError(
+                f"yaw_step {math.degrees(self.yaw_step):.3g}° makes {headings} coarse headings, "
+                f"{limits.over('headings')}; raise yaw_step"
+            )
         check_int_range("levels", self.levels, 0, 12)
         check_int_range("coarse_points", self.coarse_points, 1)
-        check_int_range("refine_count", self.refine_count, 1)
+        check_int_range("refine_count", self.refine_count, 1, MAX_REFINE_COUNT)
+
+    @property
+    def n_headings(self) -> int:
+        """Coarse headings over 360°, as `localizer.search.grid` lays them out."""
+        return max(1, math.ceil((2.0 * math.pi - 1e-12) / self.yaw_step))
 
 
 @dataclass(frozen=True)
@@ -126,4 +147,4 @@ class BnbConfig:
         if self.margin is not None and not (self.margin >= 0 and not math.isnan(self.margin)):
             raise ConfigError(f"bnb_margin must be >= 0 (inf allowed), got {self.margin}")
         check_positive("bnb_tau_start", self.tau_start)
-        check_int_range("bnb_dives", self.dives, 0)
+        check_int_range("bnb_dives", self.dives, 0, MAX_DIVES)

@@ -13,13 +13,14 @@ import numpy as np
 
 from .. import frames
 from .._types import BoolArray, FloatArray
-from ..errors import ConfigError, MapError
+from ..errors import MapError
 from ..hypotheses import HypothesisConfig
-from ..model import ModelConfig, ScanPoints, costs_grid, grid_costs
+from ..model import ModelConfig, ScanPoints, grid_costs
 from ..prepared import PreparedMap
+from ..rank import RayRanker
 from ..stats import SearchStats
-from .common import Progress, SearchResult, refine_grid, report
-from .config import MAX_GRID_POSES, GridConfig, SearchConfig
+from .common import Progress, SearchResult, rank_refined, refine_grid, report
+from .config import GridConfig, SearchConfig, check_grid_poses
 
 
 def candidate_positions(frame: frames.GridFrame, step: float, allowed: BoolArray) -> FloatArray:
@@ -52,20 +53,21 @@ def grid_search(
     search: SearchConfig,
     grid: GridConfig,
     hypotheses: HypothesisConfig,
+    ranker: RayRanker | None = None,
     progress: Progress | None = None,
 ) -> SearchResult:
-    """The seed's coarse-to-fine search (§6): coarse grid, then ×2 refinement levels."""
+    """The seed's coarse-to-fine search (§6): coarse grid, then ×2 refinement levels.
+
+    With a ``ranker``, the refined poses are ranked by the combined cost of
+    `localizer.rank` (the grid method claims no exactness, so ``certified`` stays true).
+    """
     field = prepared.field
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     allowed = prepared.allowed(search.region)
     positions = candidate_positions(field.frame, grid.xy_step, allowed)
     thetas = np.arange(0.0, 2.0 * math.pi - 1e-12, grid.yaw_step)
-    if len(thetas) * len(positions) > MAX_GRID_POSES:
-        raise ConfigError(
-            f"coarse grid of {len(positions)} positions x {len(thetas)} headings is too large; "
-            f"raise xy_step ({grid.xy_step} m) or yaw_step ({math.degrees(grid.yaw_step):.3g}°)"
-        )
+    check_grid_poses(len(positions), len(thetas), grid)
     coarse = points.decimate(grid.coarse_points).inflated(grid.xy_step / 2, grid.yaw_step / 2)
     chunks = np.array_split(np.arange(len(thetas)), min(len(thetas), 16))
     J = np.empty((len(thetas), len(positions)))
@@ -87,13 +89,13 @@ def grid_search(
         field, fine, model, seeds[keep], grid.xy_step, grid.yaw_step, grid.levels, allowed=allowed
     )
     evaluations += n_eval
-    final_cost = costs_grid(field, fine, model, refined)
+    pool = max(ranker.config.pool if ranker is not None else search.top_k, search.top_k)
+    ranked = rank_refined(field, fine, model, refined, ranker, hypotheses, search.top_k, pool)
     report(progress, 0.95, "refine")
-    order = hypotheses.distinct(refined, final_cost, search.top_k)
     timing["refine_s"] = time.perf_counter() - t1
     timing["search_s"] = time.perf_counter() - t0
     lookups = J.size * len(coarse) + (n_eval + len(refined)) * len(fine)
     return SearchResult(
-        frames.poses_grid_to_map(field.frame, refined[order]), final_cost[order], fine, timing,
-        SearchStats(evaluations, lookups),
+        frames.poses_grid_to_map(field.frame, refined[ranked.order]), ranked.cost, fine, timing,
+        SearchStats(evaluations, lookups), ranked.combined, ranked.beams, False, ranked.flat,
     )

@@ -52,7 +52,8 @@ class Tree:
 
     problem: BnbProblem
     n_roots: int
-    top_k: int
+    k_root: int
+    pool: int
     nms_cells: tuple[float, float]
     hypotheses: HypothesisConfig
     to_poses: Callable[[IntArray, IntArray, IntArray], FloatArray]
@@ -60,24 +61,30 @@ class Tree:
 
 def distinct(tree: Tree, poses: FloatArray, cost: FloatArray) -> tuple[IntArray, float]:
     """The distinct poses kept, and the K-th cost (inf while fewer than K)."""
-    keep = tree.hypotheses.distinct(poses, cost, tree.top_k)
-    tau = float(cost[keep[-1]]) if len(keep) >= tree.top_k else math.inf
+    keep = tree.hypotheses.distinct(poses, cost, tree.pool)
+    tau = float(cost[keep[-1]]) if len(keep) >= tree.pool else math.inf
     return keep, tau
 
 
 def rounds(
     tree: Tree, tau: float, schedule: bool, margin: float, worst: float, counters: Counters,
-    progress: Progress | None, span: tuple[float, float],
+    progress: Progress | None, span: tuple[float, float], target: float = -math.inf,
+    kernel_margin: float | None = None,
 ) -> tuple[FloatArray, FloatArray, float]:
     """Search rounds below every root: ``(poses, cost, exact_below)`` of distinct leaves.
 
     With ``schedule``, a round that finds no leaf doubles ``tau`` (J* lay above it);
-    without, ``tau`` must already be >= J*. A round whose threshold cut runners-up within
-    ``margin`` of the best is followed by one more up to there.
+    without, ``tau`` must already be >= J*. A round whose threshold cut runners-up below
+    ``max(best + margin, target)`` is followed by one more up to there. Each root keeps
+    its ``tree.k_root`` best distinct leaves and prunes at its best + ``kernel_margin``
+    (default ``margin``); the merged list keeps ``tree.pool``. ``exact_below``: every
+    distinct leaf with J below it was found (below the final threshold, the pool's last
+    cost when it is full, and every full root's last cost).
     """
     order = np.arange(tree.n_roots, dtype=np.int64)
     rad2, yaw_steps = tree.nms_cells
-    k_max = tree.top_k
+    k_root = tree.k_root
+    k_margin = margin if kernel_margin is None else kernel_margin
     cand_poses = np.empty((0, 3))
     cand_cost = np.empty(0)
     rounds = 0
@@ -85,6 +92,7 @@ def rounds(
         rounds += 1
         counters.rounds += 1
         tau_run = tau if tau < worst else math.inf
+        root_floor = math.inf
         # a few calls per round, for progress and cancel; the threshold is shared between
         # calls only, so the result does not depend on the thread schedule
         for n_call, tasks in enumerate(np.array_split(order, CALLS_PER_ROUND)):
@@ -92,9 +100,12 @@ def rounds(
             if len(tasks):
                 counters.searched += len(tasks)
                 out_c, out_r, out_k, out_t, per_task = _bnb_batch(
-                    tree.problem, tasks, tau_run, margin, k_max, rad2, yaw_steps
+                    tree.problem, tasks, tau_run, k_margin, k_root, rad2, yaw_steps
                 )
                 counters.add(per_task)
+                last = out_c[:, k_root - 1]
+                if np.isfinite(last).any():
+                    root_floor = min(root_floor, float(last[np.isfinite(last)].min()))
                 jj, qq = np.nonzero(np.isfinite(out_c))
                 if len(jj):
                     new = tree.to_poses(out_r[jj, qq], out_k[jj, qq], out_t[jj, qq])
@@ -102,7 +113,7 @@ def rounds(
                     cand_cost = np.concatenate([cand_cost, out_c[jj, qq]])
                     keep, tau_k = distinct(tree, cand_poses, cand_cost)
                     cand_poses, cand_cost = cand_poses[keep], cand_cost[keep]
-                    tau_run = min(tau_run, tau_k, float(cand_cost[0]) + margin)
+                    tau_run = min(tau_run, tau_k, max(float(cand_cost[0]) + margin, target))
             done = 1.0 - 0.5**rounds * (1.0 - (n_call + 1) / CALLS_PER_ROUND)
             report(progress, span[0] + (span[1] - span[0]) * done, "branch and bound")
         if math.isinf(tau_run):
@@ -112,12 +123,12 @@ def rounds(
                 break
             tau *= 2.0  # J* lies above this round's threshold
             continue
-        goal = min(float(cand_cost[0]) + margin, worst)
-        full = len(cand_cost) >= k_max and cand_cost[k_max - 1] <= tau_run
+        goal = min(max(float(cand_cost[0]) + margin, target), worst)
+        full = len(cand_cost) >= tree.pool and cand_cost[tree.pool - 1] <= tau_run
         if full or tau_run >= goal:
             break
         tau = goal  # runners-up up to J* + margin were cut by this round's threshold
-    return cand_poses, cand_cost, float(tau_run)
+    return cand_poses, cand_cost, min(float(tau_run), root_floor)
 
 
 @dataclass(frozen=True)

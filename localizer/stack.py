@@ -1,0 +1,162 @@
+"""Do stacked scans agree? A robot that moved while they were taken smears the stack.
+
+`localize` stacks several scans as one, which is right only if the robot stood still.
+`check_stack` registers every scan against the first one, in the first scan's own frame
+(a small map made of its endpoints), before any search: if a scan sits more than the
+tolerance away, or overlaps the first too little, the robot moved and the result says so
+(`Hypotheses.moved`) instead of returning a confident pose from a smear.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validate import check_positive, check_range
+from .field import build_field
+from .geometry import Pose, wrap_angle
+from .maps import FREE, OCCUPIED, OccupancyMap
+from .model import ModelConfig, ScanPoints, inlier_fraction, scan_points
+from .scans import LaserScan
+from .search.common import local_refine
+from .search.config import GridConfig
+
+#: Cell size of the first scan's own map [m], and its border around the endpoints [m].
+STACK_RESOLUTION = 0.05
+STACK_BORDER_M = 1.0
+#: Points of each scan used to register it.
+STACK_POINTS = 360
+
+
+@dataclass(frozen=True)
+class StackConfig:
+    """When stacked scans disagree.
+
+    Attributes
+    ----------
+    tolerance_m, tolerance_yaw : a scan registered farther than this from the first
+        scan [m, rad] means the robot moved.
+    min_overlap : a scan whose registered endpoints fall near the first scan's less
+        often than this (share of its points) means the robot moved (or the view changed).
+    enabled : whether `localize` checks stacks at all.
+    """
+
+    tolerance_m: float = 0.1
+    tolerance_yaw: float = math.radians(2.0)
+    min_overlap: float = 0.6
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        check_positive("stack_tolerance_m", self.tolerance_m)
+        check_positive("stack_tolerance_yaw", self.tolerance_yaw)
+        check_range("stack_min_overlap", self.min_overlap, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class StackCheck:
+    """How the stacked scans agree with the first one.
+
+    Attributes
+    ----------
+    moved : whether any scan disagrees with the first beyond the tolerance.
+    spread_m, spread_yaw : the largest offset of a scan from the first [m, rad].
+    offsets : each scan's pose in the first scan's base frame (the first is zero).
+    overlaps : each scan's share of points near the first scan's endpoints.
+    moved_scans : indices of the scans that disagree.
+    """
+
+    moved: bool
+    spread_m: float
+    spread_yaw: float
+    offsets: tuple[Pose, ...]
+    overlaps: tuple[float, ...]
+    moved_scans: tuple[int, ...]
+
+    @property
+    def note(self) -> str:
+        """The verdict in words, for the user."""
+        if not self.moved:
+            return ""
+        which = ", ".join(f"#{k + 1}" for k in self.moved_scans)
+        return (
+            f"the robot moved while the scans were taken: scan {which} sits up to "
+            f"{self.spread_m:.2f} m and {math.degrees(self.spread_yaw):.1f}° from scan #1 "
+            "(or sees little of the same); the candidates come from the scans that agree with "
+            "scan #1 only: check them, or use scans taken standing still"
+        )
+
+    def to_dict(self) -> dict[str, object]:
+        """As ``--json`` prints it under ``"stack"``."""
+        return {
+            "moved": self.moved,
+            "spread_m": self.spread_m,
+            "spread_deg": math.degrees(self.spread_yaw),
+            "moved_scans": list(self.moved_scans),
+            "overlaps": list(self.overlaps),
+        }
+
+
+def _endpoint_map(points: ScanPoints) -> OccupancyMap:
+    """The first scan as a map: its endpoints occupied, everything else free."""
+    lo = points.xy.min(axis=0) - STACK_BORDER_M
+    hi = points.xy.max(axis=0) + STACK_BORDER_M
+    lo = np.minimum(lo, -STACK_BORDER_M)  # keep the base origin on the map
+    hi = np.maximum(hi, STACK_BORDER_M)
+    cols = int(math.ceil((hi[0] - lo[0]) / STACK_RESOLUTION))
+    rows = int(math.ceil((hi[1] - lo[1]) / STACK_RESOLUTION))
+    data = np.full((rows, cols), FREE, np.int8)
+    c = np.floor((points.xy[:, 0] - lo[0]) / STACK_RESOLUTION).astype(np.int64)
+    r = rows - 1 - np.floor((points.xy[:, 1] - lo[1]) / STACK_RESOLUTION).astype(np.int64)
+    ok = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+    data[r[ok], c[ok]] = OCCUPIED
+    return OccupancyMap(data, STACK_RESOLUTION, (float(lo[0]), float(lo[1]), 0.0), source="<first scan>")
+
+
+def check_stack(
+    scans: Sequence[LaserScan],
+    model: ModelConfig,
+    T_base_lidar: Pose | None = None,
+    config: StackConfig | None = None,
+) -> StackCheck:
+    """Register every scan against the first and say whether the robot moved.
+
+    Each scan is refined from the identity pose by the grid descent of
+    `localizer.search.common.local_refine` against a map made of the first scan's
+    endpoints; scans without a valid beam are skipped (they say nothing).
+    """
+    config = config or StackConfig()
+    zero: Pose = (0.0, 0.0, 0.0)
+    if len(scans) < 2:
+        return StackCheck(False, 0.0, 0.0, (zero,) * len(scans), (1.0,) * len(scans), ())
+    per_scan = [scan_points([s], model, T_base_lidar) if s.valid.any() else None for s in scans]
+    first = next((p for p in per_scan if p is not None), None)
+    if first is None:
+        return StackCheck(False, 0.0, 0.0, (zero,) * len(scans), (1.0,) * len(scans), ())
+    field = build_field(_endpoint_map(first), pad_m=STACK_BORDER_M)
+    grid = GridConfig(xy_step=0.2, yaw_step=math.radians(4.0), levels=5)
+    offsets: list[Pose] = []
+    overlaps: list[float] = []
+    moved: list[int] = []
+    for k, pts in enumerate(per_scan):
+        if pts is None or pts is first:
+            offsets.append(zero)
+            overlaps.append(1.0)
+            continue
+        pts = pts.decimate(STACK_POINTS)
+        pose_arr, _ = local_refine(field, pts, model, zero, grid)
+        pose: Pose = (float(pose_arr[0]), float(pose_arr[1]), wrap_angle(float(pose_arr[2])))
+        overlap = inlier_fraction(field, pts, model, pose)
+        offsets.append(pose)
+        overlaps.append(overlap)
+        if (
+            math.hypot(pose[0], pose[1]) > config.tolerance_m
+            or abs(pose[2]) > config.tolerance_yaw
+            or overlap < config.min_overlap
+        ):
+            moved.append(k)
+    spread_m = max(math.hypot(p[0], p[1]) for p in offsets)
+    spread_yaw = max(abs(p[2]) for p in offsets)
+    return StackCheck(bool(moved), spread_m, spread_yaw, tuple(offsets), tuple(overlaps), tuple(moved))

@@ -1,0 +1,90 @@
+"""The verdicts on a result, with their reasons: ambiguous, not consistent with the map.
+
+A localizer that is confidently wrong is worse than none, so every result says whether
+it can be trusted and why not:
+
+- **ambiguous**: another distinct pose is nearly as likely (``runner_up``); the best
+  pose is not pinned down along some direction, a corridor (``poorly_constrained``, or
+  ``no_covariance`` when the Hessian is not even positive definite); or the search's pool
+  filled with distinct poses all nearly as good (``flat``);
+- **not consistent**: even the best pose explains too little of the scan: too few
+  inliers (``few_inliers``), a loose fit (``loose_fit``) or too many beams through walls
+  (``sees_through_walls``): a scan from another building or floor, a lidar mounted
+  upside down;
+- **moved** (`localizer.stack`): stacked scans disagree with each other.
+
+The thresholds are `HypothesisConfig`'s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._types import FloatArray
+from .hypotheses import Candidate, HypothesisConfig, Reason
+
+
+def ambiguity_reasons(
+    candidates: list[Candidate], probs: FloatArray, flat: bool, config: HypothesisConfig
+) -> list[Reason]:
+    """Why the result is ambiguous (empty: it is not)."""
+    reasons: list[Reason] = []
+    if len(probs) >= 2:
+        second = float(probs[1] / probs[0])
+        if second >= config.ambiguity_ratio:
+            reasons.append(Reason(
+                "runner_up",
+                f"candidate #2 is {second:.0%} as likely as #1: the scan fits several places, "
+                "check the candidates before you choose",
+            ))
+    if candidates:
+        best = candidates[0]
+        if best.covariance is None or not best.covariance_ok:
+            reasons.append(Reason(
+                "no_covariance",
+                "the best pose is not pinned down in some direction (a featureless corridor or wall): "
+                "drive to where the scan sees more",
+            ))
+        else:
+            cov = np.asarray(best.covariance)
+            sigma_xy = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0))
+            sigma_yaw = math.sqrt(max(float(cov[2, 2]), 0.0))
+            if sigma_xy > config.max_sigma_xy or sigma_yaw > config.max_sigma_yaw:
+                reasons.append(Reason(
+                    "poorly_constrained",
+                    f"the best pose is loosely pinned down (1σ {sigma_xy:.2f} m, "
+                    f"{math.degrees(sigma_yaw):.1f}° along its worst direction, as in a corridor)",
+                ))
+    if flat:
+        reasons.append(Reason(
+            "flat",
+            "many places fit the scan about equally: the right one may not be among the candidates",
+        ))
+    return reasons
+
+
+def consistency_reasons(best: Candidate, config: HypothesisConfig) -> list[Reason]:
+    """Why even the best pose does not explain the scan (empty: it does)."""
+    reasons: list[Reason] = []
+    if best.inlier_fraction < config.min_inliers:
+        reasons.append(Reason(
+            "few_inliers",
+            f"only {best.inlier_fraction:.0%} of the scan fits the map at the best pose: "
+            "is this the right map (building, floor), and the lidar mounted as set?",
+        ))
+    through = best.see_through
+    if math.isfinite(best.misfit) and best.misfit > config.max_misfit and not reasons:
+        reasons.append(Reason(
+            "loose_fit",
+            f"the scan fits the map only loosely even at the best pose (misfit {best.misfit:.2f}, "
+            f"above {config.max_misfit:g}): is this the right map, and the lidar mounted as set?",
+        ))
+    if math.isfinite(through) and through > config.max_see_through:
+        reasons.append(Reason(
+            "sees_through_walls",
+            f"{through:.0%} of the beams at the best pose pass through walls of the map: "
+            "is this the right map, and the lidar mounted as set?",
+        ))
+    return reasons
