@@ -1,16 +1,38 @@
-"""The top-down camera: fit the whole map into each page, once it reports its size.
+"""The top-down camera: fit the map (or a candidate) into each page, keep the view level.
 
-`app.scene.top_down_camera` computes the view; this module sets it on viser's cameras.
+`app.mapview.fit_bounds` computes a view; this module sets it on viser's cameras. viser
+1.1.1 has no orthographic camera and no way to switch its orbit off from Python, so the
+page stays top-down in two ways (`app.gestures` does the first):
+
+- a left-drag on the map image is taken by a drag callback (viser then does not orbit)
+  and pans the camera instead;
+- `CameraWatch` re-levels any camera that tilts or turns anyway (the arrow keys, a drag
+  that starts off the map) back to straight down, north up, same height, unless the
+  page allows tilt. (A catcher plane around the map would take those drags too, but in
+  software WebGL it made every frame several times slower.)
+
+It also reports the zoom (ground metres per screen pixel), which the candidate labels
+and the uncertainty scale depend on.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable, Sequence
 
+import numpy as np
 import viser
+from viser import transforms as tf
 
+from . import layout
 from . import scene as draw
+from .state import AppState
+
+#: A camera more than this off straight down, or off north up, is re-levelled [rad].
+LEVEL_TOLERANCE = math.radians(0.5)
+#: A zoom change of more than this factor lays the labels out again.
+RELAYOUT_ZOOM = 1.15
 
 
 def fit_top_down(
@@ -22,12 +44,21 @@ def fit_top_down(
         initial = server.initial_camera
         initial.position, initial.look_at = position, look_at
         initial.far = max(1000.0, 4.0 * position[2])
+    fit_bounds(server, lay.bounds, clients)
+
+
+def fit_bounds(
+    server: viser.ViserServer, bounds: tuple[float, float, float, float],
+    clients: Sequence[viser.ClientHandle] | None = None,
+) -> None:
+    """Look at ``bounds`` from above on ``clients`` (every page when ``None``)."""
     for c in clients if clients is not None else server.get_clients().values():
         cam = c.camera
         if cam.update_timestamp == 0.0:
             continue  # the page has not reported its size yet; `fit_when_ready` will fit it
-        position, look_at = draw.top_down_camera(lay, cam.image_width, cam.image_height, fov=cam.fov)
-        cam.position, cam.look_at = position, look_at
+        position, look_at = draw.fit_bounds(bounds, cam.image_width, cam.image_height, fov=cam.fov)
+        with c.atomic():
+            cam.position, cam.look_at = position, look_at
 
 
 def fit_when_ready(client: viser.ClientHandle, fit: Callable[[viser.ClientHandle], None]) -> None:
@@ -40,3 +71,62 @@ def fit_when_ready(client: viser.ClientHandle, fit: Callable[[viser.ClientHandle
             fit(client)
 
     client.camera.on_update(on_camera)
+
+
+def is_level(wxyz: np.ndarray) -> bool:
+    """Whether a camera with orientation ``wxyz`` (OpenCV axes) looks straight down, north up."""
+    R_world_camera = tf.SO3(np.asarray(wxyz, dtype=float)).as_matrix()
+    forward, screen_up = R_world_camera[:, 2], -R_world_camera[:, 1]
+    cos_tol = math.cos(LEVEL_TOLERANCE)
+    return bool(-forward[2] >= cos_tol and screen_up[1] >= cos_tol)
+
+
+def level(client: viser.ClientHandle) -> None:
+    """Turn ``client``'s camera straight down, north up, at the same distance and look-at."""
+    cam = client.camera
+    look_at = np.asarray(cam.look_at, dtype=float)
+    dist = float(np.linalg.norm(np.asarray(cam.position) - look_at))
+    with client.atomic():
+        cam.position = (look_at[0], look_at[1] - 0.01, look_at[2] + max(dist, 0.1))
+        cam.look_at = tuple(look_at)
+
+
+def ground_m_per_px(cam: viser.CameraHandle) -> float:
+    """Ground metres per CSS pixel at the point the camera looks at."""
+    dist = float(np.linalg.norm(np.asarray(cam.position) - np.asarray(cam.look_at)))
+    return layout.metres_per_pixel(max(dist, 1e-3), float(cam.fov), float(max(cam.image_height, 1)))
+
+
+class CameraWatch:
+    """Keeps each page's camera level (unless tilt is allowed) and reports zoom changes.
+
+    Parameters
+    ----------
+    state : holds ``allow_tilt`` and ``m_per_px`` (the last reported zoom).
+    on_zoom : called (from a viser thread) when the zoom changed by `RELAYOUT_ZOOM`.
+    """
+
+    def __init__(self, state: AppState, on_zoom: Callable[[], None]) -> None:
+        self.state = state
+        self.on_zoom = on_zoom
+        #: Clients being panned by a drag: their camera updates are expected, not re-levelled.
+        self.relevels = 0
+
+    def attach(self, client: viser.ClientHandle) -> None:
+        """Watch ``client``'s camera."""
+        client.camera.on_update(lambda cam: self._on_update(client, cam))
+
+    def _on_update(self, client: viser.ClientHandle, cam: viser.CameraHandle) -> None:
+        if cam.update_timestamp == 0.0:
+            return
+        if not self.state.allow_tilt and not is_level(cam.wxyz):
+            self.relevels += 1
+            level(client)
+            return
+        mpp = ground_m_per_px(cam)
+        with self.state.lock:
+            old = self.state.m_per_px
+            if old is not None and abs(math.log(mpp / old)) < math.log(RELAYOUT_ZOOM):
+                return
+            self.state.m_per_px = mpp
+        self.on_zoom()

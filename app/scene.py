@@ -1,162 +1,50 @@
-"""Drawing: map images, candidate markers, ellipses and the scan overlay in a viser scene.
+"""Drawing over the map: candidate markers, ellipses, labels, the scan, the region, gestures.
 
 Everything here turns library results into pictures; nothing computes a pose. Scene
 names are fixed, so drawing a name again replaces the old node. Callers hold the app's
-scene lock while they draw (see `app.server`).
+state lock while they draw (see `app.server`). The map itself is `app.mapview`; its names
+are re-exported here for the callers that draw both.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import viser
 
-from localizer import Candidate, DistanceField, OccupancyMap, cell_to_world
+from localizer import Candidate
+
+from .mapview import EDT_CLIP_M as EDT_CLIP_M
+from .mapview import PANEL_PX as PANEL_PX
+from .mapview import MapLayout as MapLayout
+from .mapview import add_distance_image as add_distance_image
+from .mapview import add_map_image as add_map_image
+from .mapview import distance_rgb as distance_rgb
+from .mapview import fit_bounds as fit_bounds
+from .mapview import ground_point as ground_point
+from .mapview import map_layout as map_layout
+from .mapview import occupancy_rgb as occupancy_rgb
+from .mapview import top_down_camera as top_down_camera
 
 #: chi² quantile with 2 degrees of freedom at 95 %: the x-y ellipse holds 95 % of the mass.
 CHI2_2DOF_95 = 5.991
-#: Largest image side sent to the browser; bigger maps are decimated for display only.
-MAX_IMAGE_SIDE = 4096
-#: Distances above this are drawn with the last colour of the EDT heat map [m].
-EDT_CLIP_M = 2.0
 
 SELECTED_RGB = (255, 200, 0)
 MANUAL_RGB = (200, 0, 200)
 SCAN_RGB = (0, 160, 255)
 REGION_RGB = (0, 170, 0)
-#: Width of the "large" control panel in CSS pixels, measured on screenshots.
-PANEL_PX = 420
+LEADER_RGB = (90, 90, 90)
+#: The selection ring's radius and the selected arrow's length, in marker lengths.
+RING_MARKERS = 0.55
+SELECTED_ARROW_MARKERS = 1.3
 
 
-@dataclass(frozen=True)
-class MapLayout:
-    """Where a map lies in the scene (the map frame is the scene's world frame).
-
-    Attributes
-    ----------
-    centre : map-frame ``(x, y)`` of the image centre.
-    wxyz : rotation of the image node, to world from image plane.
-    width, height : image size in metres.
-    bounds : ``(xmin, ymin, xmax, ymax)`` of the map's four corners.
-    marker : a length that suits the map's size for arrows and labels [m].
-    """
-
-    centre: tuple[float, float]
-    wxyz: tuple[float, float, float, float]
-    width: float
-    height: float
-    bounds: tuple[float, float, float, float]
-    marker: float
-
-
-def map_layout(grid: OccupancyMap) -> MapLayout:
-    """Place ``grid`` so that every cell centre lands on its `cell_to_world` point.
-
-    The image plane is turned over (180° about x) so that row 0 is at the top in a
-    top-down view, then turned by the origin's yaw about z.
-    """
-    rows, cols = grid.shape
-    corners = cell_to_world(
-        grid, np.array([-0.5, -0.5, rows - 0.5, rows - 0.5]), np.array([-0.5, cols - 0.5] * 2)
-    )
-    centre = corners.mean(axis=0)
-    half = grid.origin[2] / 2.0
-    lo, hi = corners.min(axis=0), corners.max(axis=0)
-    diag = float(np.hypot(*(hi - lo)))
-    return MapLayout(
-        centre=(float(centre[0]), float(centre[1])),
-        wxyz=(0.0, math.cos(half), math.sin(half), 0.0),
-        width=cols * grid.resolution,
-        height=rows * grid.resolution,
-        bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
-        marker=float(np.clip(0.025 * diag, 0.3, 3.0)),
-    )
-
-
-def _display_size(image: np.ndarray) -> np.ndarray:
-    step = math.ceil(max(image.shape[:2]) / MAX_IMAGE_SIDE)
-    return image[::step, ::step] if step > 1 else image
-
-
-def occupancy_rgb(grid: OccupancyMap) -> np.ndarray:
-    """The map as map_saver draws it: free white, occupied black, unknown gray."""
-    occ = grid.data.astype(np.float64)
-    gray = np.where(occ < 0, 205.0, 255.0 - 2.55 * np.clip(occ, 0, 100)).astype(np.uint8)
-    return np.ascontiguousarray(np.repeat(_display_size(gray)[:, :, None], 3, axis=2))
-
-
-def distance_rgb(field: DistanceField) -> np.ndarray:
-    """The distance field of the unpadded map as an inferno heat map (near walls dark)."""
-    p = field.pad
-    d = field.distance[p : p + field.n_rows, p : p + field.n_cols]
-    level = (np.clip(d / EDT_CLIP_M, 0.0, 1.0) * 255.0).astype(np.uint8)
-    bgr = cv2.applyColorMap(_display_size(level), cv2.COLORMAP_INFERNO)
-    return np.ascontiguousarray(bgr[:, :, ::-1])
-
-
-def add_map_image(scene: viser.SceneApi, grid: OccupancyMap) -> viser.ImageHandle:
-    """Draw the occupancy image in map coordinates and a metre grid over it."""
-    lay = map_layout(grid)
-    handle = scene.add_image(
-        "/map/occupancy", occupancy_rgb(grid), lay.width, lay.height, format="png",
-        cast_shadow=False, receive_shadow=False, wxyz=lay.wxyz, position=(*lay.centre, 0.0),
-    )
-    xmin, ymin, xmax, ymax = lay.bounds
-    cx, cy = math.floor((xmin + xmax) / 2), math.floor((ymin + ymax) / 2)
-    size = 2 * math.ceil(max(xmax - xmin, ymax - ymin) / 2 + 1)
-    scene.add_grid(
-        "/map/grid", size, size, plane="xy", cell_size=1.0, section_size=10.0,
-        cell_color=(170, 200, 230), section_color=(70, 120, 200), cell_thickness=0.6,
-        section_thickness=1.2, shadow_opacity=0.0, fade_distance=10 * size,
-        position=(float(cx), float(cy), 0.002),
-    )
-    return handle
-
-
-def add_distance_image(
-    scene: viser.SceneApi, grid: OccupancyMap, field: DistanceField
-) -> viser.ImageHandle:
-    """Draw the EDT heat map (JPEG) exactly over the occupancy image."""
-    lay = map_layout(grid)
-    return scene.add_image(
-        "/map/edt", distance_rgb(field), lay.width, lay.height, format="jpeg", jpeg_quality=90,
-        cast_shadow=False, receive_shadow=False, wxyz=lay.wxyz, position=(*lay.centre, 0.001),
-    )
-
-
-def top_down_camera(
-    lay: MapLayout,
-    width_px: int = 1280,
-    height_px: int = 800,
-    panel_px: int = PANEL_PX,
-    fov: float = math.radians(75.0),
-) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """Camera ``(position, look_at)`` that shows the whole map from above.
-
-    The map is fitted into the part of a ``width_px`` × ``height_px`` canvas left of the
-    control panel (``panel_px`` wide, on the right), with a 5 % margin.
-    """
-    xmin, ymin, xmax, ymax = lay.bounds
-    free = max(width_px - panel_px, 0.4 * width_px)
-    fy = (height_px / 2) / math.tan(fov / 2)
-    h = max((ymax - ymin) / (0.95 * height_px), (xmax - xmin) / (0.95 * free)) * fy
-    cx = (xmin + xmax) / 2 + (width_px - free) / 2 * h / fy
-    cy = (ymin + ymax) / 2
-    return (cx, cy - 0.01, h), (cx, cy, 0.0)
-
-
-def ground_point(
-    ray_origin: tuple[float, float, float], ray_direction: tuple[float, float, float]
-) -> tuple[float, float] | None:
-    """Where a click ray meets the map plane z = 0 (``None`` for a ray parallel to it)."""
-    o, d = np.asarray(ray_origin, dtype=float), np.asarray(ray_direction, dtype=float)
-    if abs(d[2]) < 1e-9:
-        return None
-    t = -o[2] / d[2]
-    return float(o[0] + t * d[0]), float(o[1] + t * d[1])
+def probability_colour(t: float) -> tuple[int, int, int]:
+    """The colour at ``t`` in [0, 1] of the probability scale: blue (p = 1e-6 or less) to red (1)."""
+    low, high = np.array([70, 110, 255]), np.array([235, 40, 0])
+    r, g, b = (low + float(np.clip(t, 0.0, 1.0)) * (high - low)).round().astype(int)
+    return (int(r), int(g), int(b))
 
 
 def probability_rgb(candidate: Candidate) -> tuple[int, int, int]:
@@ -164,10 +52,7 @@ def probability_rgb(candidate: Candidate) -> tuple[int, int, int]:
     p = candidate.probability
     if not math.isfinite(p):
         return MANUAL_RGB
-    t = float(np.clip(1.0 + math.log10(max(p, 1e-12)) / 6.0, 0.0, 1.0))
-    low, high = np.array([70, 110, 255]), np.array([235, 40, 0])
-    r, g, b = (low + t * (high - low)).round().astype(int)
-    return (int(r), int(g), int(b))
+    return probability_colour(1.0 + math.log10(max(p, 1e-12)) / 6.0)
 
 
 def ellipse_xy(centre: tuple[float, float], cov_xy: np.ndarray, n: int = 48) -> np.ndarray:
@@ -178,6 +63,12 @@ def ellipse_xy(centre: tuple[float, float], cov_xy: np.ndarray, n: int = 48) -> 
     unit = np.stack([np.cos(t) * radii[0], np.sin(t) * radii[1]], axis=1)
     points: np.ndarray = unit @ vecs.T + np.asarray(centre)
     return points
+
+
+def ellipse_minor_diameter(cov_xy: np.ndarray) -> float:
+    """The 95 % ellipse's shortest diameter [m] (0 for a degenerate covariance)."""
+    vals = np.linalg.eigvalsh(0.5 * (cov_xy + cov_xy.T))
+    return float(2.0 * math.sqrt(max(float(vals[0]), 0.0) * CHI2_2DOF_95))
 
 
 def _loop(points_xy: np.ndarray, z: float) -> np.ndarray:
@@ -205,17 +96,47 @@ def candidate_label(k: int, candidate: Candidate) -> str:
     return f"#{k + 1}" + (" (manual)" if candidate.source == "manual" else "")
 
 
+def keep_out(
+    candidates: list[Candidate], selected: int | None, lay: MapLayout, scale: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """What `draw_candidates` draws, as shapes a label must not cover (metres).
+
+    Returns ``(discs, segments)``: one ``(x, y, r)`` disc per candidate (its arrow's
+    tail and its drawn ellipse), the selection ring, and each arrow as a segment.
+    """
+    L = lay.marker
+    discs, segs = [], []
+    for c in candidates:
+        x, y, yaw = c.pose
+        r = 0.15 * L
+        if c.covariance is not None:
+            vals = np.linalg.eigvalsh(0.5 * (c.covariance[:2, :2] + c.covariance[:2, :2].T))
+            r = max(r, scale * math.sqrt(max(float(vals[-1]), 0.0) * CHI2_2DOF_95))
+        discs.append((x, y, r))
+        segs.append(((x, y), (x + L * math.cos(yaw), y + L * math.sin(yaw))))
+    if selected is not None and 0 <= selected < len(candidates):
+        x, y, yaw = candidates[selected].pose
+        discs.append((x, y, RING_MARKERS * L))
+        tip = SELECTED_ARROW_MARKERS * L
+        segs.append(((x, y), (x + tip * math.cos(yaw), y + tip * math.sin(yaw))))
+    return np.array(discs, dtype=float).reshape(-1, 3), np.array(segs, dtype=float).reshape(-1, 2, 2)
+
+
 def draw_candidates(
     scene: viser.SceneApi,
     candidates: list[Candidate],
     selected: int | None,
     lay: MapLayout,
     scale: float = 1.0,
+    label_xy: np.ndarray | None = None,
+    leaders: np.ndarray | None = None,
 ) -> None:
     """Arrows coloured by probability, labels, 95 % ellipses and ±2σ yaw wedges.
 
     ``scale`` magnifies the ellipses and wedges (1 = true size), as RViz's covariance
-    scale does: a good fit is often a few centimetres across.
+    scale does: a good fit is often a few centimetres across. ``label_xy`` (n, 2) are
+    the label centres laid out by `app.layout.layout_labels` (next to each candidate when
+    ``None``), ``leaders`` (m, 2, 2) thin lines from a candidate to a label moved away.
     """
     scene.remove_by_name("/cands")
     if not candidates:
@@ -246,11 +167,16 @@ def draw_candidates(
             "/cands/uncertainty", np.concatenate(segs), np.concatenate(seg_colors).astype(np.uint8),
             thickness=2.0, thickness_units="screen",
         )
+    if leaders is not None and len(leaders):
+        lines = np.concatenate([np.asarray(leaders, float), np.full((len(leaders), 2, 1), 0.04)], axis=2)
+        scene.add_line_segments("/cands/leaders", lines, LEADER_RGB, thickness=1.0, thickness_units="screen")
     for k, c in enumerate(candidates):
-        scene.add_label(
-            f"/cands/label_{k}", candidate_label(k, c), position=(c.pose[0], c.pose[1], 0.05),
-            anchor="bottom-left", font_screen_scale=1.1,
-        )
+        if label_xy is None:
+            at, anchor = (c.pose[0], c.pose[1], 0.05), "bottom-left"
+        else:
+            at, anchor = (float(label_xy[k][0]), float(label_xy[k][1]), 0.05), "center-center"
+        scene.add_label(f"/cands/labels/{k}", candidate_label(k, c), position=at, anchor=anchor,  # type: ignore[arg-type]
+                        font_screen_scale=1.1)
     draw_selection(scene, candidates, selected, lay)
 
 
@@ -265,52 +191,84 @@ def draw_selection(
     x, y, yaw = candidates[selected].pose
     L = lay.marker
     t = np.linspace(0.0, 2.0 * math.pi, 48, endpoint=False)
-    ring = np.column_stack([x + 0.55 * L * np.cos(t), y + 0.55 * L * np.sin(t)])
+    ring = np.column_stack([x + RING_MARKERS * L * np.cos(t), y + RING_MARKERS * L * np.sin(t)])
     scene.add_line_segments(
         "/cands/selected_ring", _loop(ring, 0.03), SELECTED_RGB, thickness=4.0,
         thickness_units="screen",
     )
-    tip = (x + 1.3 * L * math.cos(yaw), y + 1.3 * L * math.sin(yaw), 0.04)
+    tip = SELECTED_ARROW_MARKERS * L
     scene.add_arrows(
-        "/cands/selected_arrow", np.array([[[x, y, 0.04], tip]]), SELECTED_RGB,
-        shaft_radius=0.05 * L, head_radius=0.15 * L, head_length=0.35 * L,
+        "/cands/selected_arrow",
+        np.array([[[x, y, 0.04], (x + tip * math.cos(yaw), y + tip * math.sin(yaw), 0.04)]]),
+        SELECTED_RGB, shaft_radius=0.05 * L, head_radius=0.15 * L, head_length=0.35 * L,
     )
 
 
-def draw_scan(scene: viser.SceneApi, points_xy: np.ndarray | None, resolution: float) -> None:
-    """Scan endpoints over the map (``None`` removes them)."""
+def draw_scan(
+    scene: viser.SceneApi,
+    points_xy: np.ndarray | None,
+    resolution: float,
+    caption: tuple[tuple[float, float], str] | None = None,
+) -> None:
+    """Scan endpoints over the map (``None`` removes them), with an optional caption.
+
+    ``caption`` is ``((x, y), text)``: the preview before a search says where it is drawn.
+    """
+    scene.remove_by_name("/scan")
     if points_xy is None or len(points_xy) == 0:
-        scene.remove_by_name("/scan")
         return
     pts = np.column_stack([points_xy, np.full(len(points_xy), 0.03)]).astype(np.float32)
     scene.add_point_cloud(
-        "/scan", pts, SCAN_RGB, point_size=max(2.0 * resolution, 0.04), point_shape="circle",
+        "/scan/points", pts, SCAN_RGB, point_size=max(2.0 * resolution, 0.04), point_shape="circle",
         precision="float32",
     )
+    if caption is not None:
+        (cx, cy), text = caption
+        scene.add_label("/scan/caption", text, position=(cx, cy, 0.06), anchor="top-center",
+                        font_screen_scale=1.0)
 
 
 def draw_region(
-    scene: viser.SceneApi, region: tuple[float, float, float, float] | None
+    scene: viser.SceneApi, region: tuple[float, float, float, float] | None, name: str = "/region"
 ) -> None:
-    """The search box outline (``None`` removes it)."""
+    """The search box outline (``None`` removes it); ``name`` draws a preview instead."""
     if region is None:
-        scene.remove_by_name("/region")
+        scene.remove_by_name(name)
         return
     x0, y0, x1, y1 = region
     box = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
     scene.add_line_segments(
-        "/region", _loop(box, 0.02), REGION_RGB, thickness=3.0, thickness_units="screen"
+        name, _loop(box, 0.02), REGION_RGB, thickness=3.0, thickness_units="screen"
     )
 
 
 def draw_click_marker(
-    scene: viser.SceneApi, xy: tuple[float, float] | None, lay: MapLayout
+    scene: viser.SceneApi, xy: tuple[float, float] | None, lay: MapLayout, hint: str = ""
 ) -> None:
-    """A small cross where a two-click gesture started (``None`` removes it)."""
+    """A cross where a two-click gesture started, with ``hint`` beside it (``None`` removes it)."""
+    scene.remove_by_name("/click")
     if xy is None:
-        scene.remove_by_name("/click")
         return
     x, y = xy
     r = 0.3 * lay.marker
     segs = np.array([[[x - r, y, 0.03], [x + r, y, 0.03]], [[x, y - r, 0.03], [x, y + r, 0.03]]])
-    scene.add_line_segments("/click", segs, MANUAL_RGB, thickness=3.0, thickness_units="screen")
+    scene.add_line_segments("/click/cross", segs, MANUAL_RGB, thickness=3.0, thickness_units="screen")
+    if hint:
+        scene.add_label("/click/hint", hint, position=(x + r, y + r, 0.06), anchor="bottom-left",
+                        font_screen_scale=1.0)
+
+
+def draw_pose_preview(
+    scene: viser.SceneApi, start: tuple[float, float] | None, end: tuple[float, float], lay: MapLayout
+) -> None:
+    """The arrow of a pose being dragged, from its position toward ``end`` (``None`` removes it)."""
+    if start is None:
+        scene.remove_by_name("/click/preview")
+        return
+    (x, y), (u, v) = start, end
+    yaw = math.atan2(v - y, u - x)
+    tip = (x + SELECTED_ARROW_MARKERS * lay.marker * math.cos(yaw),
+           y + SELECTED_ARROW_MARKERS * lay.marker * math.sin(yaw), 0.05)
+    scene.add_arrows("/click/preview", np.array([[[x, y, 0.05], tip]]), MANUAL_RGB,
+                     shaft_radius=0.09 * lay.marker, head_radius=0.25 * lay.marker,
+                     head_length=0.45 * lay.marker)

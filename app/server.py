@@ -1,33 +1,41 @@
 """The globloc browser tool: load a map and scans, search, pick a pose, export it.
 
-`GloblocApp` wires an `app.state.AppState` to the panels of `app.panels` (Map, Scans,
-Search, Candidates, Export), the background search (`app.worker`), the scene click and
-the camera; the kernels load in the background meanwhile (`app.warmup`). A library error
-shows as a notification and keeps the last good state. Scene changes happen under the
-state's lock. Run it with ``globloc serve [--map MAP.yaml] [--scan FILE ...]``.
+`GloblocApp` wires an `app.state.AppState` to the panels of `app.panels` (Run and its
+status, Candidates, Export, then the Map, Scans and Search settings folders), the keys,
+the scene's clicks and drags (`app.gestures`), the camera (`app.camera`) and the
+background search (`app.worker`); the kernels load in the background meanwhile
+(`app.warmup`). A library error shows as a plain notification, with its detail in the
+page, and keeps the last good state. Scene changes happen under the state's lock; the
+server holds everything the page shows, so a reloaded page shows it all again. Run it
+with ``globloc serve [--map MAP.yaml] [--scan FILE ...]``.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 import viser
 
-from localizer import Hypotheses, OccupancyMap, load_map, prepare
+from localizer import Hypotheses, LocalizerError, OccupancyMap, load_map, prepare, scan_endpoints_in_map
 from localizer.scans import read_scans
 
-from . import camera
+from . import camera, compat
 from . import scene as draw
+from .gestures import Gestures
+from .messages import Color, Message, plain_text
 from .panels.candidates import CandidatesPanel
 from .panels.export import ExportPanel
-from .panels.host import Color
+from .panels.keys import Keys
 from .panels.map import MapPanel
+from .panels.messages import MessageArea
 from .panels.scans import ScansPanel
 from .panels.search import SearchPanel
-from .state import MODES, AppState
+from .state import AppState
 from .warmup import start_warm_up
 from .worker import SearchWorker
 
@@ -54,15 +62,19 @@ class GloblocApp:
         server.scene.configure_environment_map(None)
         server.scene.set_up_direction("+z")
         gui = server.gui
-        self.map_panel = MapPanel(self, gui)
-        self.scans_panel = ScansPanel(self, gui)
+        self.gestures = Gestures(self)
+        self.watch = camera.CameraWatch(state, self._on_zoom)
         self.search_panel = SearchPanel(self, gui)
+        self.messages = MessageArea(gui)
         self.candidates_panel = CandidatesPanel(self, gui)
         self.export_panel = ExportPanel(self, gui, out)
-        server.scene.on_click()(self._on_scene_click)
+        self.map_panel = MapPanel(self, gui)
+        self.scans_panel = ScansPanel(self, gui)
+        self.keys = Keys(self, gui, self.export_panel.export)
+        server.scene.on_click()(self.gestures.on_click)
         server.on_client_connect(self._on_connect)
         self.map_panel.show_map()
-        self.scans_panel.show_scans()
+        self.refresh_candidates()
 
     @property
     def scene(self) -> viser.SceneApi:
@@ -74,11 +86,25 @@ class GloblocApp:
         """Where the current map lies in the scene."""
         return self.map_panel.layout
 
+    # ------------------------------------------------------------------ messages
     def notify(self, client: viser.ClientHandle | None, title: str, body: str, color: Color = "red") -> None:
-        """Show a notification to ``client``, or to every page when ``None``."""
+        """Show a plain-text notification to ``client``, or to every page when ``None``."""
         clients = [client] if client is not None else list(self.server.get_clients().values())
         for c in clients:
-            c.add_notification(title, body, color=color, auto_close_seconds=8.0)
+            c.add_notification(plain_text(title), plain_text(body), color=color, auto_close_seconds=8.0)
+
+    def tell(self, client: viser.ClientHandle | None, message: Message) -> None:
+        """Notify ``message`` and keep it, with its detail folded, under Run search."""
+        self.notify(client, message.title, message.notice_body, message.color)
+        if message.color in ("red", "yellow"):
+            self.messages.show(message)
+
+    def forget_uploads(self) -> None:
+        """Drop finished upload acks now and once more in a moment (`app.compat`)."""
+        compat.forget_upload_acks(self.server)
+        later = threading.Timer(2.0, compat.forget_upload_acks, (self.server,))
+        later.daemon = True
+        later.start()
 
     # ------------------------------------------------------------------ transitions
     def set_map(self, grid: OccupancyMap) -> None:
@@ -89,74 +115,97 @@ class GloblocApp:
             # here, or snapshots the new one (see `SearchPanel.run`).
             self.worker.cancel()
             self.state.set_map(prepared)
+            self.set_mode("select", None)
+            self.map_panel.show_map()
             self.search_panel.show_region()
             self.refresh_candidates()
-            self.map_panel.show_map()
+            self.messages.clear()
 
     def set_mode(self, mode: str, client: viser.ClientHandle | None) -> None:
-        """Start a click gesture (`app.state.MODES`); a pose needs scans."""
+        """Start a click gesture (`app.state.MODES`), or leave it (``"select"``, key Esc)."""
         with self.state.lock:
             ok = self.state.set_mode(mode)
             draw.draw_click_marker(self.scene, None, self.layout)
-            if not ok:
-                self.notify(client, "No scans", "upload scans before setting a pose")
-                return
-            self.map_panel.show_click(f"**{MODES[mode].capitalize()}.**")
+            draw.draw_pose_preview(self.scene, None, (0.0, 0.0), self.layout)
+            self.scene.remove_by_name("/click/box")
+            self.show_prompt()
+        if not ok:
+            self.tell(client, Message("No scans", "Upload scans before setting a pose (Scans, below)."))
+
+    def show_prompt(self) -> None:
+        """The gesture's prompt next to the button that started it (hidden in select mode)."""
+        with self.state.lock:
+            text, mode = self.state.prompt(), self.state.mode
+            self.candidates_panel.show_prompt(text if mode == "pose" else "")
+            self.search_panel.show_prompt(text if mode == "box" else "")
 
     def select(self, k: int | None) -> None:
-        """Select candidate ``k`` (0-based): highlight, scan overlay, table, export text."""
+        """Select candidate ``k`` (0-based): highlight, labels, scan overlay, table, export text."""
         with self.state.lock:
             if self.state.select(k):
-                self._show_selection()
+                self.refresh_selection()
 
     def refresh_candidates(self) -> None:
         """Show the state's candidates and selection after they changed."""
         with self.state.lock:
             self.candidates_panel.show_candidates()
-            self._show_selection()
+            self.refresh_selection()
 
-    def _show_selection(self) -> None:
-        self.candidates_panel.show_selection()
-        self.export_panel.show()
+    def refresh_selection(self) -> None:
+        """Show the state's selection on every panel."""
+        with self.state.lock:
+            self.candidates_panel.show_selection()
+            self.export_panel.show()
 
     def redraw_scan(self) -> None:
-        """Draw the used scans at the selected candidate."""
+        """Draw the used scans at the selected candidate (or the preview)."""
         self.candidates_panel.draw_scan()
 
-    # ------------------------------------------------------------------ scene
-    def _on_scene_click(self, ev: viser.SceneClickEvent) -> None:
-        point = draw.ground_point(ev.ray_origin, ev.ray_direction)
-        if point is None:
-            return
-        x, y = point
-        text = f"Clicked x = {x:.3f} m, y = {y:.3f} m."
+    def _on_zoom(self) -> None:
         with self.state.lock:
-            click = self.state.click(x, y, pick_radius=2.0 * self.layout.marker)
-            if click.kind == "first":
-                draw.draw_click_marker(self.scene, (x, y), self.layout)
-                step = "second corner" if self.state.mode == "box" else "a point the robot faces"
-                self.map_panel.show_click(f"{text} **Now click {step}.**")
-                return
-            self.map_panel.show_click(text)
-            if click.kind == "select":
-                if click.index is not None:
-                    self._show_selection()
-                return
-            draw.draw_click_marker(self.scene, None, self.layout)
-            if click.kind == "box":
-                if click.region is None:
-                    self.notify(ev.client, "Box ignored", "the two corners must differ in x and y")
-                else:
-                    self.search_panel.show_region()
-            elif click.guess is not None:
-                self.candidates_panel.add_manual(click.guess, ev.client)
+            self.candidates_panel.draw_candidates()
 
+    # ------------------------------------------------------------------ camera
     def reset_camera(self, clients: Sequence[viser.ClientHandle] | None = None) -> None:
         """Top-down on the whole map: the default for new pages, and now for ``clients``."""
         camera.fit_top_down(self.server, self.layout, clients)
 
+    def zoom_to_selected(self, clients: Sequence[viser.ClientHandle] | None = None) -> None:
+        """Top-down on the selected candidate, wide enough for most of its scan."""
+        with self.state.lock:
+            k, scans = self.state.selected, self.state.used_scans
+            if k is None:
+                self.notify(clients[0] if clients else None, "Nothing selected", "Select a candidate first.")
+                return
+            x, y, yaw = self.state.candidates[k].pose
+            reach = 5.0
+            if scans:
+                try:
+                    pts = scan_endpoints_in_map(scans, (x, y, yaw), self.state.mount)
+                    reach = float(np.clip(np.percentile(np.hypot(pts[:, 0] - x, pts[:, 1] - y), 80), 3.0, 30.0))
+                except LocalizerError:
+                    pass
+        camera.fit_bounds(self.server, (x - reach, y - reach, x + reach, y + reach), clients)
+
+    def set_tilt(self, allow: bool) -> None:
+        """Let the camera tilt (left-drag orbits), or keep it top-down (left-drag pans)."""
+        with self.state.lock:
+            self.state.allow_tilt = allow
+            self.gestures.set_tilt(allow)
+        if not allow:
+            for c in self.server.get_clients().values():
+                camera.level(c)
+
+    def on_map_drawn(self) -> None:
+        """New map images: they take the left-drags."""
+        self.gestures.attach(self.map_panel.drag_targets)
+
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        camera.fit_when_ready(client, lambda c: self.reset_camera([c]))
+        def first_look(c: viser.ClientHandle) -> None:
+            self.reset_camera([c])
+            self.watch.attach(c)  # after the first fit: the camera before it is viser's default
+
+        camera.fit_when_ready(client, first_look)
 
 
 def start(map_path: Path, scans: Sequence[Path], topic: str | None = None, host: str = "127.0.0.1",

@@ -23,6 +23,7 @@ import numpy as np
 from localizer import (
     Candidate,
     Hypotheses,
+    HypothesisConfig,
     LaserScan,
     LocalizerError,
     OccupancyMap,
@@ -42,6 +43,13 @@ MODES = {
     "select": "click a candidate to select it",
     "box": "click two corners of the box",
     "pose": "click the robot position, then a point it faces",
+}
+#: The prompt of each two-click gesture before its first click and after it.
+PROMPTS = {
+    "box": ("Click one corner of the search box in the map (or drag the box). Esc cancels.",
+            "Now click the opposite corner. Esc cancels."),
+    "pose": ("Click the robot's position in the map (or drag from it toward its heading). Esc cancels.",
+             "Now click a point the robot faces. Esc cancels."),
 }
 
 
@@ -150,6 +158,8 @@ class AppState:
         self.scan_warnings: tuple[str, ...] = ()
         self.first = self.last = 0
         self.mount: Pose = (0.0, 0.0, 0.0)
+        #: Where `mount` came from, as the page says it.
+        self.mount_source = "none given: the lidar is taken to sit at the base"
         #: The last scan upload, read again when another bag topic is chosen.
         self.scan_upload: Upload | None = None
         #: A map YAML ``(name, text)`` and image ``(name, bytes)`` waiting for each other.
@@ -165,6 +175,13 @@ class AppState:
         self.mode = "select"
         self.first_click: tuple[float, float] | None = None
         self.last_click: tuple[float, float] | None = None
+        #: View: ellipses at true size instead of the automatic scale; camera tilt allowed;
+        #: the distance field shown instead of the occupancy image.
+        self.true_size = False
+        self.allow_tilt = False
+        self.show_distance = False
+        #: Ground metres per screen pixel of the last page that moved its camera.
+        self.m_per_px: float | None = None
         self.set_scans(scans, scan_name, scan_warnings)
 
     # ------------------------------------------------------------------ map
@@ -219,6 +236,8 @@ class AppState:
             self.first, self.last = 0, (n - 1 if n <= MAX_DEFAULT_SCANS else 0)
             mount = next((s.T_base_lidar for s in self.scans if s.T_base_lidar is not None), None)
             self.mount = mount or (0.0, 0.0, 0.0)
+            self.mount_source = (f"read from {name}" if mount is not None
+                                 else "none in the file: the lidar is taken to sit at the base")
 
     def set_scan_range(self, first: int, last: int) -> tuple[int, int]:
         """Use scans ``first..last`` (inclusive), clamped to what is loaded; returns the range."""
@@ -238,6 +257,7 @@ class AppState:
         """The lidar mount, to base from lidar (overrides what the scans carry)."""
         with self.lock:
             self.mount = (float(T_base_lidar[0]), float(T_base_lidar[1]), float(T_base_lidar[2]))
+            self.mount_source = "set by hand"
 
     # ------------------------------------------------------------------ search
     def set_inputs(self, inputs: SearchInputs) -> None:
@@ -287,6 +307,36 @@ class AppState:
             self.selected = len(self.candidates) - 1
             return self.selected
 
+    def same_hypothesis(self, pose: Pose, rule: HypothesisConfig) -> int | None:
+        """The candidate that ``pose`` is the same hypothesis as, by the library's rule.
+
+        Two poses are the same when they are closer than ``rule.nms_radius`` [m] and
+        ``rule.nms_yaw`` [rad] (`localizer.HypothesisConfig`); of several, the nearest.
+        """
+        with self.lock:
+            if not self.candidates:
+                return None
+            xyz = np.array([c.pose for c in self.candidates], dtype=float)
+            dist = np.hypot(xyz[:, 0] - pose[0], xyz[:, 1] - pose[1])
+            dyaw = np.abs((xyz[:, 2] - pose[2] + math.pi) % (2.0 * math.pi) - math.pi)
+            same = (dist < rule.nms_radius) & (dyaw < rule.nms_yaw)
+            if not same.any():
+                return None
+            return int(np.argmin(np.where(same, dist, np.inf)))
+
+    def add_manual(self, candidate: Candidate, rule: HypothesisConfig) -> tuple[int, bool]:
+        """Add a manual candidate, or select the one it is the same hypothesis as.
+
+        Returns ``(index, merged)``: ``merged`` is ``True`` when an existing candidate
+        within the distinctness radius was selected instead of adding a new one.
+        """
+        with self.lock:
+            k = self.same_hypothesis(candidate.pose, rule)
+            if k is not None:
+                self.selected = k
+                return k, True
+            return self.add_candidate(candidate), False
+
     def select(self, k: int | None) -> bool:
         """Select candidate ``k`` (0-based) or none; returns ``False`` (unchanged) when out of range."""
         with self.lock:
@@ -319,6 +369,13 @@ class AppState:
             return k, cand, candidate_pose_yaml(cand, f"candidate #{k + 1}", self.grid.frame_id)
 
     # ------------------------------------------------------------------ clicks
+    def prompt(self) -> str:
+        """What the next click does in the gesture under way (empty in select mode)."""
+        with self.lock:
+            if self.mode not in PROMPTS:
+                return ""
+            return PROMPTS[self.mode][0 if self.first_click is None else 1]
+
     def set_mode(self, mode: str) -> bool:
         """Start a click gesture (`MODES`); ``"pose"`` needs scans: returns ``False`` (select mode)."""
         if mode not in MODES:

@@ -239,3 +239,51 @@ def test_pose_mode_needs_scans() -> None:
     assert not s.set_mode("pose") and s.mode == "select"
     with pytest.raises(ValueError, match="mode must be one of"):
         s.set_mode("lasso")
+
+
+# The distinctness rule for manual poses (the library's, from `Settings().hypotheses`).
+
+
+def test_a_pose_within_the_distinctness_radius_is_the_same_hypothesis(state: AppState) -> None:
+    rule = Settings().hypotheses
+    state.set_result(Hypotheses([cand(1.0, 1.0), cand(3.0, 1.0)], False))
+    inside = rule.nms_radius * 0.9
+    assert state.same_hypothesis((1.0 + inside, 1.0, 0.3), rule) == 0
+    assert state.same_hypothesis((1.0 + rule.nms_radius * 1.1, 1.0, 0.3), rule) is None
+    assert state.same_hypothesis((1.0, 1.0, 0.3 + rule.nms_yaw * 1.1), rule) is None  # turned: distinct
+    assert state.same_hypothesis((2.9, 1.0, 0.3), rule) == 1
+
+
+def test_the_yaw_difference_wraps_round(state: AppState) -> None:
+    rule = Settings().hypotheses
+    near_pi = Candidate((1.0, 1.0, math.pi - 0.05), 1.0, 0.5, 0.9, np.eye(3) * 1e-4, True)
+    state.set_result(Hypotheses([near_pi], False))
+    assert state.same_hypothesis((1.0, 1.0, -math.pi + 0.05), rule) == 0
+
+
+def test_a_manual_pose_merges_into_the_candidate_it_equals(state: AppState) -> None:
+    rule = Settings().hypotheses
+    state.set_result(Hypotheses([cand(1.0, 1.0), cand(3.0, 1.0)], False))
+    assert state.add_manual(cand(3.1, 1.0, source="manual"), rule) == (1, True)
+    assert len(state.candidates) == 2 and state.selected == 1
+    assert state.add_manual(cand(2.0, 2.5, source="manual"), rule) == (2, False)
+    assert len(state.candidates) == 3 and state.candidates[2].source == "manual"
+
+
+def test_the_mount_says_where_it_came_from() -> None:
+    s = AppState(box_map(), [scan(mount=(-0.04, 0.0, 0.0))], "run.log")
+    assert s.mount == (-0.04, 0.0, 0.0) and s.mount_source == "read from run.log"
+    s.set_mount((0.1, 0.0, 0.0))
+    assert s.mount_source == "set by hand"
+    s.set_scans([scan()], "plain.yaml")
+    assert "none in the file" in s.mount_source
+
+
+def test_prompts_follow_the_gesture(state: AppState) -> None:
+    assert state.prompt() == ""
+    state.set_mode("pose")
+    assert "robot's position" in state.prompt()
+    state.click(1.0, 1.0, 0.1)
+    assert "faces" in state.prompt()
+    state.click(2.0, 1.0, 0.1)
+    assert state.prompt() == "" and state.mode == "select"

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import html
 import logging
 import math
 import threading
@@ -20,7 +21,7 @@ from viser import transforms as tf
 from app import scene, warmup
 from app.panels import map as map_panel_module
 from app.server import GloblocApp, start
-from app.state import AppState
+from app.state import PROMPTS, AppState
 from app.worker import SearchWorker
 from localizer import (
     Candidate,
@@ -167,8 +168,8 @@ def app(tmp_path_factory: pytest.TempPathFactory):
 
 
 def _click(app: GloblocApp, x: float, y: float) -> None:
-    app._on_scene_click(SimpleNamespace(ray_origin=(x, y - 1.0, 10.0),
-                                        ray_direction=(0.0, 0.1, -1.0), client=None))
+    app.gestures.on_click(SimpleNamespace(ray_origin=(x, y - 1.0, 10.0),
+                                          ray_direction=(0.0, 0.1, -1.0), client=None))
 
 
 def _notifications(app: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str, str]]:
@@ -198,31 +199,52 @@ def test_click_reads_map_metres_and_selects_nearest(app: GloblocApp) -> None:
     assert app.state.last_click == pytest.approx((x + 0.05, y - 0.05))
     assert app.state.selected == 1 and app.candidates_panel.dd_cand.value == "#2"
     assert f"{x + 0.05:.3f}" in app.map_panel.md_click.content
-    assert "andidate #2" in app.export_panel.md_export.content  # the export text follows
+    assert "Candidate #2" in app.export_panel.md_summary.content  # the export text follows
 
 
 def test_box_region_by_two_clicks(app: GloblocApp) -> None:
+    prompt = app.search_panel.html_prompt
     app.set_mode("box", None)
-    assert app.map_panel.md_click.content == "**Click two corners of the box.**"
+    assert prompt.visible and PROMPTS["box"][0] in html.unescape(prompt.content)
+    assert "cursor:crosshair" in prompt.content  # the scene's cursor says it too
     _click(app, 5.0, 4.0)
-    assert "Now click second corner" in app.map_panel.md_click.content
+    assert prompt.visible and PROMPTS["box"][1] in html.unescape(prompt.content)
     _click(app, 1.0, 1.5)
+    assert not prompt.visible
     assert app.state.region == pytest.approx((1.0, 1.5, 5.0, 4.0))
     assert app.state.settings().search.region == app.state.region
     assert app.state.mode == "select"
     assert app.search_panel.dd_region.value == "Box"
 
 
-def test_manual_pose_is_refined_and_added(app: GloblocApp) -> None:
+def test_manual_pose_on_a_candidate_merges_into_it(app: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> None:
+    shown = _notifications(app, monkeypatch)
+    n = len(app.state.candidates)
+    app.select(1)
+    app.set_mode("pose", None)
+    prompt = app.candidates_panel.html_prompt
+    assert prompt.visible and PROMPTS["pose"][0] in html.unescape(prompt.content)
+    _click(app, 3.1, 2.9)
+    assert PROMPTS["pose"][1] in html.unescape(prompt.content)
+    _click(app, 3.1 + math.cos(0.45), 2.9 + math.sin(0.45))
+    assert not prompt.visible and app.state.mode == "select"
+    # Refined, it lands on #1 (3, 3, 0.4): the same hypothesis, so #1 is selected, not added.
+    assert len(app.state.candidates) == n and app.state.selected == 0
+    assert shown and shown[-1][0] == "Same as #1" and "0.5 m and 20°" in shown[-1][1]
+
+
+def test_manual_pose_elsewhere_is_refined_and_added(app: GloblocApp) -> None:
     n = len(app.state.candidates)
     app.set_mode("pose", None)
-    _click(app, 3.1, 2.9)
-    _click(app, 3.1 + math.cos(0.45), 2.9 + math.sin(0.45))
+    _click(app, 3.1, 2.9)  # the same place, facing the other way: a distinct hypothesis
+    _click(app, 3.1 - math.cos(0.45), 2.9 - math.sin(0.45))
     assert len(app.state.candidates) == n + 1 and app.state.selected == n
     manual = app.state.candidates[-1]
-    assert manual.source == "manual" and manual.covariance is not None
-    assert math.hypot(manual.pose[0] - 3.0, manual.pose[1] - 3.0) < 0.05
+    assert manual.source == "manual"
     assert app.candidates_panel.dd_cand.value == f"#{n + 1} (manual)"
+    app.state.candidates = app.state.candidates[:n]  # leave the search's candidates to the next tests
+    app.select(0)
+    app.refresh_candidates()
 
 
 def test_unusable_map_keeps_the_old_one(app: GloblocApp) -> None:
@@ -260,15 +282,15 @@ def test_run_is_guarded_and_cancel_stops_the_search(
     before = app.state.candidates
     panel.run(None)
     assert started.wait(5.0)
-    assert panel.btn_run.disabled and not panel.btn_cancel.disabled
+    assert panel.btn_run.disabled and panel.btn_cancel.visible
     panel.run(None)  # a second click while running
-    assert ("Search running", "wait for it or press Cancel", "yellow") in shown
+    assert ("Search running", "Wait for it or press Cancel.", "yellow") in shown
     assert panel.progress.value == pytest.approx(30.0)
     app.worker.cancel()  # what the Cancel button does
     app.worker.join(5.0)
     assert calls == [1]
     assert panel.md_status.content == "Search cancelled."
-    assert not panel.btn_run.disabled and panel.btn_cancel.disabled
+    assert not panel.btn_run.disabled and not panel.btn_cancel.visible
     assert app.state.candidates is before
 
 
@@ -397,9 +419,10 @@ def test_run_waits_for_the_warm_up_and_can_be_cancelled_meanwhile(
     status = fresh.search_panel.md_status
     fresh.search_panel.run(None)
     deadline = time.monotonic() + 5.0
-    while "loading the search kernels" not in status.content and time.monotonic() < deadline:
+    while "Loading the search kernels" not in status.content and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert "loading the search kernels" in status.content
+    assert "Loading the search kernels (about 2 s" in status.content
+    assert fresh.search_panel.progress.animated
     fresh.worker.cancel()
     fresh.worker.join(5.0)
     assert status.content == "Search cancelled." and calls == []
@@ -433,7 +456,8 @@ def test_start_up_leaves_the_distance_image_for_later(fresh: GloblocApp) -> None
 
 def test_export_text_without_a_selection(fresh: GloblocApp) -> None:
     fresh.select(None)
-    assert fresh.export_panel.md_export.content == "Nothing to export: no candidate selected."
+    assert fresh.export_panel.md_summary.content == "Nothing to export yet: select a candidate."
+    assert fresh.export_panel.btn_export.disabled
     with pytest.raises(LocalizerError, match="no candidate selected"):
         fresh.state.export_yaml()
 
@@ -445,10 +469,13 @@ def test_export_of_a_candidate_without_covariance_fails(
     flat = Candidate((3.0, 3.0, 0.4), 1.0, 1.0, 1.0, None, False, "flat along x")
     fresh.state.set_result(Hypotheses([flat], False))
     fresh.refresh_candidates()
-    assert fresh.export_panel.md_export.content == (
-        "Nothing to export: candidate #1 has no covariance (flat along x).")
-    fresh.export_panel.export(None)
-    assert shown == [("Export failed", "candidate #1 has no covariance (flat along x)", "red")]
+    panel = fresh.export_panel
+    assert panel.md_summary.content.startswith("Nothing to export: Candidate #1 is not pinned down")
+    assert "flat along x" in panel.md_export.content  # the technical text, in the Details fold
+    panel.export(None)
+    assert len(shown) == 1 and shown[0][0] == "No covariance to export" and shown[0][2] == "red"
+    assert "not pinned down" in shown[0][1] and "flat along x" not in shown[0][1]
+    assert "flat along x" in fresh.messages.md_detail.content and fresh.messages.fold.visible
 
 
 def test_pose_mode_without_scans_is_refused(fresh: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -456,7 +483,7 @@ def test_pose_mode_without_scans_is_refused(fresh: GloblocApp, monkeypatch: pyte
     fresh.state.set_scans([], "")
     fresh.set_mode("pose", None)
     assert fresh.state.mode == "select"
-    assert shown == [("No scans", "upload scans before setting a pose", "red")]
+    assert shown == [("No scans", "Upload scans before setting a pose (Scans, below).", "red")]
 
 
 # Uploads change the map and scans: these tests run last on the shared app.

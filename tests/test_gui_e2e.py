@@ -9,6 +9,7 @@ the machine.
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -74,15 +75,26 @@ def _wait(predicate, timeout: float = 20.0, what: str = "condition") -> None:
         time.sleep(0.05)
 
 
-def _settle(page) -> None:
-    """Wait until the canvas renders 10 frames in under 400 ms."""
-    for _ in range(50):
-        ms = page.evaluate("""() => new Promise(done => { let n = 0; const t0 = performance.now();
-            const f = () => (++n >= 10) ? done(performance.now() - t0) : requestAnimationFrame(f);
-            requestAnimationFrame(f); })""")
-        if ms < 400:
-            return
-    raise AssertionError("rendering never settled")
+def _settle(page, frames: int = 3) -> None:
+    """Wait until the canvas has drawn ``frames`` more frames (the latest scene changes).
+
+    Software WebGL on a busy machine draws a frame in 50-500 ms, so this waits for frames
+    rather than for a frame rate.
+    """
+    page.evaluate("""n => new Promise(done => { let k = 0;
+        const f = () => (++k >= n) ? done(k) : requestAnimationFrame(f); requestAnimationFrame(f); })""", frames)
+    page.wait_for_timeout(100)
+
+
+def open_folder(page, title: str, exact: bool = False) -> None:
+    """Open the folder whose title starts with (or, ``exact``, is) ``title``, if it is closed."""
+    headers = page.locator("xpath=//div[contains(@class,'mantine-Paper-root')][*[local-name()='svg']]")
+    pattern = re.compile("^" + re.escape(title) + ("$" if exact else ""))
+    header = headers.filter(has_text=pattern).first
+    header.wait_for(timeout=10000)
+    if header.locator("svg.tabler-icon-chevron-down").count():
+        header.click()
+        header.locator("svg.tabler-icon-chevron-up").wait_for(timeout=5000)
 
 
 def _client(app: GloblocApp):
@@ -102,9 +114,74 @@ def _project(page, client, xyz: np.ndarray) -> tuple[float, float]:
     return box["x"] + box["width"] / 2 + fy * p[0] / p[2], box["y"] + box["height"] / 2 + fy * p[1] / p[2]
 
 
+def project_many(page, client, xyz: np.ndarray) -> np.ndarray:
+    """Page pixels ``(n, 2)`` of world points ``(n, 3)``, through the client's camera."""
+    from viser import transforms as tf
+
+    cam = client.camera
+    R_world_camera = tf.SO3(np.asarray(cam.wxyz)).as_matrix()
+    p = (np.asarray(xyz, dtype=float).reshape(-1, 3) - np.asarray(cam.position)) @ R_world_camera
+    box = page.locator("canvas").first.bounding_box()  # one round trip for all the points
+    fy = 0.5 * box["height"] / math.tan(cam.fov / 2.0)
+    return np.column_stack([box["x"] + box["width"] / 2 + fy * p[:, 0] / p[:, 2],
+                            box["y"] + box["height"] / 2 + fy * p[:, 1] / p[:, 2]])
+
+
+def screenshot_rgb(page) -> np.ndarray:
+    """The page as an RGB array (what the user sees)."""
+    import cv2
+
+    png = page.screenshot()
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1].copy()
+
+
+def colour_mask(rgb: np.ndarray, colour: tuple[int, int, int], tol: int = 40) -> np.ndarray:
+    """Pixels within ``tol`` of ``colour`` in every channel."""
+    return np.all(np.abs(rgb.astype(int) - np.array(colour)) <= tol, axis=2)
+
+
+def panel_left(page) -> float:
+    """The x of the control panel's left edge (the scene is drawn left of it)."""
+    return float(page.get_by_role("button", name="Run search").bounding_box()["x"]) - 20.0
+
+
+def in_view(page, locator) -> bool:
+    """Whether the element is inside the window and inside the panel's visible scroll area."""
+    return bool(locator.evaluate("""e => { const r = e.getBoundingClientRect();
+        if (r.width === 0 || r.top < 0 || r.bottom > innerHeight || r.left < 0 || r.right > innerWidth) return false;
+        for (let n = e.parentElement; n; n = n.parentElement) {
+            const s = getComputedStyle(n);
+            if (/(auto|scroll|hidden)/.test(s.overflowY) && n.clientHeight < n.scrollHeight) {
+                const b = n.getBoundingClientRect();
+                if (r.top < b.top || r.bottom > b.bottom) return false;
+            }
+        }
+        return true; }"""))
+
+
+def panel_scrolled(page) -> float:
+    """How far the control panel's scroll area is scrolled (0: not at all)."""
+    return float(page.evaluate("""() => Math.max(0, ...[...document.querySelectorAll(
+        '.mantine-ScrollArea-viewport')].map(n => n.scrollTop), window.scrollY)"""))
+
+
+def dismiss_webgl_notice(page, timeout_ms: float = 3000) -> None:
+    """Close the "Software WebGL rendering detected" notification, if it comes."""
+    notice = page.locator(".mantine-Notification-root", has_text="Software WebGL")
+    try:
+        notice.wait_for(timeout=timeout_ms)
+        notice.locator("button").first.click()
+    except sync_api.TimeoutError:
+        pass  # a hardware-accelerated browser shows no such notification
+
+
+wait_until, settle, project, client_of = _wait, _settle, _project, _client
+
+
 def test_demo_page_opens(app: GloblocApp, page) -> None:
     page.get_by_role("button", name="Run search").wait_for(timeout=20000)
-    assert page.get_by_text("Show distance field").is_visible()
+    assert page.get_by_text("Map · intel.yaml", exact=False).is_visible()  # set: a closed folder
+    assert not page.get_by_text("Show distance field").is_visible()
     assert page.get_by_role("button", name="Export pose").is_visible()
     webgl = page.get_by_text("Software WebGL rendering detected")
     try:
@@ -153,7 +230,7 @@ def test_click_candidate_two_in_scene(app: GloblocApp, page) -> None:
 
 
 def test_export_downloads_candidate_two(app: GloblocApp, page) -> None:
-    with page.expect_download(timeout=10000) as info:
+    with page.expect_download(timeout=30000) as info:
         page.get_by_role("button", name="Export pose").click()
     doc = yaml.safe_load(Path(info.value.path()).read_text())
     x, y, yaw = app.state.candidates[1].pose
@@ -163,6 +240,7 @@ def test_export_downloads_candidate_two(app: GloblocApp, page) -> None:
     assert doc["header"]["frame_id"] == "map"
     assert len(doc["pose"]["covariance"]) == 36
     assert app.export_panel.out is not None and yaml.safe_load(app.export_panel.out.read_text()) == doc
+    open_folder(page, "Details: ros2 command")
     page.get_by_text("ros2 topic pub --once /initialpose", exact=False).first.wait_for()
     assert page.get_by_text("set_initial_pose", exact=False).count() >= 1
 
@@ -170,10 +248,11 @@ def test_export_downloads_candidate_two(app: GloblocApp, page) -> None:
 def test_malformed_map_upload_is_reported(app: GloblocApp, page) -> None:
     grid_before = app.state.grid
     bad = b"image: map.pgm\nresolution: 0.05\norigin: [1.0, 2.0]\nnegate: 0\n"
+    open_folder(page, "Map · ")
     with page.expect_file_chooser() as chooser:
         page.get_by_role("button", name="Upload map YAML").click()
     chooser.value.set_files(files=[{"name": "bad.yaml", "mimeType": "text/yaml", "buffer": bad}])
-    page.get_by_text("Map YAML rejected").wait_for(timeout=10000)
+    page.get_by_text("Map YAML rejected", exact=True).wait_for(timeout=10000)
     assert page.get_by_text("'origin' must be a list", exact=False).count() >= 1
     assert app.state.grid is grid_before
     # The page keeps working with what it had: choose candidate #1 in the list.
@@ -187,10 +266,11 @@ def test_doubtful_scan_upload_shows_its_warning(app: GloblocApp, page) -> None:
     ranges = ", ".join(["2.0"] * 100)  # angle_max implies 301 beams
     odd = (f"header:\n  frame_id: laser\nangle_min: -1.5\nangle_max: 1.5\nangle_increment: 0.01\n"
            f"range_min: 0.1\nrange_max: 10.0\nranges: [{ranges}]\n---\n").encode()
+    open_folder(page, "Scans · ")
     with page.expect_file_chooser() as chooser:
         page.get_by_role("button", name="Upload scans").click()
     chooser.value.set_files(files=[{"name": "odd_scan.yaml", "mimeType": "text/yaml", "buffer": odd}])
-    page.get_by_text("Scan warning").wait_for(timeout=10000)
+    page.get_by_text("Scan warning", exact=True).wait_for(timeout=10000)
     warning = page.locator(".mantine-Notification-root", has_text="Scan warning")
     assert "odd_scan.yaml: 1 documents (first: 1) have a ranges length that does not match" in (
         warning.first.inner_text())

@@ -1,7 +1,11 @@
-"""The **Candidates** panel: the ambiguity warning, the list and table, the drawn scale,
-and **Set pose** (a manual guess, refined with `localizer.refine_pose`).
+"""The **Candidates** folder: the ambiguity warning, the list and table, the drawn scale,
+the legend, **Set pose** (a manual guess, refined with `localizer.refine_pose`) and the
+view buttons.
 
-It draws the candidates, the selection and the scan overlay at the selected candidate.
+It draws the candidates with their labels laid out clear of each other and of the
+markers (`app.layout.layout_labels`, at the zoom the page reports), the uncertainty at
+an automatic scale that keeps every ellipse at least 8 px across (or at true size), the
+selection and the scan at the selected candidate (or a preview at the map centre).
 """
 
 from __future__ import annotations
@@ -9,18 +13,28 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import viser
 
 from localizer import LocalizerError, Pose, refine_pose, scan_endpoints_in_map
 
+from .. import layout, legend
 from .. import scene as draw
-from .host import Host, set_value
+from ..messages import from_error, merged
+from .host import ORDER, Host, set_value
 
-NO_CANDIDATES = "No candidates yet: run the search."
+NO_CANDIDATES = "No candidates yet: press **Run search**, or set a pose by hand."
+ZOOM, WHOLE = "Zoom to selected", "Whole map"
 
 
 def _fmt(v: float, digits: int = 3) -> str:
     return f"{v:.{digits}f}" if math.isfinite(v) else "-"
+
+
+def default_m_per_px(lay: draw.MapLayout) -> float:
+    """Metres per pixel of the whole-map view on a 1280 x 800 page (before a page reports)."""
+    (_, _, h), _ = draw.top_down_camera(lay)
+    return layout.metres_per_pixel(h, math.radians(75.0), 800)
 
 
 class CandidatesPanel:
@@ -28,18 +42,24 @@ class CandidatesPanel:
 
     def __init__(self, host: Host, gui: viser.GuiApi) -> None:
         self.host = host
-        with gui.add_folder("Candidates"):
+        #: The uncertainty scale drawn now (1 = true size).
+        self.scale = 1.0
+        with gui.add_folder("Candidates", order=ORDER["candidates"]):
             self.md_warn = gui.add_markdown("", visible=False)
-            self.dd_cand = gui.add_dropdown("Candidate", ("-",), hint="or click one in the map")
+            self.dd_cand = gui.add_dropdown("Candidate", ("-",), visible=False,
+                                            hint="keys 1-9, or click one in the map")
             self.md_table = gui.add_markdown(NO_CANDIDATES)
-            self.num_scale = gui.add_number(
-                "Uncertainty drawn ×", 1.0, min=1.0, max=200.0, step=1.0,
-                hint="magnifies the 95 % x-y ellipses and ±2σ yaw wedges (1 = true size)")
-            self.btn_manual = gui.add_button("Set pose (2 clicks)",
-                                             hint="like RViz's 2D Pose Estimate, then refined")
+            self.md_scale = gui.add_markdown("", visible=False)
+            self.cb_true = gui.add_checkbox("True size", host.state.true_size, visible=False,
+                                            hint="draw the ellipses and wedges at their real size")
+            self.html_legend = gui.add_html(legend.candidates_legend(), visible=False)
+            self.btn_manual = gui.add_button("Set pose (2 clicks)", hint="like RViz's 2D Pose Estimate, then refined")
+            self.html_prompt = gui.add_html("", visible=False)
+            self.bg_view = gui.add_button_group("View", (ZOOM, WHOLE), hint="key Z zooms to the selected candidate")
         self.dd_cand.on_update(self._on_choice)
-        self.num_scale.on_update(lambda _: self.draw_candidates())
-        self.btn_manual.on_click(self._on_manual)
+        self.cb_true.on_update(self._on_true_size)
+        self.btn_manual.on_click(lambda ev: self.host.set_mode("pose", ev.client))
+        self.bg_view.on_click(self._on_view)
 
     # ------------------------------------------------------------------ showing
     def show_candidates(self) -> None:
@@ -48,41 +68,86 @@ class CandidatesPanel:
         with state.lock:
             labels = tuple(draw.candidate_label(k, c) for k, c in enumerate(state.candidates))
             self.dd_cand.options = labels or ("-",)
+            has = bool(state.candidates)
+            for handle in (self.dd_cand, self.md_scale, self.cb_true, self.html_legend):
+                handle.visible = has
             self.md_warn.content = f"**⚠ Ambiguous:** {state.ambiguity_note}" if state.ambiguous else ""
             self.md_warn.visible = state.ambiguous
             self.draw_candidates()
             self._update_table()
 
     def show_selection(self) -> None:
-        """Show the state's selection: list value, highlight, scan overlay, table."""
+        """Show the state's selection: list value, markers and labels, scan overlay, table."""
         state = self.host.state
         with state.lock:
             k = state.selected
-            if k is not None:
+            if k is not None and k < len(self.dd_cand.options):
                 set_value(self.dd_cand, self.dd_cand.options[k])
-            draw.draw_selection(self.host.scene, state.candidates, k, self.host.layout)
+            self.draw_candidates()
             self.draw_scan()
             self._update_table()
 
+    def show_prompt(self, text: str) -> None:
+        """The pose gesture's prompt under **Set pose** (hidden when ``text`` is empty)."""
+        if text:
+            self.html_prompt.content = legend.prompt(text)
+        self.html_prompt.visible = bool(text)
+
     def draw_candidates(self) -> None:
-        """Markers, labels and uncertainty of every candidate, at the chosen scale."""
+        """Markers, laid-out labels and uncertainty of every candidate, at the drawn scale."""
         state = self.host.state
         with state.lock:
-            scale = max(float(self.num_scale.value), 1.0)
-            draw.draw_candidates(self.host.scene, state.candidates, state.selected, self.host.layout, scale)
+            cands, sel, lay = state.candidates, state.selected, self.host.layout
+            mpp = state.m_per_px or default_m_per_px(lay)
+            minors = [draw.ellipse_minor_diameter(c.covariance[:2, :2]) for c in cands if c.covariance is not None]
+            self.scale = 1.0 if state.true_size else layout.auto_scale(minors, mpp)
+            label_xy, leaders = self._layout(mpp) if cands else (None, None)
+            draw.draw_candidates(self.host.scene, cands, sel, lay, self.scale, label_xy, leaders)
+            how = ("true size" if state.true_size or self.scale == 1.0
+                   else f"automatic, so the smallest is at least {layout.MIN_ELLIPSE_PX:.0f} px across")
+            self.md_scale.content = f"Uncertainty drawn **×{self.scale:g}** ({how})."
+
+    def _layout(self, mpp: float) -> tuple[np.ndarray, np.ndarray]:
+        """Label centres and leader lines [m], from a layout in screen pixels."""
+        state = self.host.state
+        cands, sel = state.candidates, state.selected
+        discs, segs = draw.keep_out(cands, sel, self.host.layout, self.scale)
+        px_discs = np.column_stack([discs[:, :2] / mpp, discs[:, 2] / mpp + 3.0])  # + line widths
+        own = px_discs[: len(cands), 2].copy()
+        if sel is not None:
+            own[sel] = max(own[sel], px_discs[-1, 2])
+        order = ([sel] if sel is not None else []) + [k for k in range(len(cands)) if k != sel]
+        anchors = np.array([c.pose[:2] for c in cands]) / mpp
+        sizes = np.array([layout.label_size_px(draw.candidate_label(k, c)) for k, c in enumerate(cands)])
+        placed = layout.layout_labels(anchors[order], sizes[order], px_discs, segs / mpp, own[order])
+        centres = np.empty_like(placed)
+        centres[order] = placed
+        leaders = []
+        for k in range(len(cands)):
+            d = centres[k] - anchors[k]
+            if np.hypot(*d) > own[k] + 2.2 * sizes[k][1]:  # moved away: draw a thin line to it
+                edge = centres[k] - d * min(1.0, float(np.min(sizes[k] / 2 / np.maximum(np.abs(d), 1e-9))))
+                leaders.append([anchors[k] + d / np.hypot(*d) * own[k], edge])
+        return centres * mpp, np.array(leaders, dtype=float).reshape(-1, 2, 2) * mpp
 
     def draw_scan(self) -> None:
-        """The used scans' endpoints at the selected candidate (none without a selection)."""
+        """The used scans at the selected candidate, or a preview at the map centre."""
         state = self.host.state
         with state.lock:
-            pts = None
-            if state.selected is not None and state.used_scans:
-                try:
+            pts, caption = None, None
+            if state.used_scans:
+                if state.selected is not None:
                     pose = state.candidates[state.selected].pose
+                else:
+                    cx, cy = self.host.layout.centre
+                    pose = (cx, cy, 0.0)
+                    caption = ((cx, cy - 0.5 * self.host.layout.marker),
+                               "scan preview at the map centre: run the search to place it")
+                try:
                     pts = scan_endpoints_in_map(state.used_scans, pose, state.mount)
                 except LocalizerError:
                     pts = None
-            draw.draw_scan(self.host.scene, pts, state.grid.resolution)
+            draw.draw_scan(self.host.scene, pts, state.grid.resolution, caption)
 
     def _update_table(self) -> None:
         state = self.host.state
@@ -113,21 +178,33 @@ class CandidatesPanel:
                 if k != state.selected:
                     self.host.select(k)
 
-    def _on_manual(self, ev: viser.GuiEvent[Any]) -> None:
-        self.host.set_mode("pose", ev.client)
+    def _on_true_size(self, ev: viser.GuiEvent[Any]) -> None:
+        with self.host.state.lock:
+            self.host.state.true_size = bool(self.cb_true.value)
+            self.draw_candidates()
+
+    def _on_view(self, ev: viser.GuiEvent[Any]) -> None:
+        clients = [ev.client] if ev.client is not None else None
+        if self.bg_view.value == ZOOM:
+            self.host.zoom_to_selected(clients)
+        else:
+            self.host.reset_camera(clients)
 
     def add_manual(self, guess: Pose, client: viser.ClientHandle | None) -> None:
-        """Refine a clicked pose on the used scans, add it as a candidate and select it."""
+        """Refine a clicked pose on the used scans; add it, or select the candidate it equals."""
         state = self.host.state
         try:
             job = state.search_job()  # the map, scans, mount and settings of one moment
             cand = refine_pose(job.prepared, job.scans, guess, job.settings, T_base_lidar=job.T_base_lidar)
         except LocalizerError as err:
-            self.host.notify(client, "Pose not refined", str(err))
+            self.host.tell(client, from_error("Pose not refined", err))
             return
         with state.lock:
             if not state.is_current(job):
-                self.host.notify(client, "Pose not refined", "the map changed meanwhile: set the pose again")
+                self.host.notify(client, "Pose not refined", "The map changed meanwhile: set the pose again.")
                 return
-            state.add_candidate(cand)
+            rule = job.settings.hypotheses  # the library's one distinctness rule
+            k, same = state.add_manual(cand, rule)
             self.host.refresh_candidates()
+        if same:
+            self.host.tell(client, merged(k, rule.nms_radius, rule.nms_yaw))

@@ -1,22 +1,47 @@
-"""The **Export** panel: download the selected pose as ``PoseWithCovarianceStamped`` YAML.
+"""The **Export** folder: download the selected pose as ``PoseWithCovarianceStamped`` YAML.
 
-The YAML comes from `localizer.export` (through `AppState.export_yaml`); the panel also
-shows the ``ros2 topic pub`` command and the nav2 AMCL parameters for the same pose.
+The YAML comes from `localizer.export` (through `AppState.export_yaml`) and is written
+exactly; the folder shows the pose in short, a warning when nav2's AMCL would misread
+the map (an origin yaw other than 0), and in a closed **Details** fold the
+``ros2 topic pub`` command and the nav2 AMCL parameters (rounded to 1 mm and 0.001 rad).
+A **Send to robot** button will sit next to **Export pose** here.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
 import viser
 
-from localizer import LocalizerError
+from localizer import ExportError, LocalizerError, Pose
 from localizer.export import amcl_initial_pose_yaml, ros2_pub_command, write_pose_yaml
 
-from .host import Host
+from ..messages import Message, from_error, no_covariance
+from .host import ORDER, Host
 
 EXPORT_NAME = "initialpose.yaml"
+
+
+def rounded_pose(pose: Pose) -> Pose:
+    """``(x, y, yaw)`` rounded to 1 mm and 0.001 rad, for parameters a person reads.
+
+    >>> rounded_pose((4.743270000000001, -0.39028399999999997, -0.03856868))
+    (4.743, -0.39, -0.039)
+    """
+    x, y, yaw = (float(v) for v in pose)
+    return (round(x, 3) + 0.0, round(y, 3) + 0.0, round(yaw, 3) + 0.0)
+
+
+def origin_yaw_warning(origin_yaw: float) -> str:
+    """The nav2 warning for a map whose origin yaw is not 0 (empty when it is 0)."""
+    if abs(origin_yaw) < 1e-9:
+        return ""
+    return (f"**⚠ nav2's AMCL ignores the map origin's yaw** (here {origin_yaw:.3f} rad = "
+            f"{math.degrees(origin_yaw):.1f}°): it places the map unrotated, so this pose will be off "
+            "there. RViz and map_server use the yaw, as globloc does. Re-save the map with yaw 0 "
+            "for AMCL.")
 
 
 class ExportPanel:
@@ -32,41 +57,75 @@ class ExportPanel:
     def __init__(self, host: Host, gui: viser.GuiApi, out: Path | None = None) -> None:
         self.host = host
         self.out = out
-        with gui.add_folder("Export"):
+        with gui.add_folder("Export", order=ORDER["export"]):
+            # The row where "Send to robot" will go, next to Export pose.
             self.btn_export = gui.add_button("Export pose", color="blue",
-                                             hint="download PoseWithCovarianceStamped YAML")
-            self.md_export = gui.add_markdown("")
+                                             hint=f"download {EXPORT_NAME} (PoseWithCovarianceStamped); key Enter")
+            self.md_summary = gui.add_markdown("")
+            self.md_yaw = gui.add_markdown("", visible=False)
+            self.fold = gui.add_folder("Details: ros2 command, nav2 AMCL parameters", expand_by_default=False)
+            with self.fold:
+                self.md_export = gui.add_markdown("")
         self.btn_export.on_click(self._on_export)
 
     def show(self) -> None:
         """Show how to use the selected pose, or why there is nothing to export."""
-        try:
-            k, cand, text = self.host.state.export_yaml()
-        except LocalizerError as err:
-            self.md_export.content = f"Nothing to export: {err}."
-            return
+        state = self.host.state
+        with state.lock:
+            warning = origin_yaw_warning(state.grid.origin[2])
+            self.md_yaw.content, self.md_yaw.visible = warning, bool(warning)
+            try:
+                k, cand, text = state.export_yaml()
+            except ExportError as err:
+                message = self._refusal(err)
+                self.md_summary.content = f"Nothing to export: {message.text}"
+                self.md_export.content = f"```text\n{message.detail}\n```"
+                self.btn_export.disabled = True
+                return
+            except LocalizerError:
+                self.md_summary.content = "Nothing to export yet: select a candidate."
+                self.md_export.content = ""
+                self.btn_export.disabled = True
+                return
+        self.btn_export.disabled = False
+        x, y, yaw = cand.pose
+        self.md_summary.content = (f"Candidate #{k + 1}: x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f}° "
+                                   f"→ `{EXPORT_NAME}`.")
         self.md_export.content = (
-            f"Candidate #{k + 1}. Publish it once:\n\n"
-            f"```bash\n{ros2_pub_command(text)}\n```\n\n"
+            f"Publish it once:\n\n```bash\n{ros2_pub_command(text)}\n```\n\n"
             f"or start nav2 AMCL there (`nav2_params.yaml`):\n\n"
-            f"```yaml\n{amcl_initial_pose_yaml(cand.pose)}```"
+            f"```yaml\n{amcl_initial_pose_yaml(rounded_pose(cand.pose))}```"
         )
+
+    def _refusal(self, err: ExportError) -> Message:
+        """Why the selection cannot be exported, in plain words (no covariance, mostly)."""
+        state = self.host.state
+        k = state.selected
+        if k is not None and 0 <= k < len(state.candidates):
+            cand = state.candidates[k]
+            if cand.covariance is None or not cand.covariance_ok:
+                return no_covariance(k, cand)
+        return from_error("Export failed", err)
 
     def _on_export(self, ev: viser.GuiEvent[Any]) -> None:
         self.export(ev.client)
 
     def export(self, client: viser.ClientHandle | None) -> None:
-        """What **Export pose** does: download the YAML (and save it to ``out``)."""
-        with self.host.state.lock:
+        """What **Export pose** (or Enter) does: download the YAML (and save it to ``out``)."""
+        state = self.host.state
+        with state.lock:
             try:
-                _, _, text = self.host.state.export_yaml()
+                k, _, text = state.export_yaml()
                 if self.out is not None:
                     write_pose_yaml(self.out, text)
+            except ExportError as err:
+                self.host.tell(client, self._refusal(err))
+                return
             except LocalizerError as err:
-                self.host.notify(client, "Export failed", str(err))
+                self.host.tell(client, Message("Nothing to export", "Select a candidate first.", str(err)))
                 return
             self.show()
         if client is not None:
             client.send_file_download(EXPORT_NAME, text.encode(), save_immediately=True)
         where = f" and saved to {self.out}" if self.out is not None else ""
-        self.host.notify(client, "Pose exported", f"{EXPORT_NAME} downloaded{where}", "green")
+        self.host.notify(client, "Pose exported", f"Candidate #{k + 1}: {EXPORT_NAME} downloaded{where}.", "green")

@@ -1,4 +1,4 @@
-"""What a panel may use of the app that owns it: the `Host` interface, and a widget helper.
+"""What a panel may use of the app that owns it: the `Host` interface, and widget helpers.
 
 A panel never touches another panel's widgets; when its change concerns the rest of the
 page (new candidates, a new selection, a new map) it calls the `Host`, which updates
@@ -8,17 +8,22 @@ every panel that shows it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import viser
 
 from localizer import Hypotheses, OccupancyMap
 
+from ..messages import Color as Color
+from ..messages import Message
 from ..scene import MapLayout
 from ..state import AppState
 from ..worker import SearchWorker
 
-Color = Literal["red", "yellow", "green", "blue"]
+#: The page from top to bottom: what the task needs first comes first. Run and its
+#: status, the candidates and Export stay in view after a search at 1366 x 768; the
+#: inputs, once set, are closed folders below them.
+ORDER = {"run": 0.0, "candidates": 1.0, "export": 2.0, "map": 3.0, "scans": 4.0, "search": 5.0}
 
 
 class Host(Protocol):
@@ -46,7 +51,11 @@ class Host(Protocol):
         ...
 
     def notify(self, client: viser.ClientHandle | None, title: str, body: str, color: Color = "red") -> None:
-        """Show a notification to ``client``, or to every page when ``None``."""
+        """Show a notification (plain text) to ``client``, or to every page when ``None``."""
+        ...
+
+    def tell(self, client: viser.ClientHandle | None, message: Message) -> None:
+        """Notify ``message`` in plain words and keep its detail in the page's Details fold."""
         ...
 
     def set_map(self, grid: OccupancyMap) -> None:
@@ -55,6 +64,10 @@ class Host(Protocol):
 
     def set_mode(self, mode: str, client: viser.ClientHandle | None) -> None:
         """Start a click gesture in the map (`app.state.MODES`)."""
+        ...
+
+    def show_prompt(self) -> None:
+        """Show the prompt of the gesture under way next to its button (none in select mode)."""
         ...
 
     def select(self, k: int | None) -> None:
@@ -71,6 +84,22 @@ class Host(Protocol):
 
     def reset_camera(self, clients: Sequence[viser.ClientHandle] | None = None) -> None:
         """Top-down on the whole map, for ``clients`` (all, and new pages, when ``None``)."""
+        ...
+
+    def set_tilt(self, allow: bool) -> None:
+        """Let the camera tilt (3D), or keep it top-down."""
+        ...
+
+    def on_map_drawn(self) -> None:
+        """The map's images were drawn anew: let them take drags (`app.gestures`)."""
+        ...
+
+    def forget_uploads(self) -> None:
+        """Drop viser's finished upload acks, so that a page loaded later shows no ghost upload."""
+        ...
+
+    def zoom_to_selected(self, clients: Sequence[viser.ClientHandle] | None = None) -> None:
+        """Top-down on the selected candidate and its scan."""
         ...
 
 

@@ -1,8 +1,9 @@
-"""The **Map** panel: the map's summary, the map uploads, the distance field, the view.
+"""The **Map** folder: the map's summary, the map uploads, the distance field, camera tilt.
 
 A map comes as two uploads (a map_server YAML and its image) that may arrive in either
 order and on two threads; `app.state.AppState.offer_map_yaml` and ``offer_map_image``
-hand the pair to exactly one of them, which loads the map through the `Host`.
+hand the pair to exactly one of them, which loads the map through the `Host`. Once a map
+is loaded the folder closes (`app.panels.section`); its title names the map.
 """
 
 from __future__ import annotations
@@ -14,8 +15,11 @@ import viser
 
 from localizer import LocalizerError, decode_image, map_from_bytes, parse_map_yaml
 
+from .. import legend
 from .. import scene as draw
-from .host import Host
+from ..messages import Message, from_error
+from .host import ORDER, Host, set_value
+from .section import Section
 
 
 class MapPanel:
@@ -23,29 +27,47 @@ class MapPanel:
 
     def __init__(self, host: Host, gui: viser.GuiApi) -> None:
         self.host = host
+        self.gui = gui
         self.layout = draw.map_layout(host.state.grid)
         self._occ_image: viser.ImageHandle | None = None
         self._edt_image: viser.ImageHandle | None = None
-        with gui.add_folder("Map"):
-            self.md_map = gui.add_markdown("")
-            self.up_yaml = gui.add_upload_button(
-                "Upload map YAML", hint="map_server YAML; its 'image' name need not match")
-            self.up_image = gui.add_upload_button("Upload map image", hint="PGM or PNG")
-            self.cb_edt = gui.add_checkbox(
-                "Show distance field", False, hint="EDT heat map: dark near walls, 2 m+ bright")
-            self.btn_view = gui.add_button("Top-down view")
-            self.md_click = gui.add_markdown("Click the map to read map coordinates.")
+        self.section = Section(gui, ORDER["map"], self._label(), self._build, expanded=False)
+
+    def _label(self) -> str:
+        g = self.host.state.grid
+        w, h = g.size_m
+        return f"Map · {Path(g.source).name}, {w:.0f} × {h:.0f} m"
+
+    def _build(self) -> None:
+        gui = self.gui
+        self.md_map = gui.add_markdown(self.summary())
+        self.up_yaml = gui.add_upload_button("Upload map YAML", hint="map_server YAML; its 'image' name need not match")
+        self.up_image = gui.add_upload_button("Upload map image", hint="PGM or PNG")
+        self.cb_edt = gui.add_checkbox("Show distance field", self.host.state.show_distance,
+                                       hint="EDT heat map: dark near walls, 2 m+ bright")
+        self.html_edt = gui.add_html(legend.distance_legend(), visible=self.host.state.show_distance)
+        self.cb_tilt = gui.add_checkbox("Allow camera tilt", self.host.state.allow_tilt,
+                                        hint="off: the view stays top-down (drag pans, wheel zooms)")
+        self.md_click = gui.add_markdown("Click the map to read map coordinates.")
         self.up_yaml.on_upload(self._on_map_yaml)
         self.up_image.on_upload(self._on_map_image)
-        self.cb_edt.on_update(lambda _: self.toggle_edt())
-        self.btn_view.on_click(self._on_view)
+        self.cb_edt.on_update(self._on_edt)
+        self.cb_tilt.on_update(self._on_tilt)
+
+    def summary(self) -> str:
+        """The map's size, resolution and origin, in one line."""
+        g = self.host.state.grid
+        w, h = g.size_m
+        ox, oy, oyaw = g.origin
+        return (f"**{Path(g.source).name}**: {w:.1f} × {h:.1f} m, {g.resolution:g} m/cell, "
+                f"origin [{ox:.3f}, {oy:.3f}, {oyaw:.3f}]. Grid: 1 m cells, 10 m lines.")
 
     def show_click(self, text: str) -> None:
-        """Say what the last click did, or what the next one does."""
+        """Say where the last click landed."""
         self.md_click.content = text
 
     def show_map(self) -> None:
-        """Draw the state's map and its summary, and look at it from above."""
+        """Draw the state's map, its summary and title, and look at it from above."""
         state = self.host.state
         with state.lock:
             g = state.grid
@@ -54,30 +76,42 @@ class MapPanel:
             self._occ_image = draw.add_map_image(self.host.scene, g)
             self._edt_image = None
             self.toggle_edt()
-            w, h = g.size_m
-            ox, oy, oyaw = g.origin
-            self.md_map.content = (
-                f"**{Path(g.source).name}**: {w:.1f} × {h:.1f} m, {g.resolution:g} m/cell, "
-                f"origin [{ox:.3f}, {oy:.3f}, {oyaw:.3f}]. "
-                "Grid: 1 m cells, 10 m lines."
-            )
+            self.host.on_map_drawn()
+            self.md_map.content = self.summary()
+            self.section.label = self._label()
             self.host.reset_camera()
 
+    @property
+    def drag_targets(self) -> list[viser.ImageHandle]:
+        """The map images drawn now: what takes the left-drags (`app.gestures`)."""
+        return [h for h in (self._occ_image, self._edt_image) if h is not None]
+
     def toggle_edt(self) -> None:
-        """Show the distance field or the occupancy image, as the checkbox says."""
+        """Show the distance field or the occupancy image, as the state says."""
         state = self.host.state
         with state.lock:
-            show = bool(self.cb_edt.value)
+            show = state.show_distance
             if show and self._edt_image is None:  # encoded on first use only
                 self._edt_image = draw.add_distance_image(self.host.scene, state.grid, state.prepared.field)
+                self.host.on_map_drawn()
             if self._edt_image is not None:
                 self._edt_image.visible = show
             if self._occ_image is not None:
                 self._occ_image.visible = not show
+            self.html_edt.visible = show
+            if bool(self.cb_edt.value) != show:
+                set_value(self.cb_edt, show)
 
-    def _on_view(self, ev: viser.GuiEvent[Any]) -> None:
-        self.host.reset_camera([ev.client] if ev.client is not None else None)
+    def _on_edt(self, ev: viser.GuiEvent[Any]) -> None:
+        with self.host.state.lock:
+            self.host.state.show_distance = bool(self.cb_edt.value)
+            self.toggle_edt()
 
+    def _on_tilt(self, ev: viser.GuiEvent[Any]) -> None:
+        if ev.client is not None:
+            self.host.set_tilt(bool(self.cb_tilt.value))
+
+    # ------------------------------------------------------------------ uploads
     def _on_map_yaml(self, ev: viser.GuiEvent[Any]) -> None:
         self.upload_map_yaml(self.up_yaml.value.name, self.up_yaml.value.content, ev.client)
 
@@ -86,32 +120,35 @@ class MapPanel:
 
     def upload_map_yaml(self, name: str, content: bytes, client: viser.ClientHandle | None) -> None:
         """Check an uploaded map YAML; load the map once its image is there too."""
+        self.host.forget_uploads()
         try:
             text = content.decode("utf-8")
         except UnicodeDecodeError:
-            self.host.notify(client, "Map YAML rejected", f"{name}: not UTF-8 text")
+            self.host.tell(client, Message("Map YAML rejected", "This file is not a map YAML.",
+                                           f"{name}: not UTF-8 text"))
             return
         try:
             fields = parse_map_yaml(text, name)
         except LocalizerError as err:
-            self.host.notify(client, "Map YAML rejected", str(err))
+            self.host.tell(client, from_error("Map YAML rejected", err))
             return
         pair = self.host.state.offer_map_yaml(name, text)
         if pair is None:
-            self.host.notify(client, "Map YAML read", f"now upload its image ('{fields['image']}')", color="blue")
+            self.host.notify(client, "Map YAML read", f"Now upload its image ({fields['image']}).", color="blue")
         else:
             self._combine_map(*pair, client)
 
     def upload_map_image(self, name: str, content: bytes, client: viser.ClientHandle | None) -> None:
         """Check an uploaded map image; load the map once its YAML is there too."""
+        self.host.forget_uploads()
         try:
             decode_image(content, name)
         except LocalizerError as err:
-            self.host.notify(client, "Map image rejected", str(err))
+            self.host.tell(client, from_error("Map image rejected", err))
             return
         pair = self.host.state.offer_map_image(name, content)
         if pair is None:
-            self.host.notify(client, "Map image read", "now upload the map YAML", color="blue")
+            self.host.notify(client, "Map image read", "Now upload the map YAML.", color="blue")
         else:
             self._combine_map(*pair, client)
 
@@ -121,6 +158,8 @@ class MapPanel:
         try:
             self.host.set_map(map_from_bytes(text, content, source=yname))
         except LocalizerError as err:
-            self.host.notify(client, "Map rejected", str(err))
+            self.host.tell(client, from_error("Map rejected", err))
             return
-        self.host.notify(client, "Map loaded", self.md_map.content, color="green")
+        with self.host.state.lock:
+            self.section.collapse()  # set: close the folder; its title names the map
+        self.host.notify(client, "Map loaded", self.summary().replace("**", ""), color="green")

@@ -1,12 +1,14 @@
-"""The **Scans** panel: scan upload, bag topic, the scan range used and the lidar mount.
+"""The **Scans** folder: scan upload, bag topic, the scan range used and the lidar mount.
 
 Scans are read with `localizer.scans.read_scans`; what the reader warns about (doubtful
-but usable input) is shown as a yellow notification.
+but usable input) is shown as a yellow notification. The mount says where it came from
+(the file, or typed in). Once scans are loaded the folder closes; its title names them.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import viser
@@ -14,7 +16,9 @@ import viser
 from localizer import LocalizerError
 from localizer.scans import ScanRead, Upload, list_scan_topics, read_scans
 
-from .host import Host, set_value
+from ..messages import Message, from_error
+from .host import ORDER, Host, set_value
+from .section import Section
 
 
 class ScansPanel:
@@ -22,31 +26,47 @@ class ScansPanel:
 
     def __init__(self, host: Host, gui: viser.GuiApi) -> None:
         self.host = host
-        with gui.add_folder("Scans"):
-            self.md_scans = gui.add_markdown("")
-            self.up_scan = gui.add_upload_button(
-                "Upload scans", hint="ros2 topic echo YAML, ROS 1/2 bag (.bag/.db3/.mcap), "
-                "CARMEN log")
-            self.dd_topic = gui.add_dropdown("Topic", ("-",), visible=False,
-                                             hint="LaserScan topic of the bag")
-            self.num_first = gui.add_number("First scan", 0, min=0, step=1,
-                                            hint="index of the first scan used")
-            self.num_last = gui.add_number("Last scan", 0, min=0, step=1,
-                                           hint="index of the last scan used (inclusive)")
-            self.num_lx = gui.add_number("Lidar x [m]", 0.0, step=0.01,
-                                         hint="lidar mount in the base frame")
-            self.num_ly = gui.add_number("Lidar y [m]", 0.0, step=0.01)
-            self.num_lyaw = gui.add_number("Lidar yaw [°]", 0.0, step=0.1)
+        self.gui = gui
+        self.section: Section | None = None
+        self.section = Section(gui, ORDER["scans"], self._label(), self._build,
+                               expanded=not host.state.scans)
+
+    def _label(self) -> str:
+        state = self.host.state
+        if not state.scans:
+            return "Scans · none yet: upload a scan file"
+        name = state.scan_name if len(state.scan_name) <= 28 else Path(state.scan_name).name[:28] + "…"
+        return f"Scans · {name}, {len(state.scans)} scan" + ("s" if len(state.scans) != 1 else "")
+
+    def _build(self) -> None:
+        gui = self.gui
+        self.md_scans = gui.add_markdown("")
+        self.up_scan = gui.add_upload_button(
+            "Upload scans", hint="ros2 topic echo YAML, ROS 1/2 bag (.bag/.db3/.mcap), CARMEN log")
+        self.dd_topic = gui.add_dropdown("Topic", ("-",), visible=False, hint="LaserScan topic of the bag")
+        self.num_first = gui.add_number("First scan", 0, min=0, step=1, hint="index of the first scan used")
+        self.num_last = gui.add_number("Last scan", 0, min=0, step=1,
+                                       hint="index of the last scan used (inclusive)")
+        self.num_lx = gui.add_number("Lidar x [m]", 0.0, step=0.01, hint="lidar mount in the base frame")
+        self.num_ly = gui.add_number("Lidar y [m]", 0.0, step=0.01)
+        self.num_lyaw = gui.add_number("Lidar yaw [°]", 0.0, step=0.1)
+        self.md_mount = gui.add_markdown("")
         self.up_scan.on_upload(self._on_scan_upload)
         self.dd_topic.on_update(self._on_topic)
         self.num_first.on_update(self._on_range_edit)
         self.num_last.on_update(self._on_range_edit)
         for handle in (self.num_lx, self.num_ly, self.num_lyaw):
             handle.on_update(self._on_mount_edit)
+        if self._topics:
+            self.dd_topic.options = tuple(self._topics)
+            self.dd_topic.visible = True
+        self.show_scans(redraw=False)
+
+    _topics: tuple[str, ...] = ()
 
     # ------------------------------------------------------------------ showing
-    def show_scans(self) -> None:
-        """Show the state's scans: range limits and values, the mount, the summary."""
+    def show_scans(self, redraw: bool = True) -> None:
+        """Show the state's scans: range limits and values, the mount and where it came from."""
         state = self.host.state
         with state.lock:
             for handle in (self.num_first, self.num_last):
@@ -55,9 +75,18 @@ class ScansPanel:
             set_value(self.num_lx, round(mx, 4))
             set_value(self.num_ly, round(my, 4))
             set_value(self.num_lyaw, round(math.degrees(myaw), 3))
-            self._show_range()
+            self._show_mount()
+            self._show_range(redraw)
+            if self.section is not None:  # None while the folder is built the first time
+                self.section.label = self._label()
 
-    def _show_range(self) -> None:
+    def _show_mount(self) -> None:
+        state = self.host.state
+        mx, my, myaw = state.mount
+        self.md_mount.content = (f"Lidar mount x {mx:.3f} m, y {my:.3f} m, yaw {math.degrees(myaw):.1f}°: "
+                                 f"{state.mount_source}.")
+
+    def _show_range(self, redraw: bool = True) -> None:
         state = self.host.state
         with state.lock:
             lo, hi = state.first, state.last
@@ -70,7 +99,8 @@ class ScansPanel:
                 beams = sum(int(s.valid.sum()) for s in state.used_scans)
                 self.md_scans.content = (f"**{state.scan_name}**: {n} scan(s); "
                                          f"using {lo}..{hi} ({beams} valid beams).")
-            self.host.redraw_scan()
+            if redraw:
+                self.host.redraw_scan()
 
     def set_range(self, first: int, last: int) -> None:
         """Use scans ``first..last`` (inclusive, clamped to what is loaded)."""
@@ -89,6 +119,7 @@ class ScansPanel:
         with self.host.state.lock:
             self.host.state.set_mount((float(self.num_lx.value), float(self.num_ly.value),
                                        math.radians(float(self.num_lyaw.value))))
+            self._show_mount()
             self.host.redraw_scan()
 
     def _on_scan_upload(self, ev: viser.GuiEvent[Any]) -> None:
@@ -101,22 +132,24 @@ class ScansPanel:
     # ------------------------------------------------------------------ reading
     def upload_scans(self, name: str, content: bytes, client: viser.ClientHandle | None) -> None:
         """Read an uploaded scan file (the bag's first LaserScan topic until one is picked)."""
+        self.host.forget_uploads()
         upload = Upload(name, content)
         try:
             topics = list_scan_topics(upload)
             read = read_scans(upload, topics[0] if topics else None)
         except LocalizerError as err:
-            self.host.notify(client, "Scan file rejected", str(err))
+            self.host.tell(client, from_error("Scan file rejected", err))
             return
         state = self.host.state
         with state.lock:
             state.scan_upload = upload
-            self.dd_topic.visible = bool(topics)
-            if topics:
-                self.dd_topic.options = tuple(topics)
-                set_value(self.dd_topic, topics[0])
+            self._topics = tuple(topics)
             self._use(read, f"{name} {topics[0]}" if topics else name)
-        self.host.notify(client, "Scans loaded", self.md_scans.content, color="green")
+            if self.section is not None:
+                self.section.collapse()  # set: close the folder; its title names the scans
+            if topics:
+                set_value(self.dd_topic, topics[0])
+        self.host.notify(client, "Scans loaded", self.md_scans.content.replace("**", ""), color="green")
         self._warn(read, client)
 
     def choose_topic(self, topic: str, client: viser.ClientHandle | None) -> None:
@@ -127,7 +160,7 @@ class ScansPanel:
         try:
             read = read_scans(upload, topic)
         except LocalizerError as err:
-            self.host.notify(client, "Topic not read", str(err))
+            self.host.tell(client, from_error("Topic not read", err))
             return
         self._use(read, f"{upload.name} {topic}")
         self._warn(read, client)
@@ -139,4 +172,4 @@ class ScansPanel:
 
     def _warn(self, read: ScanRead, client: viser.ClientHandle | None) -> None:
         for warning in read.warnings:
-            self.host.notify(client, "Scan warning", warning, color="yellow")
+            self.host.tell(client, Message("Scan warning", warning, color="yellow"))

@@ -1,8 +1,13 @@
-"""The **Search** panel: the settings, the region, Run and Cancel, progress and status.
+"""**Run search** at the top of the page, and the closed **Search settings** folder.
 
 **Run search** takes one snapshot of the state under its lock (`AppState.search_job`),
 so a map loaded meanwhile either cancels that search or comes after it; a result whose
 map was replaced meanwhile is dropped. The `Host`'s worker runs one search at a time.
+While the kernels still load (or compile, once after an install) the status says so,
+with the time it usually takes (`app.warmup.waiting_text`).
+
+The settings folder starts closed, holding the library's defaults: the region and top K
+first, the model and grid settings in a closed **Advanced** fold.
 """
 
 from __future__ import annotations
@@ -14,44 +19,50 @@ import viser
 
 from localizer import LOSSES, METHODS, Hypotheses, LocalizerError, SearchCancelled, localize
 
+from .. import legend, warmup
 from .. import scene as draw
-from .. import warmup
+from ..messages import Message, from_error
 from ..state import SearchInputs, SearchJob
 from ..worker import Progress
-from .host import Color, Host, set_value
+from .host import ORDER, Host, set_value
+
+#: The stage a search reports while it waits for the kernels.
+WAITING = "waiting for the kernels"
 
 
 class SearchPanel:
-    """The search's widgets, and the search region in the scene."""
+    """The run controls and the search settings, and the search region in the scene."""
 
     def __init__(self, host: Host, gui: viser.GuiApi) -> None:
         self.host = host
+        with gui.add_folder(None, order=ORDER["run"]):
+            self.btn_run = gui.add_button("Run search", color="green", hint="search the whole map (or the box)")
+            self.btn_cancel = gui.add_button("Cancel", color="red", visible=False)
+            self.progress = gui.add_progress_bar(0.0, visible=False)
+            self.md_status = gui.add_markdown("Ready: press **Run search**.")
         i = host.state.inputs
-        with gui.add_folder("Search"):
-            self.num_sr = gui.add_number("σ_r [m]", i.sigma_r, min=0.0, step=0.001,
-                                         hint="range noise of the lidar")
-            self.num_st = gui.add_number("σ_θ [rad]", i.sigma_theta, min=0.0, step=0.0005,
-                                         hint="beam angle noise")
-            self.num_sm = gui.add_number("σ_map [m]", i.sigma_map, min=0.0, step=0.005,
-                                         hint="map uncertainty, about one cell")
-            self.dd_loss = gui.add_dropdown("Loss", tuple(LOSSES), initial_value=i.loss,
-                                            hint="truncated/mixture bound the cost of clutter")
-            self.num_yaw = gui.add_number("Angular step [°]", i.yaw_step_deg,
-                                          min=0.1, max=90.0, step=0.5,
-                                          hint="grid: coarse heading step; also a manual refine's first step")
-            self.num_xy = gui.add_number("Position step [m]", i.xy_step, min=0.01, step=0.05,
-                                         hint="grid: coarse grid step; also a manual refine's first step")
-            self.dd_method = gui.add_dropdown("Method", METHODS, initial_value=i.method,
-                                              hint="bnb: exact branch and bound; grid: the seed's coarse grid")
-            self.num_topk = gui.add_number("Top K", i.top_k, min=1, max=50, step=1,
-                                           hint="hypotheses returned")
-            self.dd_region = gui.add_dropdown("Region", ("Whole map", "Box"),
-                                              hint="where the robot may be")
-            self.btn_box = gui.add_button("Draw box (2 clicks)")
-            self.btn_run = gui.add_button("Run search", color="green")
-            self.btn_cancel = gui.add_button("Cancel", color="red", disabled=True)
-            self.progress = gui.add_progress_bar(0.0)
-            self.md_status = gui.add_markdown("Ready.")
+        self.folder = gui.add_folder(self._label(), order=ORDER["search"], expand_by_default=False)
+        with self.folder:
+            self.dd_region = gui.add_dropdown("Region", ("Whole map", "Box"), hint="where the robot may be")
+            self.btn_box = gui.add_button("Draw box (2 clicks)", hint="or drag the box in the map")
+            self.html_prompt = gui.add_html("", visible=False)
+            self.num_topk = gui.add_number("Top K", i.top_k, min=1, max=50, step=1, hint="hypotheses returned")
+            with gui.add_folder("Advanced", expand_by_default=False):
+                self.num_sr = gui.add_number("σ_r [m]", i.sigma_r, min=0.0, step=0.001,
+                                             hint="range noise of the lidar")
+                self.num_st = gui.add_number("σ_θ [rad]", i.sigma_theta, min=0.0, step=0.0005,
+                                             hint="beam angle noise")
+                self.num_sm = gui.add_number("σ_map [m]", i.sigma_map, min=0.0, step=0.005,
+                                             hint="map uncertainty, about one cell")
+                self.dd_loss = gui.add_dropdown("Loss", tuple(LOSSES), initial_value=i.loss,
+                                                hint="truncated/mixture bound the cost of clutter")
+                self.num_yaw = gui.add_number("Angular step [°]", i.yaw_step_deg, min=0.1, max=90.0, step=0.5,
+                                              hint="grid: coarse heading step; also a manual refine's first step")
+                self.num_xy = gui.add_number("Position step [m]", i.xy_step, min=0.01, step=0.05,
+                                             hint="grid: coarse grid step; also a manual refine's first step")
+                self.dd_method = gui.add_dropdown("Method", METHODS, initial_value=i.method,
+                                                  hint="bnb: exact branch and bound; grid: the seed's coarse grid")
+                gui.add_markdown("Defaults: the library's (`Settings()`).")
         for handle in (self.num_sr, self.num_st, self.num_sm, self.dd_loss, self.num_yaw,
                        self.num_xy, self.dd_method, self.num_topk):
             handle.on_update(lambda _: self._store_inputs())
@@ -60,6 +71,12 @@ class SearchPanel:
         self.btn_run.on_click(self._on_run)
         self.btn_cancel.on_click(lambda _: self.host.worker.cancel())
 
+    def _label(self) -> str:
+        state = self.host.state
+        changed = state.inputs != SearchInputs.defaults()
+        where = "whole map" if state.region is None else "box"
+        return f"Search settings · {where}, top {state.inputs.top_k}" + (", changed" if changed else "")
+
     def _store_inputs(self) -> None:
         """Copy the settings widgets into the state (checked when a search or refine uses them)."""
         self.host.state.set_inputs(SearchInputs(
@@ -67,14 +84,22 @@ class SearchPanel:
             sigma_map=float(self.num_sm.value), loss=str(self.dd_loss.value),
             yaw_step_deg=float(self.num_yaw.value), xy_step=float(self.num_xy.value),
             method=str(self.dd_method.value), top_k=int(self.num_topk.value)))
+        self.folder.label = self._label()
 
     # ------------------------------------------------------------------ region
     def show_region(self) -> None:
-        """Show the state's region: the dropdown and the box in the scene."""
+        """Show the state's region: the dropdown, the folder's title and the box in the scene."""
         state = self.host.state
         with state.lock:
             set_value(self.dd_region, "Whole map" if state.region is None else "Box")
             draw.draw_region(self.host.scene, state.region)
+            self.folder.label = self._label()
+
+    def show_prompt(self, text: str) -> None:
+        """The box gesture's prompt under **Draw box** (hidden when ``text`` is empty)."""
+        if text:
+            self.html_prompt.content = legend.prompt(text)
+        self.html_prompt.visible = bool(text)
 
     def _on_region_choice(self, ev: viser.GuiEvent[Any]) -> None:
         if ev.client is None:  # set from Python by `show_region`
@@ -83,7 +108,7 @@ class SearchPanel:
         with state.lock:
             if self.dd_region.value == "Whole map":
                 state.set_region(None)
-                draw.draw_region(self.host.scene, None)
+                self.show_region()
             elif state.region is None:
                 self.host.set_mode("box", ev.client)
 
@@ -96,37 +121,41 @@ class SearchPanel:
 
     def run(self, client: viser.ClientHandle | None) -> None:
         """What **Run search** does: start a search unless one runs or the inputs are bad."""
-        notice: tuple[str, str, Color]
+        message: Message
         with self.host.state.lock:  # one consistent snapshot: `Host.set_map` changes it under the lock
             self._store_inputs()
             try:
                 job = self.host.state.search_job()
             except LocalizerError as err:
-                notice = ("Settings rejected", str(err), "red")
+                message = from_error("Settings rejected", err)
             else:
                 if not job.scans:
-                    notice = ("No scans", "upload a scan file first", "red")
+                    message = Message("No scans", "Upload a scan file first (Scans, below).")
                 elif self._start(job, client):
                     return
                 else:
-                    notice = ("Search running", "wait for it or press Cancel", "yellow")
-        self.host.notify(client, *notice)
+                    message = Message("Search running", "Wait for it or press Cancel.", color="yellow")
+        self.host.tell(client, message)
 
     def _start(self, job: SearchJob, client: viser.ClientHandle | None) -> bool:
         """Start the search of ``job`` in the worker; returns whether it started."""
 
         def work(progress: Progress) -> Hypotheses:
-            self.btn_run.disabled, self.btn_cancel.disabled = True, False
-            while not warmup.KERNELS_WARM.wait(0.1):  # share the CPU with no half-done warm-up
-                if not progress(0.0, "loading the search kernels"):
+            self.btn_run.disabled, self.btn_cancel.visible = True, True
+            self.progress.visible = True
+            while not warmup.KERNELS_WARM.wait(0.25):  # share the CPU with no half-done warm-up
+                if not progress(0.0, WAITING):
                     raise SearchCancelled("search cancelled")
             progress(0.0, "starting")
             return localize(job.prepared, job.scans, job.settings, T_base_lidar=job.T_base_lidar,
                             progress=progress)
 
         def on_progress(fraction: float, stage: str) -> None:
-            set_value(self.progress, float(np.clip(100.0 * fraction, 0.0, 100.0)))
-            self.md_status.content = f"Searching: {stage} ({fraction:.0%})"
+            waiting = stage == WAITING
+            self.progress.animated = waiting
+            set_value(self.progress, 100.0 if waiting else float(np.clip(100.0 * fraction, 0.0, 100.0)))
+            self.md_status.content = (warmup.waiting_text(warmup.seconds_so_far()) if waiting
+                                      else f"Searching: {stage} ({fraction:.0%})")
 
         def on_done(hyps: Hypotheses) -> None:
             state = self.host.state
@@ -141,12 +170,13 @@ class SearchPanel:
                 t = hyps.timing.get("total_s", float("nan"))
                 self.md_status.content = f"Done in {t:.2f} s: {len(hyps.candidates)} candidates."
             if hyps.ambiguous:
-                self.host.notify(client, "Ambiguous result", hyps.ambiguity_note, color="yellow")
+                self.host.tell(client, Message("Ambiguous result", hyps.ambiguity_note, color="yellow"))
 
         def on_error(message: str) -> None:
             self._ended()
-            self.md_status.content = f"Search failed: {message}"
-            self.host.notify(client, "Search failed", message)
+            self.md_status.content = "Search failed: see the message below."
+            self.host.tell(client, Message("Search failed", "The search stopped with an error; "
+                                           "the page keeps what it had.", message))
 
         def on_cancelled() -> None:
             self._ended()
@@ -156,4 +186,5 @@ class SearchPanel:
         return self.host.worker.start(work, on_progress, on_done, on_error, on_cancelled)
 
     def _ended(self) -> None:
-        self.btn_run.disabled, self.btn_cancel.disabled = False, True
+        self.btn_run.disabled, self.btn_cancel.visible = False, False
+        self.progress.animated = False
