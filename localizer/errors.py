@@ -57,6 +57,10 @@ class OutputError(LocalizerError):
     """A file that globloc will not write: a device, a folder, a symlink loop, ..."""
 
 
+class RosError(LocalizerError):
+    """ROS 2 support missing (the ``globloc[ros]`` extra), a bad message, or a graph problem."""
+
+
 def _escape(ch: str) -> str:
     if ch in _ESCAPES:
         return _ESCAPES[ch]

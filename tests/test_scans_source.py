@@ -241,6 +241,7 @@ def test_format_bag_suffix() -> None:
         Format.DB3: ".db3",
         Format.MCAP: ".mcap",
         Format.BAG_DIR: None,
+        Format.PCD: None,
     }
 
 

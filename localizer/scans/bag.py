@@ -22,17 +22,20 @@ from .._yaml import Refused, TooManyNodes, load_document
 from ..errors import ScanError, shown
 from ..geometry import Pose
 from .bagio import _call, _field, _guarded, _open_bag
+from .cloudbag import _read_clouds
 from .common import ScanRead, _count_mismatch, _make_scan
 from .laserscan import LaserScan
+from .pointcloud import CloudConfig
 from .source import Format, Input, ScanBudget, ScanSource, _check_file, _check_size, open_input
 from .tf import _lidar_mount, _read_static_tf
 
 _LASERSCAN_TYPE = "sensor_msgs/msg/LaserScan"
+_CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
 _BAG_FORMATS = {".bag": Format.BAG1, ".db3": Format.DB3, ".mcap": Format.MCAP}
 _LOOKS_LIKE = {Format.CARMEN: "a CARMEN log", Format.ECHO: "a YAML echo dump"}
 
 
-def read_bag(source: ScanSource, topic: str | None = None) -> ScanRead:
+def read_bag(source: ScanSource, topic: str | None = None, cloud: CloudConfig | None = None) -> ScanRead:
     """Read the ``sensor_msgs/LaserScan`` messages of a ROS 1 or ROS 2 bag.
 
     Parameters
@@ -43,7 +46,10 @@ def read_bag(source: ScanSource, topic: str | None = None) -> ScanRead:
         alone). An upload must be a ``.bag``, ``.db3`` or ``.mcap`` file.
     topic : str, optional
         The topic to read (a missing leading ``/`` is tolerated). Without it the bag must
-        have exactly one LaserScan topic.
+        have exactly one LaserScan topic, or none and one ``sensor_msgs/PointCloud2`` topic.
+    cloud : CloudConfig, optional
+        For a PointCloud2 topic: the height band that cuts each cloud to a planar scan
+        (`localizer.scans.pointcloud`); the lidar's height comes from ``/tf_static``.
 
     Returns
     -------
@@ -101,11 +107,11 @@ def list_scan_topics(source: ScanSource) -> list[str]:
         return _scan_topics(_call(inp.label, bag, getattr, reader, "topics"))
 
 
-def _read_bag(inp: Input, topic: str | None = None) -> ScanRead:
+def _read_bag(inp: Input, topic: str | None = None, cloud: CloudConfig | None = None) -> ScanRead:
     """The bag reader of the `read_scans` registry (see `read_bag`)."""
     warnings: list[str] = []
     with _bag_at(inp) as bag:
-        scans = _read_bag_at(bag, topic, inp.label, warnings)
+        scans = _read_bag_at(bag, topic, inp.label, warnings, cloud)
         fmt = Format.BAG_DIR if bag.is_dir() else _BAG_FORMATS[bag.suffix]
     return ScanRead(tuple(scans), tuple(warnings), fmt, inp.label)
 
@@ -164,18 +170,19 @@ def _resolve_dir(path: Path, label: str) -> Path:
     raise ScanError(f"{label}: folder is not a ROS 2 bag (no metadata.yaml)")
 
 
-def _scan_topics(topics: Mapping[str, Any]) -> list[str]:
-    """Sorted names of the LaserScan topics."""
-    return sorted(name for name, info in topics.items() if info.msgtype == _LASERSCAN_TYPE)
+def _scan_topics(topics: Mapping[str, Any], types: tuple[str, ...] = (_LASERSCAN_TYPE, _CLOUD_TYPE)) -> list[str]:
+    """Sorted names of the LaserScan (and PointCloud2) topics."""
+    return sorted(name for name, info in topics.items() if info.msgtype in types)
 
 
 def _pick_topic(topics: Mapping[str, Any], topic: str | None, label: str) -> str:
-    """The LaserScan topic to read, by name or as the only one."""
+    """The LaserScan (or PointCloud2) topic to read, by name or as the only one."""
     scan_topics = _scan_topics(topics)
     listed = ", ".join(scan_topics) or "none"
     if topic is None:
-        if len(scan_topics) == 1:
-            return scan_topics[0]
+        lasers, clouds = _scan_topics(topics, (_LASERSCAN_TYPE,)), _scan_topics(topics, (_CLOUD_TYPE,))
+        if len(lasers) == 1 or (not lasers and len(clouds) == 1):
+            return (lasers or clouds)[0]
         if not scan_topics:
             others = ", ".join(f"{n} [{i.msgtype}]" for n, i in sorted(topics.items()))
             raise ScanError(f"{label}: no {_LASERSCAN_TYPE} topic (topics: {others or 'none'})")
@@ -184,20 +191,24 @@ def _pick_topic(topics: Mapping[str, Any], topic: str | None, label: str) -> str
         )
     for name in (topic, "/" + topic.lstrip("/"), topic.lstrip("/")):
         if name in topics:
-            if topics[name].msgtype != _LASERSCAN_TYPE:
+            if topics[name].msgtype not in (_LASERSCAN_TYPE, _CLOUD_TYPE):
                 raise ScanError(
-                    f"{label}: topic {name} is {topics[name].msgtype}, not {_LASERSCAN_TYPE}"
+                    f"{label}: topic {name} is {topics[name].msgtype}, not {_LASERSCAN_TYPE} or {_CLOUD_TYPE}"
                 )
             return name
     raise ScanError(f"{label}: no topic {topic} in the bag (LaserScan topics: {listed})")
 
 
-def _read_bag_at(bag: Path, topic: str | None, label: str, warnings: list[str]) -> list[LaserScan]:
+def _read_bag_at(
+    bag: Path, topic: str | None, label: str, warnings: list[str], cloud: CloudConfig | None = None
+) -> list[LaserScan]:
     """Read the LaserScan messages of the resolved bag at ``bag``, appending to ``warnings``."""
     with _open_bag(bag, label) as reader:
         topics = _call(label, bag, getattr, reader, "topics")
         name = _pick_topic(topics, topic, label)
         static_tf = _read_static_tf(reader, topics, label, bag)
+        if topics[name].msgtype == _CLOUD_TYPE:
+            return _read_clouds(reader, topics[name], name, (label, bag), static_tf, warnings, cloud)
         T_cache: dict[str, Pose | None] = {}
         scans: list[LaserScan] = []
         mismatched = 0

@@ -14,6 +14,7 @@ from .bag import _read_bag
 from .carmen import _read_carmen
 from .common import ScanRead, _require_valid
 from .echo import _read_echo
+from .pointcloud import CloudConfig, _read_pcd
 from .source import Format, Input, ScanSource, open_input
 
 _Reader = Callable[[Input, "str | None"], ScanRead]
@@ -26,9 +27,21 @@ _READERS: dict[Format, _Reader] = {
     Format.MCAP: _read_bag,
     Format.BAG_DIR: _read_bag,
 }
+_CloudReader = Callable[[Input, "str | None", "CloudConfig | None"], ScanRead]
 
 
-def read_scans(source: ScanSource, topic: str | None = None) -> ScanRead:
+def _read_pcd_file(inp: Input, topic: str | None, cloud: CloudConfig | None) -> ScanRead:
+    return _read_pcd(inp, cloud)
+
+
+#: The formats that may hold a 3-D cloud (cut to a planar scan) take its `CloudConfig` too.
+_CLOUD_READERS: dict[Format, _CloudReader] = {
+    Format.PCD: _read_pcd_file,
+    **{fmt: _read_bag for fmt in (Format.BAG1, Format.DB3, Format.MCAP, Format.BAG_DIR)},
+}
+
+
+def read_scans(source: ScanSource, topic: str | None = None, cloud: CloudConfig | None = None) -> ScanRead:
     """Read every scan in a file, bag folder or upload, detecting the format.
 
     Parameters
@@ -38,8 +51,11 @@ def read_scans(source: ScanSource, topic: str | None = None) -> ScanRead:
         ``.mcap``), a CARMEN log (plain or gzip) or a ``ros2 topic echo`` YAML dump; or
         an `Upload` of one file (a ROS 2 bag must then be one ``.db3`` or ``.mcap``).
     topic : str, optional
-        The ``sensor_msgs/LaserScan`` topic to read from a bag. Not needed when the bag
-        has one; ignored by the other formats.
+        The ``sensor_msgs/LaserScan`` (or ``PointCloud2``) topic to read from a bag. Not
+        needed when the bag has one; ignored by the other formats.
+    cloud : CloudConfig, optional
+        How a 3-D cloud (a ``.pcd`` file, a bag's ``PointCloud2``) is cut to a planar scan:
+        the height band in the base frame (`localizer.scans.pointcloud`).
 
     Returns
     -------
@@ -66,4 +82,7 @@ def read_scans(source: ScanSource, topic: str | None = None) -> ScanRead:
     temporary copy, removed before returning; text formats are parsed in memory.
     """
     inp = open_input(source)
+    cloud_reader = _CLOUD_READERS.get(inp.format)
+    if cloud_reader is not None:
+        return _require_valid(cloud_reader(inp, topic, cloud))
     return _require_valid(_READERS[inp.format](inp, topic))

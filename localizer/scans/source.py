@@ -48,6 +48,7 @@ _CARMEN_LINE = re.compile(
     rb"^(?:FLASER|RLASER|ROBOTLASER\d|RAWLASER\d|ODOM|PARAM|NEFF|SYNC|TRUEPOS|LASER\d)[ \t]",
     re.MULTILINE,
 )
+_PCD_HEAD = re.compile(rb"\A(?:[ \t]*(?:#[^\n]*)?\r?\n)*(?:VERSION|FIELDS)[ \t]")
 _ECHO_KEY = re.compile(
     rb"^(?:header|angle_min|angle_max|angle_increment|range_max|ranges)[ \t]*:", re.MULTILINE
 )
@@ -58,7 +59,8 @@ class Format(enum.Enum):
 
     ``ECHO``: a ``ros2 topic echo`` / ``rostopic echo`` YAML dump; ``CARMEN``: a CARMEN
     log; ``BAG1``: a ROS 1 ``.bag``; ``DB3`` and ``MCAP``: one ROS 2 storage file;
-    ``BAG_DIR``: a ROS 2 bag folder (or its ``metadata.yaml``).
+    ``BAG_DIR``: a ROS 2 bag folder (or its ``metadata.yaml``); ``PCD``: a PCL point
+    cloud (a 3-D lidar, cut to a planar scan by `localizer.scans.pointcloud`).
     """
 
     ECHO = "echo"
@@ -67,6 +69,7 @@ class Format(enum.Enum):
     DB3 = "db3"
     MCAP = "mcap"
     BAG_DIR = "bag_dir"
+    PCD = "pcd"
 
     @property
     def bag_suffix(self) -> str | None:
@@ -84,6 +87,7 @@ _FORMAT_BY_SUFFIX = {
     ".gz": Format.CARMEN,
     ".yaml": Format.ECHO,
     ".yml": Format.ECHO,
+    ".pcd": Format.PCD,
 }
 
 
@@ -249,8 +253,9 @@ def sniff(head: bytes, name: str, label: str) -> Format:
     (a compressed bag is an error) with the suffix before ``.gz``; for text (no NUL byte),
     ``metadata.yaml`` or ``rosbag2_bagfile_information``, then ``# CARMEN`` or a CARMEN
     message keyword at a line start, then a LaserScan key at a line start; last the suffix
-    (``.bag``, ``.db3``, ``.mcap``, ``.log``/``.clf``/``.gz``, ``.yaml``/``.yml``; never a
-    bag suffix for gzip data).
+    (``.bag``, ``.db3``, ``.mcap``, ``.log``/``.clf``/``.gz``, ``.yaml``/``.yml``, ``.pcd``;
+    never a bag suffix for gzip data). A PCD header (comment lines, then ``VERSION`` or
+    ``FIELDS``) is recognised before the text formats, since binary PCD data holds NULs.
     """
     if not head:
         raise ScanError(f"{label}: empty file")
@@ -261,6 +266,8 @@ def sniff(head: bytes, name: str, label: str) -> Format:
         return Format.DB3
     if head.startswith(_MCAP_MAGIC):
         return Format.MCAP
+    if _PCD_HEAD.match(head):
+        return Format.PCD
     text = head
     gz = head.startswith(_GZIP_MAGIC)
     if gz:
@@ -285,7 +292,7 @@ def sniff(head: bytes, name: str, label: str) -> Format:
         return found
     raise ScanError(
         f"{label}: unknown scan format (expected a ROS 1 .bag, a ROS 2 bag folder, .db3 "
-        "or .mcap, a CARMEN log, or a `ros2 topic echo` YAML dump)"
+        "or .mcap, a CARMEN log, a `ros2 topic echo` YAML dump, or a .pcd point cloud)"
     )
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -28,9 +28,32 @@ _TILT_WARN_RAD = 0.05
 
 @dataclass(frozen=True)
 class _StaticTf:
-    """``/tf_static`` as a forest: each child frame's parent and planar pose in it."""
+    """``/tf_static`` as a forest: each child frame's parent and planar pose in it.
+
+    ``height`` holds each child's z in its parent [m], for the height band of a 3-D
+    lidar (`localizer.scans.pointcloud`).
+    """
 
     parent: dict[str, tuple[str, Pose, float]]
+    height: dict[str, float] = field(default_factory=dict)
+
+    def z_to_root(self, frame: str) -> tuple[str, float]:
+        """``(root, z of frame above root)``, summing the links' z (exact while they are level)."""
+        z = 0.0
+        seen = {frame}
+        while frame in self.parent:
+            z += self.height.get(frame, 0.0)
+            frame = self.parent[frame][0]
+            if frame in seen:
+                break
+            seen.add(frame)
+        return frame, z
+
+    def lidar_height(self, base: str, lidar: str) -> float | None:
+        """The height of ``lidar`` above ``base`` [m], or ``None`` when they are not connected."""
+        root_l, z_l = self.z_to_root(lidar)
+        root_b, z_b = self.z_to_root(base)
+        return z_l - z_b if root_l == root_b else None
 
     def to_root(self, frame: str) -> tuple[str, Pose, float]:
         """``(root, T_root_frame, largest tilt on the way)``."""
@@ -80,33 +103,41 @@ def _read_static_tf(
     info = topics.get("/tf_static")
     if info is None or info.msgtype not in _TF_TYPES:
         return None
-    parent: dict[str, tuple[str, Pose, float]] = {}
+    static_tf = _StaticTf({})
     where = f"{label}: /tf_static"
     messages = _guarded(reader.messages(connections=info.connections), label, bag)
     for connection, _, raw in messages:
         msg = _call(label, bag, reader.deserialize, raw, connection.msgtype)
-        for tf in _field(msg, "transforms", where):
-            child = _frame(_field(tf, "child_frame_id", where))
-            frame = _frame(_field(_field(tf, "header", where), "frame_id", where))
-            transform = _field(tf, "transform", where)
-            t = _field(transform, "translation", where)
-            q = _field(transform, "rotation", where)
-            link = f"transform {shown(frame)} -> {shown(child)}"
-            try:
-                qx, qy, qz, qw = (float(_field(q, c, where)) for c in "xyzw")
-                norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-                pose = (float(_field(t, "x", where)), float(_field(t, "y", where)))
-            except (TypeError, ValueError, OverflowError):
-                raise ScanError(f"{where}: {link} is not made of numbers") from None
-            if not math.isfinite(norm) or norm == 0.0:
-                raise ScanError(f"{where}: {link} has a bad rotation")
-            qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
-            tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
-            if not all(math.isfinite(v) for v in pose):
-                raise ScanError(f"{where}: {link} is not finite")
-            check_pose(link, (*pose, 0.0), where=f"{where}: ", error=ScanError)
-            parent[child] = (frame, (*pose, quaternion_to_yaw(qx, qy, qz, qw)), tilt)
-    return _StaticTf(parent)
+        _add_transforms(static_tf, msg, where)
+    return static_tf
+
+
+def _add_transforms(static_tf: _StaticTf, msg: object, where: str) -> None:
+    """Add the transforms of one ``tf2_msgs/TFMessage`` (from a bag, or live) to ``static_tf``."""
+    for tf in _field(msg, "transforms", where):
+        child = _frame(_field(tf, "child_frame_id", where))
+        frame = _frame(_field(_field(tf, "header", where), "frame_id", where))
+        transform = _field(tf, "transform", where)
+        t = _field(transform, "translation", where)
+        q = _field(transform, "rotation", where)
+        link = f"transform {shown(frame)} -> {shown(child)}"
+        try:
+            qx, qy, qz, qw = (float(_field(q, c, where)) for c in "xyzw")
+            norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+            pose = (float(_field(t, "x", where)), float(_field(t, "y", where)))
+            z = float(_field(t, "z", where))
+        except (TypeError, ValueError, OverflowError):
+            raise ScanError(f"{where}: {link} is not made of numbers") from None
+        if not math.isfinite(norm) or norm == 0.0:
+            raise ScanError(f"{where}: {link} has a bad rotation")
+        qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+        tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
+        if not all(math.isfinite(v) for v in (*pose, z)):
+            raise ScanError(f"{where}: {link} is not finite")
+        check_pose(link, (*pose, 0.0), where=f"{where}: ", error=ScanError)
+        check_pose(f"{link} z", (z, 0.0, 0.0), where=f"{where}: ", error=ScanError)
+        static_tf.parent[child] = (frame, (*pose, quaternion_to_yaw(qx, qy, qz, qw)), tilt)
+        static_tf.height[child] = z
 
 
 def _lidar_mount(
