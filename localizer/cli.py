@@ -121,8 +121,8 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     loc = sub.add_parser("localize", help="find the robot's pose in a map from laser scans")
-    loc.add_argument("--map", required=True, type=Path, help="map_server YAML")
-    loc.add_argument("--scan", required=True, type=Path, action="append", help="scan file (repeat)")
+    loc.add_argument("--map", type=Path, default=None, help="map_server YAML (required unless --ros)")
+    loc.add_argument("--scan", type=Path, action="append", help="scan file (repeat; required unless --ros)")
     loc.add_argument("--topic", default=None, help="LaserScan topic in a bag")
     loc.add_argument("--lidar-pose", type=float, nargs=3, metavar=("X", "Y", "YAW"),
                      help="base→lidar static transform [m, m, rad]")
@@ -132,6 +132,10 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
                           "symlink is written through, a missing folder is created)")
     _add_model_args(loc)
     add_limit_args(loc)
+    from .ros.cli import add_cloud_args, add_ros_args
+
+    add_cloud_args(loc)
+    add_ros_args(loc, headless=True)
 
     bench = sub.add_parser("bench", help="success rate and timing on logs with corrected poses")
     bench.add_argument("--log", type=Path, action="append", help="CARMEN log (repeat); default: the four shared logs")
@@ -244,10 +248,17 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     settings = _settings(args)
     lidar = check_lidar_pose("--lidar-pose", args.lidar_pose) if args.lidar_pose else None
     target = check_target(args.out) if args.out else None  # fail before the search, not after
-    grid = load_map(args.map)
-    scans = []
-    for path in args.scan:
-        read = read_scans(path, topic=args.topic)
+    from .ros.cli import cloud_config, finish_ros, ros_inputs
+
+    link = None
+    if args.ros:
+        link, grid, scans = ros_inputs(args, load_map)
+    elif args.map is None or not args.scan:
+        raise ConfigError("localize needs --map and --scan (or --ros, for a live robot)")
+    else:
+        grid, scans = load_map(args.map), []
+    for path in args.scan if not args.ros else []:
+        read = read_scans(path, topic=args.topic, cloud=cloud_config(args))
         for warning in read.warnings:
             _warn(warning)
         scans += list(read)
@@ -265,6 +276,8 @@ def _cmd_localize(args: argparse.Namespace) -> int:
             _OUT.print(f"wrote {args.out}; publish it with:")
             msg_type = "geometry_msgs/msg/PoseWithCovarianceStamped"
             _OUT.print(f'  ros2 topic pub --once /initialpose {msg_type} "$(cat {args.out})"')
+    if link is not None:
+        finish_ros(link, hyps, grid, args.publish)
     _OUT.flush()
     return 0
 
