@@ -99,8 +99,8 @@ def ros_inputs(
             checks = (("a map", have_map), (f"{args.ros_scans} scans", status.scans_kept >= args.ros_scans))
             missing = [what for what, ok in checks if not ok]
             hint = status.hints[0] if status.hints else "; ".join(status.lines()[1:3])
-            raise RosError(f"no {' and '.join(missing)} within {args.ros_timeout:g} s on ROS domain "
-                           f"{status.domain_id}: {hint}")
+            raise RosError(f"waited {args.ros_timeout:g} s on ROS domain {status.domain_id} for "
+                           f"{' and '.join(missing)}: {hint}")
         used = grid if grid is not None else link.map()
         if used is None:
             raise RosError(f"no map on {args.map_topic}")

@@ -75,8 +75,8 @@ class CloudConfig:
         if not 0.0 <= self.range_min < self.range_max <= limits.RANGE_M:
             raise ConfigError(f"need 0 <= range_min < range_max <= {limits.RANGE_M:g} m, "
                               f"got {self.range_min}, {self.range_max}")
-        if isinstance(self.beams, bool) or not isinstance(self.beams, int) or not 8 <= self.beams <= 100_000:
-            raise ConfigError(f"beams must be an integer in 8..100000, got {shown(self.beams)}")
+        if isinstance(self.beams, bool) or not isinstance(self.beams, int) or not 4 <= self.beams <= 100_000:
+            raise ConfigError(f"beams must be an integer in 4..100000, got {shown(self.beams)}")
 
 
 def cloud_to_scan(
