@@ -62,15 +62,20 @@ def fit_bounds(
 
 
 def fit_when_ready(client: viser.ClientHandle, fit: Callable[[viser.ClientHandle], None]) -> None:
-    """Call ``fit(client)`` once, when the new page first reports its camera (and canvas size)."""
-    fitted = threading.Event()
+    """Call ``fit(client)`` once, when the new page first reports its camera (and canvas size).
+
+    A page may report before this runs (the connect callback waits for a thread of
+    viser's pool, which a busy machine is slow to give): then it fits at once.
+    """
+    once = threading.Lock()
 
     def on_camera(_: viser.CameraHandle) -> None:
-        if not fitted.is_set():
-            fitted.set()
+        if once.acquire(blocking=False):
             fit(client)
 
     client.camera.on_update(on_camera)
+    if client.camera.update_timestamp > 0.0:
+        on_camera(client.camera)
 
 
 def is_level(wxyz: np.ndarray) -> bool:

@@ -3,7 +3,8 @@
 1. Times ``globloc serve`` (a subprocess, as a user starts it) until the candidates are
    on screen in headless Chromium: start, page load, **Run search**, table shown.
 2. Starts the app in-process, runs the search, selects candidate #1 and saves
-   ``docs/screenshot.png`` (ellipses and wedges drawn ×20).
+   ``docs/screenshot.png`` (ellipses and wedges at the page's automatic scale, which it
+   states under the table).
 
 Needs Debian's chromium at ``/usr/bin/chromium``. Run: ``.venv/bin/python scripts/screenshot.py``;
 ``--size 1366x768 --out /tmp/shot.png --no-timing`` takes only a screenshot, of another size
@@ -30,7 +31,7 @@ from app.server import start  # noqa: E402
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-VIEW_W, VIEW_H = 1600, 1000
+VIEW_W, VIEW_H = 1366, 768
 OUT = ROOT / "docs" / "screenshot.png"
 
 
@@ -47,6 +48,16 @@ def _dismiss_webgl_notice(page: Page, timeout_ms: float = 3000) -> None:
         notice.locator("button").first.click()
     except Exception:  # no notice in a hardware-accelerated browser
         pass
+
+
+def _close_notices(page: Page) -> None:
+    """Close every notification (they sit over the map's top-left corner)."""
+    buttons = page.locator(".mantine-Notification-root button")
+    for _ in range(buttons.count()):
+        try:
+            buttons.first.click(timeout=2000)
+        except Exception:  # gone by itself meanwhile
+            break
 
 
 def time_serve_to_candidates() -> dict[str, float]:
@@ -90,12 +101,13 @@ def save_screenshot(out: Path = OUT, width: int = VIEW_W, height: int = VIEW_H) 
             page = browser.new_page(viewport={"width": width, "height": height})
             page.goto(f"http://127.0.0.1:{app.server.get_port()}")
             _dismiss_webgl_notice(page)
-            app.candidates_panel.num_scale.value = 20.0
             _run_search_and_wait(page)
-            app.select(0)
-            page.get_by_text("▶#1").scroll_into_view_if_needed()
+            deadline = time.monotonic() + 30.0
+            while app.state.m_per_px is None and time.monotonic() < deadline:
+                time.sleep(0.1)  # the page has reported its camera: the view is fitted
             time.sleep(3.0)
-            _dismiss_webgl_notice(page, timeout_ms=500)  # when it came after the first look
+            _close_notices(page)
+            time.sleep(1.0)
             out.parent.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(out))
             browser.close()

@@ -182,6 +182,22 @@ def test_draw_box_prompts_next_to_its_button_and_takes_a_drag(app: GloblocApp, p
     wait_until(lambda: app.state.region is None, what="the whole map again")
 
 
+def test_the_heat_map_has_a_legend_in_metres(app: GloblocApp, page) -> None:
+    open_folder(page, "Map · ")
+    legend = page.get_by_text("Distance to the nearest wall: 0 m", exact=False)
+    assert not legend.is_visible()
+    page.get_by_label("Show distance field").check()
+    legend.wait_for(timeout=10000)
+    assert "2 m or more" in legend.inner_text()
+    wait_until(lambda: "/map/edt" in app.scene._handle_from_node_name, what="the heat map image")
+    settle(page)
+    rgb = screenshot_rgb(page)[:, : int(panel_left(page))]
+    # inferno: near walls black-purple, 2 m+ pale yellow; the occupancy image has neither
+    assert colour_mask(rgb, (252, 255, 164), tol=30).sum() > 500
+    page.get_by_label("Show distance field").uncheck()
+    legend.wait_for(state="hidden", timeout=10000)
+
+
 def test_a_left_drag_pans_and_the_view_stays_top_down(app: GloblocApp, page) -> None:
     client = _client(app)
     before = np.asarray(client.camera.position).copy()
