@@ -150,6 +150,13 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
                        help="run every case with both methods (bnb and grid): times, EDT lookups, agreement")
     bench.add_argument("--exhaustive", type=int, default=0, metavar="N",
                        help="with --compare, also score every leaf for the first N cases per map (slow)")
+    bench.add_argument("--variants", metavar="NAMES", default=None,
+                       help="corrupt the scans as real robots see them and score the verdicts: 'all' or a "
+                            "comma list of clean, clutter, fov90, mount_x, mount_yaw, stationary, moving, cross")
+    bench.add_argument("--before", action="store_true",
+                       help="with --variants, also run each case as before the ray model and verdicts (issue 8)")
+    bench.add_argument("--json", type=Path, default=None, metavar="FILE",
+                       help="with --variants, write every case and the summary rows to FILE as JSON")
     _add_model_args(bench)
     add_limit_args(bench)
 
@@ -204,8 +211,14 @@ def _print_human(hyps: Hypotheses) -> None:
             f"{k:>2} {c.pose[0]:9.3f} {c.pose[1]:9.3f} {math.degrees(c.pose[2]):7.2f} "
             f"{sx:>7} {sy:>7} {st:>6} {c.probability:6.3f} {c.inlier_fraction:5.2f}"
         )
-    if hyps.ambiguous:
-        out(f"AMBIGUOUS: {hyps.ambiguity_note}")
+    for reason in hyps.ambiguity_reasons:
+        out(f"AMBIGUOUS ({reason.code}): {reason.text}")
+    for reason in hyps.consistency_reasons:
+        out(f"NOT CONSISTENT WITH THIS MAP ({reason.code}): {reason.text}")
+    if hyps.moved and hyps.stack is not None:
+        out(f"MOVED: {hyps.stack.note}")
+    if hyps.trusted:
+        out("verdict: trusted (one clear pose that explains the scan)")
     t = hyps.timing
     out(f"time: total {t['total_s']:.3f} s (EDT {t['edt_s']:.3f}, search {t['search_s']:.3f}, "
         f"covariance {t['covariance_s']:.3f})")
@@ -298,8 +311,36 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise ConfigError(f"--cases must be >= 1, got {args.cases}")
     if args.exhaustive < 0 or (args.exhaustive and not args.compare):
         raise ConfigError(f"--exhaustive N needs --compare and N >= 0, got {args.exhaustive}")
+    if args.variants is not None:
+        return _bench_variants(args, logs)
+    if args.before or args.json:
+        raise ConfigError("--before and --json go with --variants")
     _OUT.print(run_bench(logs, args.out_dir, args.cases, args.seed, _settings(args),
                          sim_maps=sim_maps, compare=args.compare, exhaustive=args.exhaustive))
+    _OUT.flush()
+    return 0
+
+
+def _bench_variants(args: argparse.Namespace, logs: Sequence[Path]) -> int:
+    """``globloc bench --variants``: the variant table after (and before) issue 8's verdicts."""
+    from .bench.variants import VARIANTS, echo_case, format_variants, run_variants, variant_rows
+    from .fileio import atomic_write, check_target
+    from .hypotheses import json_safe
+
+    names = list(VARIANTS) if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown or not names:
+        raise ConfigError(f"--variants: unknown {', '.join(unknown) or 'empty list'}; pick from {', '.join(VARIANTS)}")
+    target = check_target(args.json) if args.json else None
+    after, before = run_variants(logs, args.cases, args.seed, _settings(args), names, args.before, echo_case)
+    tables = {"after": variant_rows(after)} | ({"before": variant_rows(before)} if before else {})
+    for name, rows in tables.items():
+        _OUT.print(f"\n{name}:\n{format_variants(rows)}")
+    if target is not None:
+        doc = {"command": sys.argv, "tables": tables, "cases": {
+            "after": [c.to_dict() for c in after.cases],
+            **({"before": [c.to_dict() for c in before.cases]} if before else {})}}
+        atomic_write(args.json, json.dumps(json_safe(doc), allow_nan=False).encode())
     _OUT.flush()
     return 0
 

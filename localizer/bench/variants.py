@@ -321,7 +321,7 @@ def variant_rows(bench: VariantBench) -> list[dict[str, Any]]:
             "top1": sum(c.right for c in cases) / n if cases and cases[0].expect == "pose" else math.nan,
             "top5": sum(c.top5 for c in cases) / n if cases and cases[0].expect == "pose" else math.nan,
             "confidently_wrong": sum(c.confidently_wrong for c in cases),
-            "right_flagged": sum(c.right and c.flagged for c in cases) / max(len(right), 1),
+            "right_flagged": sum(c.flagged for c in right) / len(right) if right else math.nan,
             "flagged": sum(c.flagged for c in cases) / n,
             "moved": sum(c.moved for c in cases) / n,
             "inconsistent": sum(not c.consistent for c in cases) / n,
