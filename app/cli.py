@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from localizer import cli
+from localizer.ros.cli import add_cloud_args, add_ros_args, start_link
 
 STATIC_MAPS = Path(__file__).resolve().parent.parent / "static_maps"
 DEMO_MAP = STATIC_MAPS / "intel.yaml"
@@ -27,15 +28,18 @@ def add_serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
     serve.add_argument("--host", default="127.0.0.1", help="address to bind (default: localhost only)")
     serve.add_argument("--port", type=int, default=8080, help="port (the next free one if taken)")
     serve.add_argument("--out", type=Path, default=None, help="also save each export to this file")
+    add_ros_args(serve, headless=False)
+    add_cloud_args(serve)
 
 
 def run_serve(args: argparse.Namespace) -> int:
     """Start the browser tool; with no ``--map``, on the bundled demo map and scan."""
     from .server import serve
 
-    map_path = args.map or DEMO_MAP
-    scans = args.scan if args.scan is not None else ([DEMO_SCAN] if args.map is None else [])
-    serve(map_path, scans, topic=args.topic, host=args.host, port=args.port, out=args.out)
+    ros = start_link(args) if args.ros else None  # a missing extra: one line naming the install
+    map_path = args.map or (None if ros is not None else DEMO_MAP)
+    scans = args.scan if args.scan is not None else ([DEMO_SCAN] if args.map is None and ros is None else [])
+    serve(map_path, scans, topic=args.topic, host=args.host, port=args.port, out=args.out, ros=ros)
     return 0
 
 

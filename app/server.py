@@ -22,6 +22,7 @@ import numpy as np
 import viser
 
 from localizer import Hypotheses, LocalizerError, OccupancyMap, load_map, prepare, scan_endpoints_in_map
+from localizer.ros import RosLink
 from localizer.scans import read_scans
 
 from . import camera, compat
@@ -33,6 +34,7 @@ from .panels.export import ExportPanel
 from .panels.keys import Keys
 from .panels.map import MapPanel
 from .panels.messages import MessageArea
+from .panels.ros import RosPanel, waiting_map
 from .panels.scans import ScansPanel
 from .panels.search import SearchPanel
 from .state import AppState
@@ -52,6 +54,8 @@ class GloblocApp:
     state : the map and scans shown at start.
     out : when set, every export is also written there atomically.
     """
+
+    ros_panel: RosPanel | None = None  # `serve --ros`: the robot's folder (`app.panels.ros`)
 
     def __init__(self, server: viser.ViserServer, state: AppState, out: Path | None = None) -> None:
         self.server = server
@@ -208,25 +212,32 @@ class GloblocApp:
         camera.fit_when_ready(client, first_look)
 
 
-def start(map_path: Path, scans: Sequence[Path], topic: str | None = None, host: str = "127.0.0.1",
-          port: int = 8080, out: Path | None = None) -> GloblocApp:
-    """Load the inputs and start the server without blocking; raises `LocalizerError`."""
-    grid = load_map(map_path)
+def start(map_path: Path | None, scans: Sequence[Path], topic: str | None = None, host: str = "127.0.0.1",
+          port: int = 8080, out: Path | None = None, ros: RosLink | None = None) -> GloblocApp:
+    """Load the inputs and start the server without blocking; raises `LocalizerError`.
+
+    With ``ros`` (a running node) the page gets the Robot folder; without ``map_path`` it
+    waits for the robot's map.
+    """
+    grid = load_map(map_path) if map_path is not None else waiting_map()
     reads = [read_scans(path, topic=topic) for path in scans]
     state = AppState(grid, [s for r in reads for s in r], ", ".join(Path(p).name for p in scans),
                      [w for r in reads for w in r.warnings])
     server = viser.ViserServer(host=host, port=port, verbose=False)
     try:
-        return GloblocApp(server, state, out=out)
+        app = GloblocApp(server, state, out=out)
+        if ros is not None:
+            app.ros_panel = RosPanel(app, server.gui, ros, app.scans_panel.show_scans, follow_map=map_path is None)
+        return app
     except BaseException:
         server.stop()
         raise
 
 
-def serve(map_path: Path, scans: list[Path], topic: str | None = None, host: str = "127.0.0.1",
-          port: int = 8080, out: Path | None = None) -> None:
+def serve(map_path: Path | None, scans: list[Path], topic: str | None = None, host: str = "127.0.0.1",
+          port: int = 8080, out: Path | None = None, ros: RosLink | None = None) -> None:
     """Run the browser tool until Ctrl-C; prints the URL with the port actually bound."""
-    app = start(map_path, scans, topic, host, port, out)
+    app = start(map_path, scans, topic, host, port, out, ros)
     for warning in app.state.scan_warnings:
         print(f"globloc: warning: {warning}", file=sys.stderr, flush=True)
     print(f"globloc: open http://{host}:{app.server.get_port()} (Ctrl-C to stop)", flush=True)
@@ -235,6 +246,8 @@ def serve(map_path: Path, scans: list[Path], topic: str | None = None, host: str
             time.sleep(3600.0)
     finally:
         app.server.stop()
+        if ros is not None:
+            ros.close()
 
 
 __all__ = ["GloblocApp", "serve", "start"]

@@ -19,6 +19,7 @@ from localizer import ExportError, LocalizerError, Pose
 from localizer.export import amcl_initial_pose_yaml, ros2_pub_command, write_pose_yaml
 
 from ..messages import Message, from_error, no_covariance
+from .copy import copy_block
 from .host import ORDER, Host
 
 EXPORT_NAME = "initialpose.yaml"
@@ -65,6 +66,7 @@ class ExportPanel:
             self.md_yaw = gui.add_markdown("", visible=False)
             self.fold = gui.add_folder("Details: ros2 command, nav2 AMCL parameters", expand_by_default=False)
             with self.fold:
+                self.html_copy = gui.add_html("")  # copy buttons (`app.panels.copy`)
                 self.md_export = gui.add_markdown("")
         self.btn_export.on_click(self._on_export)
 
@@ -80,17 +82,22 @@ class ExportPanel:
                 message = self._refusal(err)
                 self.md_summary.content = f"Nothing to export: {message.text}"
                 self.md_export.content = f"```text\n{message.detail}\n```"
+                self.html_copy.content = ""
                 self.btn_export.disabled = True
                 return
             except LocalizerError:
                 self.md_summary.content = "Nothing to export yet: select a candidate."
                 self.md_export.content = ""
+                self.html_copy.content = ""
                 self.btn_export.disabled = True
                 return
         self.btn_export.disabled = False
         x, y, yaw = cand.pose
         self.md_summary.content = (f"Candidate #{k + 1}: x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f}° "
                                    f"→ `{EXPORT_NAME}`.")
+        snippet = amcl_initial_pose_yaml(rounded_pose(cand.pose))
+        self.html_copy.content = (copy_block("Copy ros2 topic pub command", ros2_pub_command(text))
+                                  + copy_block("Copy nav2 AMCL snippet", snippet))
         self.md_export.content = (
             f"Publish it once:\n\n```bash\n{ros2_pub_command(text)}\n```\n\n"
             f"or start nav2 AMCL there (`nav2_params.yaml`):\n\n"
