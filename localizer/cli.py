@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from . import limits
 from ._validate import check_lidar_pose
+from .covariance import CALIBRATIONS
 from .errors import ConfigError, LocalizerError, format_error, one_line
 from .hypotheses import Hypotheses
 from .model import LOSSES
@@ -95,6 +96,13 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     s.add_argument("--levels", type=int, default=None, help="refinement levels (5)")
     s.add_argument("--xy-step", type=float, default=None, help="coarse grid step [m] (0.25)")
     s.add_argument("--yaw-step", type=float, default=None, help="coarse heading step [deg] (4)")
+    v = p.add_argument_group("ranking and verdicts")
+    v.add_argument("--rank-pool", type=int, default=None,
+                   help="distinct poses the ray model re-ranks (16); 0: J alone ranks")
+    v.add_argument("--calibration", choices=CALIBRATIONS, default=None,
+                   help="covariance: cells (kappa H^-1, default), neff, or none (H^-1)")
+    v.add_argument("--no-stack-check", action="store_true",
+                   help="stack several scans without checking that the robot stood still")
 
 
 def _settings(args: argparse.Namespace) -> Settings:
@@ -110,6 +118,9 @@ def _settings(args: argparse.Namespace) -> Settings:
         "levels": args.levels,
         "xy_step": args.xy_step,
         "yaw_step": math.radians(args.yaw_step) if args.yaw_step is not None else None,
+        "rank_pool": args.rank_pool,
+        "calibration": args.calibration,
+        "stack_enabled": False if args.no_stack_check else None,
     }
     return Settings.from_options(**{k: v for k, v in options.items() if v is not None})
 
