@@ -113,6 +113,15 @@ def building_name(log_path: Path) -> str:
     return name
 
 
+def log_scans_and_map(log_path: Path) -> tuple[list[LaserScan], OccupancyMap]:
+    """A log's scans, and the map built from its even scans at their logged poses."""
+    scans = list(read_scans(log_path))
+    if any(s.reference_pose is None for s in scans):
+        raise LocalizerError(f"{log_path}: bench needs a logged pose with every scan")
+    even = scans[0::2]
+    return scans, build_map(even, [s.reference_pose for s in even])  # type: ignore[misc]
+
+
 def bench_log(
     log_path: Path,
     out_dir: Path,
@@ -125,11 +134,8 @@ def bench_log(
 ) -> BuildingResult:
     """Build the map from even scans, then localize ``n_cases`` random odd scans."""
     settings = settings or Settings()
-    scans = list(read_scans(log_path))
-    if any(s.reference_pose is None for s in scans):
-        raise LocalizerError(f"{log_path}: bench needs a logged pose with every scan")
-    even, odd = scans[0::2], scans[1::2]
-    grid = build_map(even, [s.reference_pose for s in even])  # type: ignore[misc]
+    scans, grid = log_scans_and_map(log_path)
+    odd = scans[1::2]
     name = building_name(log_path)
     map_path = save_map(grid, out_dir / f"{name}.yaml")
     grid = load_map(map_path)  # from the file, as a user's map

@@ -37,13 +37,12 @@ from ..api import localize
 from ..errors import LocalizerError
 from ..geometry import Pose, compose, invert
 from ..hypotheses import Hypotheses, angle_diff
-from ..mapping import build_map
 from ..model import scan_points
 from ..prepared import PreparedMap, prepare
-from ..scans import LaserScan, read_scans
+from ..scans import LaserScan
 from ..search import local_refine
 from ..settings import Settings
-from .core import LABEL_NOISE_M, LABEL_NOISE_YAW, SUCCESS_M, SUCCESS_YAW, building_name
+from .core import LABEL_NOISE_M, LABEL_NOISE_YAW, SUCCESS_M, SUCCESS_YAW, building_name, log_scans_and_map
 
 VARIANTS = ("clean", "clutter", "fov90", "mount_x", "mount_yaw", "stationary", "moving", "cross")
 CLUTTER_SHARE = 0.3
@@ -215,9 +214,7 @@ class _Site:
 
 
 def _site(log: Path) -> _Site:
-    scans = list(read_scans(log))
-    even = scans[0::2]
-    grid = build_map(even, [s.reference_pose for s in even])  # type: ignore[misc]
+    scans, grid = log_scans_and_map(log)
     return _Site(building_name(log), prepare(grid), scans)
 
 
