@@ -114,7 +114,8 @@ def test_live_scans_search_and_send_to_robot(app: GloblocApp, page, robot, capsy
     t0 = link.first_scan_time
     with capsys.disabled():
         print(f"\nfirst scan received -> candidates on screen: {on_screen - t0:.2f} s (scans shown in the page "
-              f"{t_shown - t0:.2f} s, taken {t_taken - t0:.2f} s, search done {t_found - t0:.2f} s)")
+              f"{t_shown - t0:.2f} s, taken {t_taken - t0:.2f} s, search done {t_found - t0:.2f} s; "
+              f"page says: {app.search_panel.md_status.content})")
     best = app.state.candidates[0]
     x, y, yaw = best.pose
     ref = scan.reference_pose

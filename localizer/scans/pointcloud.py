@@ -8,11 +8,12 @@ of `CloudConfig.beams` bearing bins keeps its nearest point, as ROS's
 
 Sources: ``sensor_msgs/PointCloud2`` (`pointcloud2_xyz`: a live message or one from a
 bag, read by field name, offset and datatype) and PCL ``.pcd`` files, ASCII and binary
-(`read_pcd`). PCD is parsed here by a small strict reader rather than ``pypcd4`` (the
-well-kept one on the package index), because that one brings pydantic and an LZF
-extension into the core, trusts the header's sizes before checking them and returns fewer
-points without a word for a truncated binary file; the limits need their own look at the
-header anyway. ``binary_compressed`` is refused with the PCL command that converts it.
+(`read_pcd`). PCD is parsed here by a small strict reader rather than ``pypcd4`` 1.5.1
+(the well-kept one on the package index): that one brings pydantic, pydantic-core and an
+LZF extension into the core, returns 7 of 10 points without a word for a binary file cut
+short, and fails on bad files with ``UnicodeDecodeError``, ``ValueError`` or ``TypeError``;
+the limits need their own look at the header anyway. ``binary_compressed`` is refused
+with the PCL command that converts it.
 """
 
 from __future__ import annotations
