@@ -121,7 +121,8 @@ def pcd_bytes(xyz: np.ndarray, data: str = "binary", extra_field: bool = True) -
     if data == "ascii":
         body = "".join(" ".join(f"{v:.6g}" for v in row) + "\n" for row in values)
         return header.encode() + body.encode()
-    return header.encode() + values.astype("<f4").tobytes()
+    with np.errstate(over="ignore"):  # 1e300 in a float32 field is inf, as PCL would write it
+        return header.encode() + values.astype("<f4").tobytes()
 
 
 def pointcloud2_fields(xyz: np.ndarray) -> dict[str, Any]:

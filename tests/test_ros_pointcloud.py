@@ -201,3 +201,56 @@ def test_pcd_nan_and_huge_values_are_dropped(tmp_path: Path) -> None:
     viewpoint = GOOD.replace(b"VIEWPOINT 0 0 0 1 0 0 0", b"VIEWPOINT 1 0 0 1 0 0 0")
     path.write_bytes(viewpoint)
     assert any("VIEWPOINT" in w for w in read_scans(path, cloud=CloudConfig(z_min=0.0, z_max=1.0)).warnings)
+
+
+def _refused_or_read(read) -> None:
+    """``read()`` returns, or raises one `LocalizerError` on one short line; nothing else."""
+    import warnings
+
+    from localizer.errors import LocalizerError
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            read()
+        except LocalizerError as err:
+            text = format_error(err)
+            assert "\n" not in text and len(text) <= 400, text
+
+
+@pytest.mark.parametrize("data", ["ascii", "binary"])
+def test_damaged_pcd_files_are_read_or_refused_in_one_line(data: str) -> None:
+    import random
+
+    from tests.test_fuzz_readers import mutate
+
+    seed = pcd_bytes(np.array([[1.0, 0.0, 0.5], [0.0, 2.0, 0.5], [-3.0, 0.0, 0.5], [0.5, -0.5, 1e300]]), data)
+    rng = random.Random(10)
+    for _ in range(150):
+        content = mutate(seed, rng)
+        if content:
+            _refused_or_read(lambda c=content: read_pcd(Upload("f.pcd", c), CloudConfig(z_min=0.0, z_max=1.0)))
+
+
+def test_damaged_pointcloud2_and_grids_are_read_or_refused_in_one_line() -> None:
+    import random
+
+    from localizer.ros import grid_from_message
+    from tests.ros_fixtures import fill_grid
+    from tests.test_ros_convert import grid_msg, small_map
+
+    rng = random.Random(11)
+    good = _pc2()
+    for _ in range(150):
+        data = np.frombuffer(bytes(rng.randrange(256) for _ in range(rng.choice((0, 8, 31, 32, 40)))), np.uint8)
+        msg = _pc2(data=data, width=rng.choice((0, 1, 2, 3, 2**31)), point_step=rng.choice((0, 4, 12, 16, 2**32 - 1)),
+                   row_step=rng.choice((0, 16, 32, 2**32 - 1)), height=rng.choice((0, 1, 2)))
+        _refused_or_read(lambda m=msg: pointcloud2_xyz(m, "/points"))
+    _refused_or_read(lambda: pointcloud2_xyz(good, "/points"))
+    for _ in range(150):
+        msg = fill_grid(grid_msg(), small_map())
+        msg.data = [rng.choice((-2, -1, 0, 55, 100, 101, 127, -128, 2**40)) for _ in range(rng.choice((11, 12, 13)))]
+        msg.info.resolution = rng.choice((0.05, math.nan, -1.0, 1e300, 1e-9))
+        msg.info.origin.position.x = rng.choice((0.0, math.inf, 1e300, -5.0))
+        msg.info.origin.orientation.z = rng.choice((0.0, 0.5, math.nan, 1e300))
+        _refused_or_read(lambda m=msg: grid_from_message(m))
