@@ -18,8 +18,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from . import verdicts
-from ._types import FloatArray
+from . import frames, verdicts
+from ._types import FloatArray, IntArray
+from .cache import MapCache
 from .covariance import pose_covariance
 from .geometry import Pose, transform_points
 from .hypotheses import Candidate, Hypotheses, probabilities
@@ -35,8 +36,8 @@ from .stack import check_stack
 _log = logging.getLogger(__name__)
 
 
-def _prepared(map_: OccupancyMap | PreparedMap) -> PreparedMap:
-    return map_ if isinstance(map_, PreparedMap) else prepare(map_)
+def _prepared(map_: OccupancyMap | PreparedMap, cache: MapCache | None = None) -> PreparedMap:
+    return map_ if isinstance(map_, PreparedMap) else prepare(map_, cache=cache)
 
 
 def _candidate(
@@ -82,6 +83,7 @@ def localize(
     *,
     T_base_lidar: Pose | None = None,
     progress: Progress | None = None,
+    cache: MapCache | None = None,
 ) -> Hypotheses:
     """Find the poses of the robot base that best explain ``scans`` in the map.
 
@@ -94,6 +96,8 @@ def localize(
     T_base_lidar : lidar mount, to base from lidar; overrides what the scans carry.
     progress : called as ``progress(fraction, stage)``; returning ``False`` cancels the
         search with `SearchCancelled`.
+    cache : where a bare ``map_`` finds (and leaves) its prepared field and pyramids
+        (`localizer.cache.MapCache`); ``None``: built in memory only.
 
     Returns
     -------
@@ -101,7 +105,7 @@ def localize(
     """
     settings = settings or Settings()
     t0 = time.perf_counter()
-    prepared = _prepared(map_)
+    prepared = _prepared(map_, cache)
     t_edt = time.perf_counter() - t0
     t1 = time.perf_counter()
     check = settings.stack.enabled and len(scans) > 1
@@ -161,6 +165,29 @@ def scan_endpoints_in_map(
     """Scan endpoints drawn at ``pose`` in the map frame, for overlays."""
     pts = scan_points(scans, ModelConfig(), T_base_lidar).xy
     return transform_points(pose, pts)
+
+
+def beam_fit(
+    map_: OccupancyMap | PreparedMap,
+    scans: Sequence[LaserScan],
+    pose: Pose,
+    settings: Settings | None = None,
+    *,
+    T_base_lidar: Pose | None = None,
+) -> tuple[FloatArray, IntArray]:
+    """Every scan endpoint at ``pose`` in the map frame, with its beam's class there.
+
+    The classes are the ray model's (`localizer.rank`): ``BEAM_INLIER``, ``BEAM_THROUGH``
+    (the ray crosses a wall), ``BEAM_FREE`` or ``BEAM_UNKNOWN`` (an endpoint far from any
+    wall, in known free or in unknown space), for drawing how well a candidate fits.
+    """
+    settings = settings or Settings()
+    prepared = _prepared(map_)
+    points = scan_points(scans, settings.model, T_base_lidar)
+    pose_grid = frames.poses_map_to_grid(prepared.frame, np.array([pose], dtype=np.float64))[0]
+    ranker = RayRanker(prepared, settings.model, settings.rank)
+    classes = ranker.beam_classes(points, (float(pose_grid[0]), float(pose_grid[1]), float(pose_grid[2])))
+    return transform_points(pose, points.xy), classes
 
 
 def warm_up() -> bool:

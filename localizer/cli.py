@@ -141,12 +141,19 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     loc.add_argument("--out", type=Path,
                      help="write the best pose as PoseWithCovarianceStamped YAML (a regular file only: a "
                           "symlink is written through, a missing folder is created)")
+    loc.add_argument("--no-cache", action="store_true",
+                     help="neither read nor write the prepared-map cache (see globloc prepare)")
     _add_model_args(loc)
     add_limit_args(loc)
     from .ros.cli import add_cloud_args, add_ros_args
 
     add_cloud_args(loc)
     add_ros_args(loc, headless=True)
+
+    prep = sub.add_parser("prepare", help="build a map's distance field and search pyramids into the cache, "
+                                          "so that later calls on it start fast (a robot's start-up script)")
+    prep.add_argument("map", type=Path, help="map_server YAML")
+    add_limit_args(prep)
 
     bench = sub.add_parser("bench", help="success rate and timing on logs with corrected poses")
     bench.add_argument("--log", type=Path, action="append", help="CARMEN log (repeat); default: the four shared logs")
@@ -286,7 +293,10 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         for warning in read.warnings:
             _warn(warning)
         scans += list(read)
-    hyps = localize(_prepared_for(grid, settings), scans, settings, T_base_lidar=lidar)
+    from .cache import MapCache
+
+    hyps = localize(_prepared_for(grid, settings), scans, settings, T_base_lidar=lidar,
+                    cache=None if args.no_cache else MapCache.default())
     if args.json:
         _OUT.print(json.dumps(hyps.to_dict(), allow_nan=False))
     else:
@@ -302,6 +312,29 @@ def _cmd_localize(args: argparse.Namespace) -> int:
             _OUT.print(f'  ros2 topic pub --once /initialpose {msg_type} "$(cat {args.out})"')
     if link is not None:
         finish_ros(link, hyps, grid, args.publish)
+    _OUT.flush()
+    return 0
+
+
+def _cmd_prepare(args: argparse.Namespace) -> int:
+    import time
+
+    from .cache import MapCache
+    from .maps import load_map
+    from .prepared import prepare
+    from .search.bnb import tree_depth
+    from .search.config import BnbConfig
+
+    apply_limit_args(args)
+    cache = MapCache.default()
+    if cache is None:
+        raise ConfigError("the cache is turned off (GLOBLOC_NO_CACHE is set): nothing to prepare")
+    start = time.perf_counter()
+    prepared = prepare(load_map(args.map), cache=cache)
+    depth = tree_depth(prepared, BnbConfig())
+    prepared.pyramid(depth)
+    prepared.free_pyramid(None, depth)
+    _OUT.print(f"prepared {args.map} in {time.perf_counter() - start:.2f} s: {cache.folder(prepared.key)}")
     _OUT.flush()
     return 0
 
@@ -366,6 +399,7 @@ def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCo
     handlers: dict[str, Callable[[argparse.Namespace], int]] = {
         "localize": _cmd_localize,
         "bench": _cmd_bench,
+        "prepare": _cmd_prepare,
         **{name: handler for name, (_, handler) in extra_commands.items()},
     }
     previous = limits.active()

@@ -74,8 +74,11 @@ class DistanceField:
         return FieldView(self.distance, self.resolution, self.pad, self.n_rows, self.outside)
 
 
-def build_field(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> DistanceField:
+def build_field(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M, distance: FloatArray | None = None) -> DistanceField:
     """Exact Euclidean distance transform of ``grid``'s occupied cells.
+
+    ``distance`` is a field computed before for the same map and padding (the disk cache,
+    `localizer.cache`); it is checked for shape and used instead of the EDT.
 
     Unknown cells are not occupied (seed §3). The EDT is exact (Felzenszwalb & Huttenlocher,
     `localizer.kernels.edt`) and bit-for-bit the same on every run, which OpenCV's is not.
@@ -104,8 +107,12 @@ def build_field(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> DistanceFie
             f"{grid.source}: {cols}x{rows} cells at resolution {grid.resolution} m plus {pad_m} m of "
             f"padding is too large a distance field ({limits.over('cells')}); is the resolution right?"
         )
-    obstacle = np.pad(occupied, pad, constant_values=False)
-    distance = np.sqrt(squared_distances(obstacle)) * grid.resolution  # exact, the same on every run
+    shape = (rows + 2 * pad, cols + 2 * pad)
+    if distance is not None and (distance.shape != shape or distance.dtype != np.float64):
+        raise MapError(f"{grid.source}: a stored distance field of shape {distance.shape} does not fit {shape}")
+    if distance is None:
+        obstacle = np.pad(occupied, pad, constant_values=False)
+        distance = np.sqrt(squared_distances(obstacle)) * grid.resolution  # exact, the same on every run
     return DistanceField(
         distance=distance, pad=pad, frame=grid.frame, free=grid.free, outside=float(distance.max())
     )

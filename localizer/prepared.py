@@ -9,6 +9,7 @@ content and the settings the prepared data depends on, so that it can be cached.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import struct
 import threading
@@ -20,7 +21,8 @@ import numpy as np
 
 from . import frames
 from ._types import AnyArray, BoolArray, Region
-from .errors import LocalizerError
+from .cache import MapCache
+from .errors import LocalizerError, MapError
 from .field import DEFAULT_PAD_M, DistanceField, build_field
 from .frames import GridFrame
 from .maps import OccupancyMap
@@ -71,6 +73,7 @@ class PreparedMap:
     content_hash: str
     pad_m: float = DEFAULT_PAD_M
     cells: AnyArray | None = None
+    cache: MapCache | None = None
     _pyramids: dict[int, Pyramid] = dc_field(default_factory=dict, repr=False)
     _free: OrderedDict[tuple[Region | None, int], FreePyramid] = dc_field(default_factory=OrderedDict, repr=False)
     _lock: threading.Lock = dc_field(default_factory=threading.Lock, repr=False)
@@ -78,7 +81,12 @@ class PreparedMap:
     @property
     def key(self) -> str:
         """Identity of the prepared data: the map's content hash and the settings used."""
-        return f"{self.content_hash}-pad{self.pad_m:g}"
+        return self.key_of(self.content_hash, self.pad_m)
+
+    @staticmethod
+    def key_of(content_hash: str, pad_m: float) -> str:
+        """`key` from its parts."""
+        return f"{content_hash}-pad{pad_m:g}"
 
     @property
     def frame(self) -> GridFrame:
@@ -91,13 +99,25 @@ class PreparedMap:
             return depth in self._pyramids
 
     def pyramid(self, depth: int) -> Pyramid:
-        """The min-pooled pyramid of ``depth`` levels, built on first use."""
+        """The min-pooled pyramid of ``depth`` levels: from memory, the disk cache, or built."""
         with self._lock:
             found = self._pyramids.get(depth)
             if found is None:
-                found = build_pyramid(self.field, depth)
+                found = self._cached_pyramid(depth)
                 self._pyramids[depth] = found
             return found
+
+    def _cached_pyramid(self, depth: int) -> Pyramid:
+        item = f"pyramid-{depth}"
+        stored = self.cache.load(self.key, item) if self.cache is not None else None
+        if stored is not None and stored["levels"].shape == (depth, *self.field.distance.shape):
+            outside, quantum = stored["scalars"].tolist()
+            return Pyramid(stored["levels"], outside, quantum)
+        built = build_pyramid(self.field, depth)
+        if self.cache is not None:
+            self.cache.save(self.key, item, {"levels": built.levels,
+                                             "scalars": np.array([built.outside, built.quantum])})
+        return built
 
     def allowed(self, region: Region | None) -> BoolArray:
         """Mask (rows, cols) of the cells a pose may stand on: free, and inside ``region``.
@@ -122,10 +142,22 @@ class PreparedMap:
             if found is not None:
                 self._free.move_to_end(key)
                 return found
-            built = free_pyramid(self.allowed(region), depth)
+            built = self._cached_free_pyramid(region, depth)
             self._free[key] = built
             while len(self._free) > FREE_PYRAMIDS_KEPT:
                 self._free.popitem(last=False)
+        return built
+
+
+    def _cached_free_pyramid(self, region: Region | None, depth: int) -> FreePyramid:
+        item = "free-" + ("all" if region is None else "_".join(f"{v!r}" for v in region)) + f"-{depth}"
+        stored = self.cache.load(self.key, item) if self.cache is not None else None
+        if stored is not None:
+            return FreePyramid(stored["flat"], stored["offsets"], stored["widths"], stored["heights"])
+        built = free_pyramid(self.allowed(region), depth)
+        if self.cache is not None:
+            self.cache.save(self.key, item, {"flat": built.flat, "offsets": built.offsets,
+                                             "widths": built.widths, "heights": built.heights})
         return built
 
 
@@ -137,8 +169,11 @@ def map_cells(grid: OccupancyMap) -> AnyArray:
     return cells
 
 
-def prepare(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> PreparedMap:
+def prepare(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M, cache: MapCache | None = None) -> PreparedMap:
     """Build the distance field of ``grid`` (the pyramids follow on first search).
+
+    With ``cache`` (`localizer.cache.MapCache`), the field and the pyramids are read from
+    it when it holds them for this map, and written to it when built.
 
     Raises
     ------
@@ -147,4 +182,15 @@ def prepare(grid: OccupancyMap, pad_m: float = DEFAULT_PAD_M) -> PreparedMap:
     """
     if not isinstance(grid, OccupancyMap):
         raise LocalizerError(f"prepare needs an OccupancyMap, got {type(grid).__name__}")
-    return PreparedMap(grid, build_field(grid, pad_m), map_content_hash(grid), float(pad_m), map_cells(grid))
+    content = map_content_hash(grid)
+    key = PreparedMap.key_of(content, float(pad_m))
+    stored = cache.load(key, "field") if cache is not None else None
+    field = None
+    if stored is not None:
+        with contextlib.suppress(MapError):  # not this map's field after all: rebuild it
+            field = build_field(grid, pad_m, distance=stored["distance"])
+    if field is None:
+        field = build_field(grid, pad_m)
+        if cache is not None:
+            cache.save(key, "field", {"distance": field.distance})
+    return PreparedMap(grid, field, content, float(pad_m), map_cells(grid), cache)

@@ -19,6 +19,15 @@ def ts1() -> Typestore:
 
 
 @pytest.fixture(scope="session", autouse=True)
+def _private_map_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Every CLI or server a test starts keeps its prepared maps in a folder of the test run,
+    never in the user's ``~/.cache/globloc``."""
+    import os
+
+    os.environ["GLOBLOC_CACHE_DIR"] = str(tmp_path_factory.mktemp("globloc-cache"))
+
+
+@pytest.fixture(scope="session", autouse=True)
 def _kernels_loaded() -> None:
     """Load (on a fresh machine: compile, about 1.5 min) the search kernels before any test.
 
