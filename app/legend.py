@@ -12,7 +12,7 @@ import html
 import cv2
 import numpy as np
 
-from . import scene
+from . import scene, verdicts
 
 _BOX = "margin:0 0.75em 0.4em 0.75em;font-size:0.8em;line-height:1.35;color:#444"
 _BAR = "display:inline-block;width:7em;height:0.7em;vertical-align:middle;border-radius:2px;margin:0 0.3em"
@@ -47,14 +47,25 @@ def distance_gradient() -> str:
     return "linear-gradient(90deg," + ",".join(_rgb(c) for c in rgb) + ")"
 
 
-def candidates_legend() -> str:
-    """What the arrows' colours, the ring and the blue points mean."""
+def candidates_legend(k: int | None = None, counts: tuple[int, int, int, int] | None = None) -> str:
+    """What the arrows' colours, the ring, the ellipses and the scan points' colours mean.
+
+    With ``counts`` (beams per class, `app.verdicts.beam_counts`) of candidate ``k``
+    (0-based), the scan entry counts the points drawn in each colour.
+    """
+    inl, through, unexplained = ("",) * 3
+    head = "Scan at the selected candidate:"
+    if k is not None and counts is not None:
+        head = f"Scan at #{k + 1}, {sum(counts)} points:"
+        inl, through, unexplained = f"{counts[0]} ", f"{counts[1]} ", f"{counts[2] + counts[3]} "
     return (
         f'<div style="{_BOX}">'
         f'Arrow colour = probability: 10⁻⁶<span style="{_BAR};background:{probability_gradient()}"></span>1;'
-        f'{_swatch(scene.MANUAL_RGB)}set by hand;{_swatch(scene.SELECTED_RGB, "ring")}selected.<br>'
-        f'{_swatch(scene.SCAN_RGB, "dot")}scan points at the selected candidate; ellipse: 95 % of x, y; '
-        "wedge: ±2σ of yaw.</div>"
+        f'{_swatch(scene.MANUAL_RGB)}set by hand;{_swatch(scene.SELECTED_RGB, "ring")}selected; '
+        "ellipse: 95 % of x, y; wedge: ±2σ of yaw.<br>"
+        f"{head}{_swatch(verdicts.INLIER_RGB, 'dot')}{inl}on a wall of the map,"
+        f"{_swatch(verdicts.THROUGH_RGB, 'dot')}{through}through a wall,"
+        f"{_swatch(verdicts.UNEXPLAINED_RGB, 'dot')}{unexplained}far from any wall.</div>"
     )
 
 

@@ -26,13 +26,15 @@ from .mapview import ground_point as ground_point
 from .mapview import map_layout as map_layout
 from .mapview import occupancy_rgb as occupancy_rgb
 from .mapview import top_down_camera as top_down_camera
+from .verdicts import INLIER_RGB
 
 #: chi² quantile with 2 degrees of freedom at 95 %: the x-y ellipse holds 95 % of the mass.
 CHI2_2DOF_95 = 5.991
 
 SELECTED_RGB = (255, 200, 0)
 MANUAL_RGB = (200, 0, 200)
-SCAN_RGB = (0, 160, 255)
+#: The scan's colour: its preview, and its points that lie on a wall at the selected candidate.
+SCAN_RGB = INLIER_RGB
 REGION_RGB = (0, 170, 0)
 LEADER_RGB = (90, 90, 90)
 #: The selection ring's radius and the selected arrow's length, in marker lengths.
@@ -209,17 +211,21 @@ def draw_scan(
     points_xy: np.ndarray | None,
     resolution: float,
     caption: tuple[tuple[float, float], str] | None = None,
+    colours: np.ndarray | None = None,
 ) -> None:
     """Scan endpoints over the map (``None`` removes them), with an optional caption.
 
     ``caption`` is ``((x, y), text)``: the preview before a search says where it is drawn.
+    ``colours`` (N, 3) uint8 colour each point (by fit, `app.verdicts.fit_colours`);
+    without them every point has the scan colour.
     """
     scene.remove_by_name("/scan")
     if points_xy is None or len(points_xy) == 0:
         return
     pts = np.column_stack([points_xy, np.full(len(points_xy), 0.03)]).astype(np.float32)
+    rgb: np.ndarray | tuple[int, int, int] = SCAN_RGB if colours is None else np.asarray(colours, np.uint8)
     scene.add_point_cloud(
-        "/scan/points", pts, SCAN_RGB, point_size=max(2.0 * resolution, 0.04), point_shape="circle",
+        "/scan/points", pts, rgb, point_size=max(2.0 * resolution, 0.04), point_shape="circle",
         precision="float32",
     )
     if caption is not None:

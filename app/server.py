@@ -161,6 +161,14 @@ class GloblocApp:
             self.candidates_panel.show_selection()
             self.export_panel.show()
 
+    def use_only_first_scan(self, client: viser.ClientHandle | None) -> None:
+        """Use the first scan of the last search alone (its stack moved) and search again."""
+        with self.state.lock:
+            verdict = self.state.verdict
+            first = verdict.first_scan if verdict is not None else self.state.first
+            self.scans_panel.set_range(first, first)
+        self.search_panel.run(client)
+
     def redraw_scan(self) -> None:
         """Draw the used scans at the selected candidate (or the preview)."""
         self.candidates_panel.draw_scan()

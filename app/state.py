@@ -36,6 +36,10 @@ from localizer import (
 from localizer.export import candidate_pose_yaml
 from localizer.scans import Upload
 
+from .inputs import SearchInputs as SearchInputs
+from .inputs import SearchJob as SearchJob
+from .verdicts import Verdict
+
 #: Files with more scans than this start with only the first one selected (a moving robot).
 MAX_DEFAULT_SCANS = 10
 #: What a click on the map does in each mode, as the page says it.
@@ -51,63 +55,6 @@ PROMPTS = {
     "pose": ("Click the robot's position in the map (or drag from it toward its heading). Esc cancels.",
              "Now click a point the robot faces. Esc cancels."),
 }
-
-
-@dataclass(frozen=True)
-class SearchInputs:
-    """The search settings as the page shows them (the yaw step in degrees).
-
-    `settings` turns them into the library's `Settings`, which checks them.
-    """
-
-    sigma_r: float
-    sigma_theta: float
-    sigma_map: float
-    loss: str
-    yaw_step_deg: float
-    xy_step: float
-    method: str
-    top_k: int
-
-    @classmethod
-    def defaults(cls) -> SearchInputs:
-        """The library's defaults (`Settings()`)."""
-        s = Settings()
-        return cls(
-            sigma_r=s.model.sigma_r,
-            sigma_theta=s.model.sigma_theta,
-            sigma_map=s.model.sigma_map,
-            loss=s.model.loss,
-            yaw_step_deg=round(math.degrees(s.grid.yaw_step), 3),
-            xy_step=s.grid.xy_step,
-            method=s.search.method,
-            top_k=s.search.top_k,
-        )
-
-    def settings(self, region: Region | None = None) -> Settings:
-        """Every stage's settings, searching ``region``; raises `ConfigError`."""
-        return Settings.from_options(
-            sigma_r=self.sigma_r,
-            sigma_theta=self.sigma_theta,
-            sigma_map=self.sigma_map,
-            loss=self.loss,
-            method=self.method,
-            region=region,
-            xy_step=self.xy_step,
-            yaw_step=math.radians(self.yaw_step_deg),
-            top_k=self.top_k,
-        )
-
-
-@dataclass(frozen=True)
-class SearchJob:
-    """A consistent snapshot of what one search reads, taken by `AppState.search_job`."""
-
-    prepared: PreparedMap
-    scans: tuple[LaserScan, ...]
-    T_base_lidar: Pose
-    settings: Settings
-    generation: int
 
 
 @dataclass(frozen=True)
@@ -169,8 +116,7 @@ class AppState:
         self.region: Region | None = None
         self.candidates: list[Candidate] = []
         #: What the last search said about its result (kept while manual poses are added).
-        self.ambiguous = False
-        self.ambiguity_note = ""
+        self.verdict: Verdict | None = None
         self.selected: int | None = None
         self.mode = "select"
         self.first_click: tuple[float, float] | None = None
@@ -274,7 +220,7 @@ class AppState:
         """Everything a search reads, in one consistent snapshot; raises `ConfigError`."""
         with self.lock:
             return SearchJob(self.prepared, tuple(self.used_scans), self.mount, self.settings(),
-                             self.generation)
+                             self.generation, self.first)
 
     def is_current(self, job: SearchJob) -> bool:
         """Whether ``job`` ran on the map in use now (not on one replaced since)."""
@@ -287,18 +233,31 @@ class AppState:
             self.region = region
 
     # ------------------------------------------------------------------ candidates
-    def set_result(self, hyps: Hypotheses) -> None:
-        """Show a search result: its candidates (the best one selected) and its verdict."""
+    def set_result(self, hyps: Hypotheses, first_scan: int = 0) -> None:
+        """Show a search result over the scans from ``first_scan`` on: candidates and verdict.
+
+        The best candidate is selected.
+        """
         with self.lock:
             self.candidates = list(hyps.candidates)
-            self.ambiguous, self.ambiguity_note = hyps.ambiguous, hyps.ambiguity_note
+            self.verdict = Verdict.of(hyps, first_scan) if self.candidates else None
             self.selected = 0 if self.candidates else None
+
+    @property
+    def ambiguous(self) -> bool:
+        """Whether the last search found its result ambiguous."""
+        return self.verdict is not None and self.verdict.ambiguous
+
+    @property
+    def ambiguity_note(self) -> str:
+        """Why, in words ("" when it is not)."""
+        return " ".join(self.verdict.ambiguity) if self.verdict is not None else ""
 
     def clear_candidates(self) -> None:
         """No candidates, no selection, no verdict."""
         with self.lock:
             self.candidates, self.selected = [], None
-            self.ambiguous, self.ambiguity_note = False, ""
+            self.verdict = None
 
     def add_candidate(self, candidate: Candidate) -> int:
         """Append a (manual) candidate and select it; returns its index."""

@@ -12,10 +12,15 @@ compiling about 2 minutes.
 
 from __future__ import annotations
 
+import logging
+import math
 import threading
 import time
 
-from localizer import warm_up
+import numpy as np
+
+from localizer import LaserScan, OccupancyMap, warm_up
+from localizer.api import beam_fit
 
 #: Set once the background warm-up has ended (successfully or not).
 KERNELS_WARM = threading.Event()
@@ -29,12 +34,26 @@ LOAD_S = 2.0
 COMPILE_S = 120.0
 
 
+def _warm_up_beam_fit() -> None:
+    """Load the ray model's per-beam kernel too (the page colours the scan by fit with it)."""
+    data = np.zeros((5, 5), np.int8)
+    data[[0, -1], :] = 100
+    data[:, [0, -1]] = 100
+    grid = OccupancyMap(data, 0.1, (0.0, 0.0, 0.0), source="warm-up")
+    scan = LaserScan(np.full(8, 0.15), -math.pi, math.pi / 4, 0.01, 1.0, source="warm-up")
+    beam_fit(grid, [scan], (0.25, 0.25, 0.0))
+
+
 def warm_up_kernels() -> None:
     """Run `localizer.warm_up` (which logs a failure and never raises), then set `KERNELS_WARM`."""
     if _times["start"] is None:
         _times["start"] = time.monotonic()
     try:
-        warm_up()
+        if warm_up():
+            try:
+                _warm_up_beam_fit()
+            except Exception:  # a warm-up must never take the page down
+                logging.getLogger(__name__).warning("beam-fit warm-up failed", exc_info=True)
     finally:
         _times["end"] = time.monotonic()
         KERNELS_WARM.set()

@@ -313,10 +313,10 @@ def test_ambiguous_result_shows_a_warning(app: GloblocApp) -> None:
     app.state.set_result(Hypotheses(cands, True, note))
     app.refresh_candidates()
     warn = app.candidates_panel.md_warn
-    assert warn.visible and note in warn.content
+    assert warn.visible and "⚠ Ambiguous:" in warn.content and note[1:] in warn.content
     app.state.set_result(Hypotheses(cands, False))
     app.refresh_candidates()
-    assert not warn.visible
+    assert warn.visible and "⚠" not in warn.content and "One clear answer" in warn.content
 
 
 # Races and start-up, each on a fresh app of its own.

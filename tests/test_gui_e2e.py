@@ -241,7 +241,7 @@ def test_export_downloads_candidate_two(app: GloblocApp, page) -> None:
     assert len(doc["pose"]["covariance"]) == 36
     assert app.export_panel.out is not None and yaml.safe_load(app.export_panel.out.read_text()) == doc
     open_folder(page, "Details: ros2 command")
-    page.get_by_text("ros2 topic pub --once /initialpose", exact=False).first.wait_for()
+    page.locator("code:visible, pre:visible", has_text="ros2 topic pub --once /initialpose").first.wait_for()
     assert page.get_by_text("set_initial_pose", exact=False).count() >= 1
 
 

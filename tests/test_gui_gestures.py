@@ -239,7 +239,7 @@ def test_the_first_search_says_the_kernels_are_loading(app: GloblocApp, page, mo
 
 def test_export_numbers_are_rounded_and_the_file_is_exact(app: GloblocApp, page) -> None:
     open_folder(page, "Details: ros2 command")
-    amcl = page.locator("code, pre").filter(has_text="initial_pose:").first
+    amcl = page.locator("code:visible, pre:visible").filter(has_text="initial_pose:").first  # not a Copy button's
     amcl.wait_for(timeout=10000)
     text = amcl.inner_text()
     numbers = re.findall(r"(?:x|y|yaw): (-?\d+\.\d+)", text)

@@ -23,11 +23,12 @@ if not CHROMIUM.is_file():
 sync_api = pytest.importorskip("playwright.sync_api")
 cv2 = pytest.importorskip("cv2")
 
-from app import scene  # noqa: E402
+from app import scene, verdicts  # noqa: E402
 from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
 from app.layout import MIN_ELLIPSE_PX  # noqa: E402
 from app.server import GloblocApp, start  # noqa: E402
 from localizer import scan_endpoints_in_map  # noqa: E402
+from localizer.api import beam_fit  # noqa: E402
 from tests.test_gui_e2e import (  # noqa: E402
     ARGS,
     colour_mask,
@@ -91,6 +92,17 @@ def _blue_near(rgb: np.ndarray, uv: np.ndarray, radius: int = 3) -> float:
     hits = 0
     for u, v in np.round(uv).astype(int):
         window = mask[max(v - radius, 0): v + radius + 1, max(u - radius, 0): u + radius + 1]
+        hits += bool(window.any())
+    return hits / max(len(uv), 1)
+
+
+def fit_colour_near(rgb: np.ndarray, uv: np.ndarray, classes: np.ndarray, radius: int = 3) -> float:
+    """Share of the projected points ``uv`` drawn in the colour of their fit class nearby."""
+    hits = 0
+    colours = verdicts.fit_colours(classes)
+    masks = {tuple(c): colour_mask(rgb, tuple(int(v) for v in c)) for c in np.unique(colours, axis=0)}
+    for (u, v), c in zip(np.round(uv).astype(int), colours, strict=True):
+        window = masks[tuple(c)][max(v - radius, 0): v + radius + 1, max(u - radius, 0): u + radius + 1]
         hits += bool(window.any())
     return hits / max(len(uv), 1)
 
@@ -184,7 +196,7 @@ def test_uncertainty_is_visible_by_default_with_its_factor(app: GloblocApp, page
     factor = page.get_by_text("Uncertainty drawn ×", exact=False)
     assert factor.is_visible() and f"×{app.candidates_panel.scale:g}" in factor.inner_text()
     assert app.candidates_panel.scale > 1
-    for text in ("Arrow colour = probability", "scan points at the selected candidate"):
+    for text in ("Arrow colour = probability", "Scan at #1, ", "on a wall of the map", "through a wall"):
         assert page.get_by_text(text, exact=False).is_visible()
     true_size = page.get_by_label("True size")
     true_size.check()
@@ -284,8 +296,9 @@ def test_a_reload_shows_everything_again(app: GloblocApp, page) -> None:
     client = _client(app, page)
     wait_until(lambda: client.camera.update_timestamp > 0, what="the page's camera")
     settle(page)
-    pts = scan_endpoints_in_map(app.state.used_scans, app.state.candidates[1].pose, app.state.mount)
+    pts, classes = beam_fit(app.state.prepared, app.state.used_scans, app.state.candidates[1].pose,
+                            T_base_lidar=app.state.mount)
     uv = project_many(page, client, np.column_stack([pts, np.full(len(pts), 0.03)]))
     keep = (uv[:, 0] > 320) & (uv[:, 0] < panel_left(page)) & (uv[:, 1] > 160) & (uv[:, 1] < 768)
-    assert keep.sum() > 20 and _blue_near(screenshot_rgb(page), uv[keep]) > 0.6
+    assert keep.sum() > 20 and fit_colour_near(screenshot_rgb(page), uv[keep], classes[keep]) > 0.6
     assert len(_label_blobs(app, page)) == len(app.state.candidates)

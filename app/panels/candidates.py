@@ -10,15 +10,17 @@ selection and the scan at the selected candidate (or a preview at the map centre
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
 import numpy as np
 import viser
 
-from localizer import LocalizerError, Pose, refine_pose, scan_endpoints_in_map
+from localizer import LocalizerError, Pose, Settings, refine_pose, scan_endpoints_in_map
+from localizer.api import beam_fit
 
-from .. import layout, legend
+from .. import layout, legend, verdicts
 from .. import scene as draw
 from ..messages import from_error, merged
 from .host import ORDER, Host, set_value
@@ -46,6 +48,8 @@ class CandidatesPanel:
         self.scale = 1.0
         with gui.add_folder("Candidates", order=ORDER["candidates"]):
             self.md_warn = gui.add_markdown("", visible=False)
+            self.btn_first = gui.add_button("Use only the first scan", color="yellow", visible=False,
+                                            hint="search again with the first scan used alone")
             self.dd_cand = gui.add_dropdown("Candidate", ("-",), visible=False,
                                             hint="keys 1-9, or click one in the map")
             self.md_table = gui.add_markdown(NO_CANDIDATES)
@@ -57,6 +61,7 @@ class CandidatesPanel:
             self.html_prompt = gui.add_html("", visible=False)
             self.bg_view = gui.add_button_group("View", (ZOOM, WHOLE), hint="key Z zooms to the selected candidate")
         self.dd_cand.on_update(self._on_choice)
+        self.btn_first.on_click(lambda ev: self.host.use_only_first_scan(ev.client))
         self.cb_true.on_update(self._on_true_size)
         self.btn_manual.on_click(lambda ev: self.host.set_mode("pose", ev.client))
         self.bg_view.on_click(self._on_view)
@@ -71,8 +76,13 @@ class CandidatesPanel:
             has = bool(state.candidates)
             for handle in (self.dd_cand, self.md_scale, self.cb_true, self.html_legend):
                 handle.visible = has
-            self.md_warn.content = f"**⚠ Ambiguous:** {state.ambiguity_note}" if state.ambiguous else ""
-            self.md_warn.visible = state.ambiguous
+            verdict = state.verdict
+            self.md_warn.content = "\n\n".join(verdict.lines()) if verdict is not None else ""
+            self.md_warn.visible = verdict is not None
+            moved = verdict is not None and verdict.moved
+            if moved and verdict is not None:
+                self.btn_first.label = f"Use only scan {verdict.first_scan}"
+            self.btn_first.visible = moved
             self.draw_candidates()
             self._update_table()
 
@@ -104,7 +114,7 @@ class CandidatesPanel:
             label_xy, leaders = self._layout(mpp) if cands else (None, None)
             draw.draw_candidates(self.host.scene, cands, sel, lay, self.scale, label_xy, leaders)
             how = ("true size" if state.true_size or self.scale == 1.0
-                   else f"automatic, so the smallest is at least {layout.MIN_ELLIPSE_PX:.0f} px across")
+                   else f"automatic: the smallest ≥ {layout.MIN_ELLIPSE_PX:.0f} px")
             self.md_scale.content = f"Uncertainty drawn **×{self.scale:g}** ({how})."
 
     def _layout(self, mpp: float) -> tuple[np.ndarray, np.ndarray]:
@@ -130,41 +140,53 @@ class CandidatesPanel:
                 leaders.append([anchors[k] + d / np.hypot(*d) * own[k], edge])
         return centres * mpp, np.array(leaders, dtype=float).reshape(-1, 2, 2) * mpp
 
+    def _settings(self) -> Settings:
+        """The settings entered (the defaults while they are out of range)."""
+        try:
+            return self.host.state.settings()
+        except LocalizerError:
+            return Settings()
+
     def draw_scan(self) -> None:
-        """The used scans at the selected candidate, or a preview at the map centre."""
+        """The used scans at the selected candidate, coloured by fit, or a preview at the map centre."""
         state = self.host.state
         with state.lock:
-            pts, caption = None, None
+            pts, colours, caption, counts = None, None, None, None
             if state.used_scans:
-                if state.selected is not None:
-                    pose = state.candidates[state.selected].pose
-                else:
-                    cx, cy = self.host.layout.centre
-                    pose = (cx, cy, 0.0)
-                    caption = ((cx, cy - 0.5 * self.host.layout.marker),
-                               "scan preview at the map centre: run the search to place it")
                 try:
-                    pts = scan_endpoints_in_map(state.used_scans, pose, state.mount)
+                    if state.selected is not None:
+                        k = state.selected
+                        pts, classes = beam_fit(state.prepared, state.used_scans, state.candidates[k].pose,
+                                                self._settings(), T_base_lidar=state.mount)
+                        colours, counts = verdicts.fit_colours(classes), verdicts.beam_counts(classes)
+                    else:
+                        cx, cy = self.host.layout.centre
+                        caption = ((cx, cy - 0.5 * self.host.layout.marker),
+                                   "scan preview at the map centre: run the search to place it")
+                        pts = scan_endpoints_in_map(state.used_scans, (cx, cy, 0.0), state.mount)
                 except LocalizerError:
                     pts = None
-            draw.draw_scan(self.host.scene, pts, state.grid.resolution, caption)
+            draw.draw_scan(self.host.scene, pts, state.grid.resolution, caption, colours)
+            self.html_legend.content = legend.candidates_legend(state.selected, counts)
 
     def _update_table(self) -> None:
         state = self.host.state
         if not state.candidates:
             self.md_table.content = NO_CANDIDATES
             return
-        rows = ["| | x | y | yaw° | σx | σy | σyaw° | p | inl |", "|" + "---|" * 9]
-        for k, c in enumerate(state.candidates):
+        rule = self._settings().hypotheses
+        rows = ["| | x | y | yaw° | σx | σy | σyaw° | p | fit |", "|" + "---|" * 9]
+        words = [verdicts.fit_word(c, rule) for c in state.candidates]
+        for k, (c, word) in enumerate(zip(state.candidates, words, strict=True)):
             sig = c.sigmas or (float("nan"),) * 3
             mark = f"**▶#{k + 1}**" if k == state.selected else f"#{k + 1}"
             rows.append(
                 f"| {mark} | {_fmt(c.pose[0], 2)} | {_fmt(c.pose[1], 2)} | "
-                f"{_fmt(math.degrees(c.pose[2]), 1)} | {_fmt(sig[0])} | {_fmt(sig[1])} | "
-                f"{_fmt(math.degrees(sig[2]), 2)} | {_fmt(c.probability, 3)} | "
-                f"{_fmt(c.inlier_fraction, 2)} |"
+                f"{_fmt(math.degrees(c.pose[2]), 1)} | {_fmt(100 * sig[0], 1)} | {_fmt(100 * sig[1], 1)} | "
+                f"{_fmt(math.degrees(sig[2]), 1)} | {_fmt(c.probability, 2)} | {word.replace(' ', '&nbsp;')} |"
             )
-        self.md_table.content = "\n".join(rows) + "\n\nx, y, σ in m; p: probability; inl: inliers."
+        self.md_table.content = ("\n".join(rows) + "\n\nx, y in m; σx, σy in cm; p: probability; "
+                                 + verdicts.fit_legend(words))
 
     # ------------------------------------------------------------------ callbacks
     def _on_choice(self, ev: viser.GuiEvent[Any]) -> None:
@@ -196,6 +218,8 @@ class CandidatesPanel:
         try:
             job = state.search_job()  # the map, scans, mount and settings of one moment
             cand = refine_pose(job.prepared, job.scans, guess, job.settings, T_base_lidar=job.T_base_lidar)
+            _, classes = beam_fit(job.prepared, job.scans, cand.pose, job.settings, T_base_lidar=job.T_base_lidar)
+            cand = dataclasses.replace(cand, beams=verdicts.beam_counts(classes))  # its fit, as a search's
         except LocalizerError as err:
             self.host.tell(client, from_error("Pose not refined", err))
             return

@@ -98,6 +98,10 @@ class Host(Protocol):
         """Drop viser's finished upload acks, so that a page loaded later shows no ghost upload."""
         ...
 
+    def use_only_first_scan(self, client: viser.ClientHandle | None) -> None:
+        """Use the first scan of the last search alone (its stack moved) and search again."""
+        ...
+
     def zoom_to_selected(self, clients: Sequence[viser.ClientHandle] | None = None) -> None:
         """Top-down on the selected candidate and its scan."""
         ...

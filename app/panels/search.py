@@ -165,12 +165,13 @@ class SearchPanel:
                     set_value(self.progress, 0.0)
                     self.md_status.content = "The map changed during the search: run it again."
                     return
-                state.set_result(hyps)
+                state.set_result(hyps, job.first)
                 self.host.refresh_candidates()
                 t = hyps.timing.get("total_s", float("nan"))
                 self.md_status.content = f"Done in {t:.2f} s: {len(hyps.candidates)} candidates."
-            if hyps.ambiguous:
-                self.host.tell(client, Message("Ambiguous result", hyps.ambiguity_note, color="yellow"))
+                verdict = state.verdict
+            if verdict is not None and verdict.title():
+                self.host.notify(client, verdict.title(), verdict.lines()[0], color="yellow")
 
         def on_error(message: str) -> None:
             self._ended()

@@ -1,0 +1,98 @@
+"""Tests of `app.verdicts` and the scan legend: the library's verdicts in the page's words.
+
+No browser: the words, the colours and the counts, and `localizer.api.beam_fit` (added for
+the page) on a small room where the answer is known.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from app import legend, verdicts
+from localizer import Candidate, Hypotheses, HypothesisConfig
+from localizer.api import beam_fit
+from localizer.hypotheses import Reason
+from localizer.rank import BEAM_FREE, BEAM_INLIER, BEAM_THROUGH, BEAM_UNKNOWN
+from localizer.stack import StackCheck
+from tests.synth import raycast, room_map
+
+RULE = HypothesisConfig()
+
+
+def cand(inliers: float = 0.95, rms: float = 0.3, beams: tuple[int, int, int, int] | None = (95, 2, 3, 0)) -> Candidate:
+    return Candidate((1.0, 2.0, 0.3), 1.0, 0.9, inliers, np.eye(3) * 1e-4, True, beams=beams, inlier_rms=rms)
+
+
+def test_a_trusted_result_says_so_in_one_green_line() -> None:
+    v = verdicts.Verdict.of(Hypotheses([cand()], False))
+    assert v.trusted and not v.moved and not v.ambiguous and v.title() == ""
+    assert v.lines() == ["**✓ One clear answer:** no other place fits nearly as well."]
+
+
+def test_a_moving_stack_names_its_scans_by_their_index_in_the_file() -> None:
+    stack = StackCheck(True, 0.61, math.radians(3.0), ((0.0, 0.0, 0.0),) * 4, (1.0, 1.0, 0.3, 0.2), (2, 3))
+    hyps = Hypotheses([cand()], False, moved=True, stack=stack)
+    v = verdicts.Verdict.of(hyps, first_scan=10)
+    assert v.moved and v.moved_scans == (12, 13) and v.first_scan == 10 and not v.trusted
+    assert v.title() == "The robot moved"
+    (line,) = v.lines()
+    assert "scans 12, 13 sit up to 0.61 m and 3.0° from scan 10, the first one used" in line
+
+
+def test_not_this_map_and_ambiguous_come_worst_first() -> None:
+    hyps = Hypotheses([cand()], True, "x", ambiguity_reasons=(Reason("runner_up", "candidate #2 is 90% as likely"),),
+                      consistent=False, consistency_reasons=(Reason("few_inliers", "only 20% fits"),))
+    v = verdicts.Verdict.of(hyps)
+    assert v.title() == "Not this map?"
+    assert v.lines() == ["**⚠ Does this scan belong to this map?** Only 20% fits.",
+                         "**⚠ Ambiguous:** Candidate #2 is 90% as likely."]
+
+
+@pytest.mark.parametrize(("candidate", "word"), [
+    (cand(), "✓ good"),
+    (cand(beams=(60, 40, 0, 0)), "✗ walls"),  # 40 % of the beams through walls
+    (cand(inliers=0.3), "✗ poor"),
+    (cand(rms=1.4, beams=(95, 0, 5, 0)), "~ loose"),
+    (cand(inliers=0.3, beams=(30, 60, 10, 0)), "✗ walls"),  # the worst word wins
+    (cand(beams=None), "✓ good"),  # a manual pose before its beams are counted: inliers and RMS
+])
+def test_each_candidate_gets_the_library_rule_as_one_word(candidate: Candidate, word: str) -> None:
+    assert verdicts.fit_word(candidate, RULE) == word
+
+
+def test_the_fit_legend_explains_only_the_words_shown() -> None:
+    text = verdicts.fit_legend(["✓ good", "✗ walls", "✗ walls"])
+    assert text.count("✗ walls") == 1 and "✓ good" in text and "poor" not in text
+    assert verdicts.fit_legend([]) == ""
+
+
+def test_points_are_coloured_and_counted_by_class() -> None:
+    classes = np.array([BEAM_INLIER, BEAM_THROUGH, BEAM_FREE, BEAM_UNKNOWN, BEAM_INLIER])
+    rgb = verdicts.fit_colours(classes)
+    assert rgb.dtype == np.uint8 and rgb.shape == (5, 3)
+    assert [tuple(int(v) for v in c) for c in rgb] == [verdicts.INLIER_RGB, verdicts.THROUGH_RGB,
+                                                       verdicts.UNEXPLAINED_RGB, verdicts.UNEXPLAINED_RGB,
+                                                       verdicts.INLIER_RGB]
+    assert verdicts.beam_counts(classes) == (2, 1, 1, 1)
+
+
+def test_the_scan_legend_counts_the_points_of_the_selected_candidate() -> None:
+    html = legend.candidates_legend(1, (143, 7, 1, 2))
+    assert "Scan at #2, 153 points:" in html and "143 on a wall" in html and "7 through a wall" in html
+    assert "3 far from any wall" in html
+    assert "Scan at the selected candidate:" in legend.candidates_legend()
+
+
+def test_beam_fit_at_the_true_pose_and_beside_it() -> None:
+    grid = room_map(res=0.05, pillar=False)
+    pose = (4.0, 3.0, 0.2)
+    scan = raycast(grid, pose, n_beams=180)
+    xy, classes = beam_fit(grid, [scan], pose)
+    assert xy.shape == (len(classes), 2) and len(classes) == int(scan.valid.sum())
+    assert np.mean(classes == BEAM_INLIER) > 0.95
+    moved = (pose[0] + 1.5, pose[1], pose[2])  # the points behind the robot now end beyond a wall
+    _, off = beam_fit(grid, [scan], moved)
+    assert np.mean(off == BEAM_THROUGH) > 0.1 and np.mean(off == BEAM_INLIER) < 0.8
