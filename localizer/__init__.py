@@ -1,33 +1,71 @@
 """globloc's library: from a ROS map and laser scans to ranked poses with covariance.
 
-Importing this package is cheap: it compiles nothing (Numba kernels compile, or load
-from cache, on first use; `warm_up` does it ahead of time).
+Importing this package is cheap: it loads the modules behind a name on first use (so a
+script or ``globloc --help`` does not pay for NumPy and Numba until it needs them), and
+it compiles nothing (Numba kernels compile, or load from cache, on first use; `warm_up`
+does it ahead of time).
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from . import limits
-from ._types import Region
-from .api import localize, refine_pose, scan_endpoints_in_map, warm_up
-from .covariance import CovarianceConfig
 from .errors import ConfigError, ExportError, LocalizerError, MapError, OutputError, ScanError, format_error
-from .field import DistanceField, build_field
-from .frames import GridFrame
-from .geometry import Pose
-from .hypotheses import Candidate, Hypotheses, HypothesisConfig
-from .maps import (
-    OccupancyMap,
-    cell_to_world,
-    decode_image,
-    load_map,
-    map_from_bytes,
-    parse_map_yaml,
-    save_map,
-    world_to_cell,
-)
-from .model import LOSSES, ModelConfig, ScanPoints, scan_points
-from .prepared import PreparedMap, prepare
-from .scans import LaserScan
-from .search import METHODS, BnbConfig, GridConfig, SearchCancelled, SearchConfig, SearchStats
-from .settings import Settings
+
+#: Where each lazily loaded name lives.
+_LAZY = {
+    "._types": ("Region",),
+    ".api": ("localize", "refine_pose", "scan_endpoints_in_map", "warm_up"),
+    ".covariance": ("CovarianceConfig",),
+    ".field": ("DistanceField", "build_field"),
+    ".frames": ("GridFrame",),
+    ".geometry": ("Pose",),
+    ".hypotheses": ("Candidate", "Hypotheses", "HypothesisConfig"),
+    ".maps": ("OccupancyMap", "cell_to_world", "decode_image", "load_map", "map_from_bytes", "parse_map_yaml",
+              "save_map", "world_to_cell"),
+    ".model": ("LOSSES", "ModelConfig", "ScanPoints", "scan_points"),
+    ".prepared": ("PreparedMap", "prepare"),
+    ".scans": ("LaserScan",),
+    ".search": ("METHODS", "BnbConfig", "GridConfig", "SearchCancelled", "SearchConfig", "SearchStats"),
+    ".settings": ("Settings",),
+}
+_MODULE_OF = {name: module for module, names in _LAZY.items() for name in names}
+
+
+def __getattr__(name: str) -> Any:
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value
+    return value
+
+
+if TYPE_CHECKING:
+    from ._types import Region
+    from .api import localize, refine_pose, scan_endpoints_in_map, warm_up
+    from .covariance import CovarianceConfig
+    from .field import DistanceField, build_field
+    from .frames import GridFrame
+    from .geometry import Pose
+    from .hypotheses import Candidate, Hypotheses, HypothesisConfig
+    from .maps import (
+        OccupancyMap,
+        cell_to_world,
+        decode_image,
+        load_map,
+        map_from_bytes,
+        parse_map_yaml,
+        save_map,
+        world_to_cell,
+    )
+    from .model import LOSSES, ModelConfig, ScanPoints, scan_points
+    from .prepared import PreparedMap, prepare
+    from .scans import LaserScan
+    from .search import METHODS, BnbConfig, GridConfig, SearchCancelled, SearchConfig, SearchStats
+    from .settings import Settings
 
 __all__ = [
     "LOSSES",

@@ -23,16 +23,14 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from . import limits
 from ._validate import check_lidar_pose
-from .covariance import CALIBRATIONS
+from .choices import CALIBRATIONS, LOSSES, METHODS
 from .errors import ConfigError, LocalizerError, format_error, one_line
-from .hypotheses import Hypotheses
-from .model import LOSSES
-from .search.config import METHODS
-from .settings import Settings
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # the rest loads when a command runs, so that a bad flag answers at once
+    from .hypotheses import Hypotheses
     from .maps import OccupancyMap
     from .prepared import PreparedMap
+    from .settings import Settings
 
 SHARED_LOGS = Path("../shared/data/logs")
 DEFAULT_BENCH_LOGS = [
@@ -107,6 +105,8 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
 
 def _settings(args: argparse.Namespace) -> Settings:
     """The `Settings` of the model and search flags (unset flags keep the defaults)."""
+    from .settings import Settings
+
     options = {
         "sigma_r": args.sigma_r,
         "sigma_theta": args.sigma_theta,

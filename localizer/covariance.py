@@ -17,12 +17,11 @@ import numpy as np
 
 from ._types import FloatArray
 from ._validate import check_choice, check_positive
+from .choices import CALIBRATIONS
 from .errors import ConfigError
 from .field import DistanceField
 from .geometry import Pose, transform_points
 from .model import ModelConfig, ScanPoints, costs, point_distances
-
-CALIBRATIONS = ("cells", "neff", "none")
 
 
 @dataclass(frozen=True)

@@ -113,3 +113,15 @@ def test_globloc_entry_point_has_serve():
     with pytest.raises(SystemExit) as exc:
         app_main(["serve", "--help"])
     assert exc.value.code == 0
+
+
+def test_the_cli_starts_without_numpy_numba_or_viser():
+    """`globloc --help` and a bad flag answer before the heavy libraries load (issue 12)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, localizer.cli; "
+            "print(sorted(m for m in ('numpy', 'numba', 'scipy', 'cv2', 'viser', 'rosbags', 'yaml') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

@@ -8,10 +8,11 @@
 - `config`: `SearchConfig` (both), `GridConfig`, `BnbConfig`.
 """
 
+from ..choices import METHODS
 from ..stats import BnbStats, SearchStats
 from .bnb import BnbResult, bnb_search, branch_and_bound
 from .common import Progress, SearchCancelled, SearchResult, local_refine, refine_grid
-from .config import METHODS, BnbConfig, GridConfig, SearchConfig
+from .config import BnbConfig, GridConfig, SearchConfig
 from .exhaustive import exhaustive_leaves
 from .grid import candidate_positions, grid_search
 

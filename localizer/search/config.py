@@ -19,9 +19,9 @@ from dataclasses import dataclass
 from .. import limits
 from .._types import Region
 from .._validate import check_choice, check_int_range, check_positive, check_range, check_region
+from ..choices import METHODS
 from ..errors import ConfigError
 
-METHODS = ("bnb", "grid")
 MIN_YAW_STEP = 1e-4  # rad: 62 832 headings, beyond any lidar's resolution
 MAX_REFINE_COUNT = 10_000
 MAX_DIVES = 100_000
