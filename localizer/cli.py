@@ -174,7 +174,7 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     bench.add_argument("--before", action="store_true",
                        help="with --variants, also run each case as before the ray model and verdicts (issue 8)")
     bench.add_argument("--json", type=Path, default=None, metavar="FILE",
-                       help="with --variants, write every case and the summary rows to FILE as JSON")
+                       help="write every case and the summary rows to FILE as JSON, for scripts")
     _add_model_args(bench)
     add_limit_args(bench)
 
@@ -341,6 +341,7 @@ def _cmd_prepare(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import run_bench
+    from .fileio import check_target
 
     apply_limit_args(args)
     logs = [] if args.no_logs else (args.log or DEFAULT_BENCH_LOGS)
@@ -357,19 +358,30 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise ConfigError(f"--exhaustive N needs --compare and N >= 0, got {args.exhaustive}")
     if args.variants is not None:
         return _bench_variants(args, logs)
-    if args.before or args.json:
-        raise ConfigError("--before and --json go with --variants")
-    _OUT.print(run_bench(logs, args.out_dir, args.cases, args.seed, _settings(args),
-                         sim_maps=sim_maps, compare=args.compare, exhaustive=args.exhaustive))
+    if args.before:
+        raise ConfigError("--before goes with --variants")
+    target = check_target(args.json) if args.json else None  # fail before the bench, not after
+    text, doc = run_bench(logs, args.out_dir, args.cases, args.seed, _settings(args),
+                          sim_maps=sim_maps, compare=args.compare, exhaustive=args.exhaustive)
+    _OUT.print(text)
+    if target is not None:
+        _write_json(args.json, {"command": sys.argv, **doc})
     _OUT.flush()
     return 0
+
+
+def _write_json(path: Path, doc: dict[str, Any]) -> None:
+    """``doc`` as JSON (NaN and inf as null), written atomically."""
+    from .fileio import atomic_write
+    from .hypotheses import json_safe
+
+    atomic_write(path, json.dumps(json_safe(doc), allow_nan=False).encode())
 
 
 def _bench_variants(args: argparse.Namespace, logs: Sequence[Path]) -> int:
     """``globloc bench --variants``: the variant table after (and before) issue 8's verdicts."""
     from .bench.variants import VARIANTS, echo_case, format_variants, run_variants, variant_rows
-    from .fileio import atomic_write, check_target
-    from .hypotheses import json_safe
+    from .fileio import check_target
 
     names = list(VARIANTS) if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
     unknown = [v for v in names if v not in VARIANTS]
@@ -384,7 +396,7 @@ def _bench_variants(args: argparse.Namespace, logs: Sequence[Path]) -> int:
         doc = {"command": sys.argv, "tables": tables, "cases": {
             "after": [c.to_dict() for c in after.cases],
             **({"before": [c.to_dict() for c in before.cases]} if before else {})}}
-        atomic_write(args.json, json.dumps(json_safe(doc), allow_nan=False).encode())
+        _write_json(args.json, doc)
     _OUT.flush()
     return 0
 

@@ -118,3 +118,19 @@ def test_bench_variants_rejects_an_unknown_name(capsys):
     assert main(["bench", "--variants", "clean,rain", "--log", __file__]) == 2
     err = capsys.readouterr().err
     assert "unknown rain" in err and len(err.strip().splitlines()) == 1
+
+
+def test_bench_json_holds_every_case_and_row(tmp_path, capsys):
+    import json
+
+    from localizer.cli import main
+
+    log = tmp_path / "room-corrected.log.gz"
+    _write_flaser_log(log)
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--log", str(log), "--cases", "2", "--out-dir", str(tmp_path / "maps"),
+                 "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["rows"][0]["building"] == "room" and doc["rows"][0]["cases"] == 2
+    assert len(doc["cases"]["room"]) == 2 and {"truth", "best", "timing", "top1"} <= set(doc["cases"]["room"][0])
+    assert "| room |" in capsys.readouterr().out

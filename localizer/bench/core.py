@@ -15,10 +15,11 @@ estimated from the box's time per lookup (scoring the whole map takes minutes a 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tempfile
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -131,6 +132,7 @@ def bench_log(
     echo: bool = True,
     compare: bool = False,
     exhaustive: int = 0,
+    progress: Callable[[int], object] | None = None,
 ) -> BuildingResult:
     """Build the map from even scans, then localize ``n_cases`` random odd scans."""
     settings = settings or Settings()
@@ -142,7 +144,7 @@ def bench_log(
     rng = np.random.default_rng(seed)
     picks = np.sort(rng.choice(len(odd), size=min(n_cases, len(odd)), replace=False))
     cases = ((odd[int(i)], int(2 * i + 1)) for i in picks)
-    return _bench_cases(name, map_path, grid, cases, settings, echo, compare, exhaustive)
+    return _bench_cases(name, map_path, grid, cases, settings, echo, compare, exhaustive, progress)
 
 
 def bench_map(
@@ -153,6 +155,7 @@ def bench_map(
     echo: bool = True,
     compare: bool = False,
     exhaustive: int = 0,
+    progress: Callable[[int], object] | None = None,
 ) -> BuildingResult:
     """Localize ``n_cases`` scans ray-cast at seeded random free poses of a map."""
     settings = settings or Settings()
@@ -160,7 +163,7 @@ def bench_map(
     poses = random_free_poses(grid, n_cases, seed=seed)
     cases = ((simulate_scan(grid, pose, seed=seed * 100_003 + n), n) for n, pose in enumerate(poses))
     name = f"{Path(map_path).stem} (sim)"
-    return _bench_cases(name, Path(map_path), grid, cases, settings, echo, compare, exhaustive)
+    return _bench_cases(name, Path(map_path), grid, cases, settings, echo, compare, exhaustive, progress)
 
 
 def _bench_cases(
@@ -172,8 +175,9 @@ def _bench_cases(
     echo: bool,
     compare: bool,
     exhaustive: int,
+    progress: Callable[[int], object] | None = None,
 ) -> BuildingResult:
-    """Prepare the map once, then localize every ``(scan, index)`` case."""
+    """Prepare the map once, then localize every ``(scan, index)`` case; ``progress(1)`` after each."""
     t_edt = time.perf_counter()
     prepared = prepare(grid)
     result = BuildingResult(name, map_path, edt_s=time.perf_counter() - t_edt, map_shape=grid.shape)
@@ -183,6 +187,8 @@ def _bench_cases(
             result.cases.append(case)
             if echo:
                 _echo(name, case)
+            if progress is not None:
+                progress(1)
     return result
 
 
@@ -383,18 +389,29 @@ def run_bench(
     sim_maps: Sequence[Path] = (),
     compare: bool = False,
     exhaustive: int = 0,
-) -> str:
-    """Run every log and simulated map and return the table(s); maps are saved under ``out_dir``."""
+) -> tuple[str, dict[str, Any]]:
+    """Run every log and simulated map; maps are saved under ``out_dir``.
+
+    Returns the table(s) as text and, for ``--json``, every case and row as a document.
+    A progress bar on stderr counts the cases (when stderr is a terminal).
+    """
+    from tqdm import tqdm
+
     rows = []
     compared = []
+    results = []
     t0 = time.perf_counter()
-    for log in logs:
-        res = bench_log(Path(log), out_dir, n_cases, seed, settings, compare=compare, exhaustive=exhaustive)
-        rows.append(res.row())
-        compared.append(compare_row(res))
-        print(f"  map saved: {res.map_path}", flush=True)
-    for map_path in sim_maps:
-        res = bench_map(Path(map_path), n_cases, seed, settings, compare=compare, exhaustive=exhaustive)
+    with tqdm(total=n_cases * (len(logs) + len(sim_maps)), unit="case", desc="bench", leave=False,
+              disable=None) as bar:  # None: only on a terminal
+        for log in logs:
+            res = bench_log(Path(log), out_dir, n_cases, seed, settings, compare=compare, exhaustive=exhaustive,
+                            progress=bar.update)
+            results.append(res)
+            print(f"  map saved: {res.map_path}", flush=True)
+        for map_path in sim_maps:
+            results.append(bench_map(Path(map_path), n_cases, seed, settings, compare=compare,
+                                     exhaustive=exhaustive, progress=bar.update))
+    for res in results:
         rows.append(res.row())
         compared.append(compare_row(res))
     table = format_table(rows)
@@ -402,4 +419,7 @@ def run_bench(
     if done:
         table += "\n\nmethod comparison (search_s per case; bnb = branch and bound, grid = --method grid)\n\n"
         table += format_compare(done)
-    return f"{table}\n\n(total bench time {time.perf_counter() - t0:.1f} s)"
+    total_s = time.perf_counter() - t0
+    doc = {"rows": rows, "compare": done, "total_s": total_s,
+           "cases": {res.name: [dataclasses.asdict(c) for c in res.cases] for res in results}}
+    return f"{table}\n\n(total bench time {total_s:.1f} s)", doc
