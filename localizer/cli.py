@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 from . import limits
 from ._validate import check_lidar_pose
 from .choices import CALIBRATIONS, LOSSES, METHODS
-from .errors import ConfigError, LocalizerError, format_error, one_line
+from .errors import ConfigError, LocalizerError, OutputError, format_error, one_line
 
 if TYPE_CHECKING:  # the rest loads when a command runs, so that a bad flag answers at once
     from .hypotheses import Hypotheses
@@ -334,6 +334,11 @@ def _cmd_prepare(args: argparse.Namespace) -> int:
     depth = tree_depth(prepared, BnbConfig())
     prepared.pyramid(depth)
     prepared.free_pyramid(None, depth)
+    stored = ("field", f"pyramid-{depth}", f"free-all-{depth}")
+    missing = [item for item in stored if cache.load(prepared.key, item) is None]
+    if missing:
+        raise OutputError(f"{cache.folder(prepared.key)}: could not keep {', '.join(missing)} in the cache "
+                          "(is the folder writable? GLOBLOC_CACHE_DIR sets another)")
     _OUT.print(f"prepared {args.map} in {time.perf_counter() - start:.2f} s: {cache.folder(prepared.key)}")
     _OUT.flush()
     return 0

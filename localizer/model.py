@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import choices, frames, limits
+from . import frames, limits
 from ._types import FloatArray, IntArray
 from ._validate import check_lidar_pose, check_range, check_sigma
 from .errors import ConfigError, ScanError, shown
@@ -33,7 +33,6 @@ from .kernels.cost import _batch_costs, _grid_costs, _point_distances
 from .scans import LaserScan
 
 LOSSES = {"gaussian": GAUSSIAN, "truncated": TRUNCATED, "mixture": MIXTURE}
-assert set(LOSSES) == set(choices.LOSSES)
 _MAX_SIGMAS = 100.0  # truncation and inlier_sigmas [σ]: beyond, every point is an inlier
 
 

@@ -86,7 +86,7 @@ class PreparedMap:
     @staticmethod
     def key_of(content_hash: str, pad_m: float) -> str:
         """`key` from its parts."""
-        return f"{content_hash}-pad{pad_m:g}"
+        return f"{content_hash}-pad{pad_m!r}"
 
     @property
     def frame(self) -> GridFrame:
@@ -152,13 +152,22 @@ class PreparedMap:
     def _cached_free_pyramid(self, region: Region | None, depth: int) -> FreePyramid:
         item = "free-" + ("all" if region is None else "_".join(f"{v!r}" for v in region)) + f"-{depth}"
         stored = self.cache.load(self.key, item) if self.cache is not None else None
-        if stored is not None:
+        if stored is not None and _fits(stored, depth, self.frame):
             return FreePyramid(stored["flat"], stored["offsets"], stored["widths"], stored["heights"])
         built = free_pyramid(self.allowed(region), depth)
         if self.cache is not None:
             self.cache.save(self.key, item, {"flat": built.flat, "offsets": built.offsets,
                                              "widths": built.widths, "heights": built.heights})
         return built
+
+
+def _fits(stored: dict[str, np.ndarray], depth: int, frame: GridFrame) -> bool:
+    """Whether a stored free-space pyramid has the levels of this map (else the kernels would
+    read out of bounds).
+    """
+    h, w = stored["heights"], stored["widths"]
+    return (len(h) == len(w) == len(stored["offsets"]) == depth + 1 and int(h[0]) == frame.n_rows
+            and int(w[0]) == frame.n_cols and len(stored["flat"]) == int(np.sum(h * w)))
 
 
 def map_cells(grid: OccupancyMap) -> AnyArray:

@@ -15,8 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import frames
 from ._validate import check_positive, check_range
 from .field import build_field
+from .frames import GridFrame
 from .geometry import Pose, wrap_angle
 from .maps import FREE, OCCUPIED, OccupancyMap
 from .model import ModelConfig, ScanPoints, inlier_fraction, scan_points
@@ -27,6 +29,8 @@ from .search.config import GridConfig
 #: Cell size of the first scan's own map [m], and its border around the endpoints [m].
 STACK_RESOLUTION = 0.05
 STACK_BORDER_M = 1.0
+#: Endpoints of the first scan farther than this from the base are left out of its map [m].
+STACK_RANGE_M = 40.0
 #: Points of each scan used to register it.
 STACK_POINTS = 360
 
@@ -100,19 +104,24 @@ class StackCheck:
 
 
 def _endpoint_map(points: ScanPoints) -> OccupancyMap:
-    """The first scan as a map: its endpoints occupied, everything else free."""
-    lo = points.xy.min(axis=0) - STACK_BORDER_M
-    hi = points.xy.max(axis=0) + STACK_BORDER_M
-    lo = np.minimum(lo, -STACK_BORDER_M)  # keep the base origin on the map
-    hi = np.maximum(hi, STACK_BORDER_M)
+    """The first scan as a map: its endpoints within `STACK_RANGE_M` occupied, the rest free.
+
+    The range bound keeps the map small (at most 1 600 x 1 600 cells) whatever the lidar's
+    longest return; far endpoints pin a registration down least anyway.
+    """
+    near = points.xy[np.hypot(points.xy[:, 0], points.xy[:, 1]) <= STACK_RANGE_M]
+    if len(near) == 0:
+        near = np.zeros((1, 2))
+    lo = np.minimum(near.min(axis=0) - STACK_BORDER_M, -STACK_BORDER_M)  # keep the base origin on the map
+    hi = np.maximum(near.max(axis=0) + STACK_BORDER_M, STACK_BORDER_M)
     cols = int(math.ceil((hi[0] - lo[0]) / STACK_RESOLUTION))
     rows = int(math.ceil((hi[1] - lo[1]) / STACK_RESOLUTION))
     data = np.full((rows, cols), FREE, np.int8)
-    c = np.floor((points.xy[:, 0] - lo[0]) / STACK_RESOLUTION).astype(np.int64)
-    r = rows - 1 - np.floor((points.xy[:, 1] - lo[1]) / STACK_RESOLUTION).astype(np.int64)
-    ok = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+    frame = GridFrame(rows, cols, STACK_RESOLUTION, (float(lo[0]), float(lo[1]), 0.0))
+    r, c = frames.cell_containing(frame, near[:, 0] - lo[0], near[:, 1] - lo[1])
+    ok = frames.on_map(frame, r, c)
     data[r[ok], c[ok]] = OCCUPIED
-    return OccupancyMap(data, STACK_RESOLUTION, (float(lo[0]), float(lo[1]), 0.0), source="<first scan>")
+    return OccupancyMap(data, STACK_RESOLUTION, frame.origin, source="<first scan>")
 
 
 def check_stack(

@@ -123,3 +123,50 @@ def test_globloc_prepare_then_localize_reads_the_cache(tmp_path):
     a, b = json.loads(off.stdout), json.loads(on.stdout)
     assert a["candidates"] == b["candidates"]
     assert b["timing"]["pyramid_s"] < a["timing"]["pyramid_s"] or b["timing"]["pyramid_s"] < 0.05
+
+
+def test_eviction_removes_only_entries_and_never_the_newest(tmp_path):
+    mine = tmp_path / "my-photos"
+    mine.mkdir()
+    (mine / "a.jpg").write_bytes(b"x" * 100_000)
+    cache = MapCache(tmp_path, max_bytes=1)  # smaller than any entry
+    p = prepare(room_map(), cache=cache)
+    assert mine.exists() and (mine / "a.jpg").exists()
+    assert cache.load(p.key, "field") is not None  # the entry just written stays
+    older = prepare(room_map(width_m=7.0), cache=cache)
+    assert cache.load(older.key, "field") is not None and cache.load(p.key, "field") is None
+
+
+def test_a_symlink_in_the_cache_is_neither_read_nor_written_through(tmp_path):
+    cache = MapCache(tmp_path / "cache")
+    key = prepare(room_map()).key
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me")
+    cache.folder(key).mkdir(parents=True)
+    (cache.folder(key) / "field.npz").symlink_to(victim)
+    prepared = prepare(room_map(), cache=cache)
+    assert victim.read_text() == "keep me" and prepared.field.distance.size
+
+
+def test_globloc_prepare_says_so_when_it_cannot_keep_the_map(tmp_path):
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    env = {**os.environ, "GLOBLOC_CACHE_DIR": str(blocker / "cache")}
+    done = _globloc("prepare", "static_maps/intel.yaml", env=env)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert lines[-1].startswith("globloc: error: ") and "could not keep field" in lines[-1]
+
+
+def test_the_cache_is_optional_without_a_home(monkeypatch):
+    monkeypatch.delenv("GLOBLOC_CACHE_DIR", raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+
+    def no_home():
+        raise RuntimeError("Could not determine home directory.")
+
+    monkeypatch.setattr(Path, "home", staticmethod(no_home))
+    assert MapCache.default() is None
+    monkeypatch.setenv("GLOBLOC_NO_CACHE", "false")
+    monkeypatch.setenv("GLOBLOC_CACHE_DIR", "/tmp/x")
+    assert MapCache.default() == MapCache(Path("/tmp/x"))

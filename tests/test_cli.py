@@ -125,3 +125,19 @@ def test_the_cli_starts_without_numpy_numba_or_viser():
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_the_choices_the_parser_offers_are_the_library_s():
+    import localizer
+    from localizer import choices
+    from localizer.covariance import CovarianceConfig
+    from localizer.model import LOSSES
+    from localizer.search.config import SearchConfig
+
+    assert set(choices.LOSSES) == set(LOSSES)
+    for method in choices.METHODS:
+        SearchConfig(method=method)
+    for calibration in choices.CALIBRATIONS:
+        CovarianceConfig(calibration=calibration)
+    assert localizer.frames.__name__ == "localizer.frames"  # submodules after a bare import
+    assert "localize" in dir(localizer)

@@ -395,7 +395,7 @@ def run_bench(
     Returns the table(s) as text and, for ``--json``, every case and row as a document.
     A progress bar on stderr counts the cases (when stderr is a terminal).
     """
-    from tqdm import tqdm
+    from tqdm import tqdm  # type: ignore[import-untyped]
 
     rows = []
     compared = []
