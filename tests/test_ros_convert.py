@@ -163,3 +163,17 @@ def test_hints_point_to_the_likely_cause() -> None:
     assert hints(ok) == ()
     assert ok.lines()[1] == "map on /map: 4 x 3 cells at 0.05 m, frame map"
     assert ok.lines()[2] == "scans on /scan: 3 kept, last 0.1 s ago, 10.0 Hz"
+
+
+def test_ros_flags_build_without_numpy_and_agree_with_the_library() -> None:
+    import subprocess
+    import sys
+
+    from localizer.ros.cli import Z_MAX, Z_MIN
+    from localizer.scans.pointcloud import CloudConfig
+
+    assert (CloudConfig().z_min, CloudConfig().z_max) == (Z_MIN, Z_MAX)
+    code = ("import sys, localizer.cli; localizer.cli.build_parser(); "
+            "print(sorted(m for m in ('numpy', 'numba', 'cv2', 'yaml', 'rclpy') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

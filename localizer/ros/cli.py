@@ -16,21 +16,23 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import ConfigError, RosError, one_line
-from ..scans.pointcloud import CloudConfig
+
+#: `CloudConfig`'s band, written here so that building a parser loads no NumPy (a test checks they agree).
+Z_MIN, Z_MAX = 0.1, 2.0
 
 if TYPE_CHECKING:
     from ..hypotheses import Hypotheses
     from ..maps import OccupancyMap
     from ..scans import LaserScan
+    from ..scans.pointcloud import CloudConfig
     from .node import RosConfig, RosLink
 
 
 def add_cloud_args(p: argparse.ArgumentParser) -> None:
     """``--z-min``, ``--z-max``, ``--lidar-z``: the height band that cuts a 3-D cloud to a scan."""
     g = p.add_argument_group("3-D lidar (.pcd, PointCloud2 in a bag or live)")
-    d = CloudConfig()
-    g.add_argument("--z-min", type=float, default=None, help=f"lowest point kept, base frame [m] ({d.z_min})")
-    g.add_argument("--z-max", type=float, default=None, help=f"highest point kept, base frame [m] ({d.z_max})")
+    g.add_argument("--z-min", type=float, default=None, help=f"lowest point kept, base frame [m] ({Z_MIN})")
+    g.add_argument("--z-max", type=float, default=None, help=f"highest point kept, base frame [m] ({Z_MAX})")
     g.add_argument("--lidar-z", type=float, default=None,
                    help="lidar height above the base frame [m] (default: /tf_static, else 0)")
 
@@ -56,6 +58,8 @@ def add_ros_args(p: argparse.ArgumentParser, headless: bool) -> None:
 
 def cloud_config(args: argparse.Namespace) -> CloudConfig | None:
     """The band flags as a `CloudConfig`; ``None`` when none was given (the defaults apply)."""
+    from ..scans.pointcloud import CloudConfig
+
     given = {k: getattr(args, k, None) for k in ("z_min", "z_max", "lidar_z")}
     if all(v is None for v in given.values()):
         return None
@@ -66,6 +70,7 @@ def cloud_config(args: argparse.Namespace) -> CloudConfig | None:
 
 def ros_config(args: argparse.Namespace) -> RosConfig:
     """The `RosConfig` of the flags (raises `ConfigError`)."""
+    from ..scans.pointcloud import CloudConfig
     from .node import RosConfig
 
     return RosConfig(map_topic=args.map_topic, scan_topic=args.scan_topic, pose_topic=args.pose_topic,
