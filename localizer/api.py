@@ -137,7 +137,7 @@ def localize(
     return Hypotheses(
         candidates, bool(why), " ".join(r.text for r in why), timing, result.stats, len(fine),
         ambiguity_reasons=tuple(why), consistent=not inconsistent, consistency_reasons=tuple(inconsistent),
-        moved=stack is not None and stack.moved, stack=stack,
+        moved=stack is not None and stack.moved, stack=stack, certified=result.certified,
     )
 
 

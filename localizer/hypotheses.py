@@ -195,6 +195,9 @@ class Hypotheses:
     ambiguity_reasons : why it is ambiguous (`localizer.verdicts`).
     consistent, consistency_reasons : whether the best pose explains the scan, and why not.
     moved, stack : whether stacked scans disagree (`localizer.stack.StackCheck`).
+    certified : whether the search proved that #1 has the least ranked cost over the whole
+        map (the branch and bound's pool covered it); not a verdict: a search that cannot
+        prove it is still usually right, and the grid method never proves it.
     """
 
     candidates: list[Candidate]
@@ -208,6 +211,7 @@ class Hypotheses:
     consistency_reasons: tuple[Reason, ...] = ()
     moved: bool = False
     stack: StackCheck | None = None
+    certified: bool = False
 
     @property
     def consistency_note(self) -> str:
@@ -239,6 +243,7 @@ class Hypotheses:
             "consistency_reasons": [r.to_dict() for r in self.consistency_reasons],
             "moved": self.moved,
             "stack": None if self.stack is None else self.stack.to_dict(),
+            "certified": self.certified,
         }
 
 

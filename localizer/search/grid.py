@@ -59,7 +59,7 @@ def grid_search(
     """The seed's coarse-to-fine search (§6): coarse grid, then ×2 refinement levels.
 
     With a ``ranker``, the refined poses are ranked by the combined cost of
-    `localizer.rank` (the grid method claims no exactness, so ``certified`` stays true).
+    `localizer.rank`; the grid method proves nothing, so ``certified`` is false.
     """
     field = prepared.field
     timing: dict[str, float] = {}
