@@ -59,21 +59,30 @@ def robot() -> Iterator[tuple[int, FakeRobot, object]]:
     fake.close()
 
 
+def _tab(app: GloblocApp):
+    """The page's state and panels: the app itself, or its newest tab's session where tabs have their own."""
+    newest = getattr(app, "newest", None)
+    return newest() if newest is not None else app
+
+
 @pytest.fixture(scope="module")
-def app(robot) -> Iterator[GloblocApp]:
+def hub(robot) -> Iterator[GloblocApp]:
     domain = robot[0]
     link = RosLink(RosConfig(domain_id=domain, keep=5))
     application = start(None, [], port=0, ros=link)
     yield application
-    if application.ros_panel is not None:
-        application.ros_panel.stop()
-    application.worker.cancel()
+    for tab in [*getattr(application, "sessions", {}).values(), application]:
+        if getattr(tab, "ros_panel", None) is not None:
+            tab.ros_panel.stop()
+        if hasattr(tab, "worker"):
+            tab.worker.cancel()
     application.server.stop()
     link.close()
 
 
 @pytest.fixture(scope="module")
-def page(app: GloblocApp) -> Iterator[object]:
+def page(hub: GloblocApp) -> Iterator[object]:
+    app = hub
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
         context = browser.new_context(viewport={"width": 1366, "height": 768})
@@ -84,18 +93,20 @@ def page(app: GloblocApp) -> Iterator[object]:
         browser.close()
 
 
-def test_page_shows_the_connection_and_takes_the_robots_map(app: GloblocApp, page, robot) -> None:
+def test_page_shows_the_connection_and_takes_the_robots_map(hub: GloblocApp, page, robot) -> None:
+    app = hub
     domain = robot[0]
     page.get_by_role("button", name="Run search").wait_for(timeout=20000)
     dismiss_webgl_notice(page)
     page.get_by_text(f"Robot · ROS 2 domain {domain}").wait_for(timeout=10000)
     page.get_by_text("map on /map: 626 x 760 cells at 0.05 m, frame map").wait_for(timeout=15000)
-    wait_until(lambda: app.state.grid.source == "/map", what="the page to take the robot's map")
+    wait_until(lambda: _tab(app).state.grid.source == "/map", what="the page to take the robot's map")
     page.get_by_text("scans on /scan: none yet").wait_for(timeout=5000)
 
 
-def test_live_scans_search_and_send_to_robot(app: GloblocApp, page, robot, capsys) -> None:
+def test_live_scans_search_and_send_to_robot(hub: GloblocApp, page, robot, capsys) -> None:
     _, fake, (scan, thread, _) = robot
+    app = _tab(hub)
     thread.start()  # the lidar starts now: the clock runs from its first scan
     link = app.ros_panel.link if app.ros_panel is not None else None
     assert link is not None
