@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import frames
 from ._types import FloatArray
 from ._validate import check_choice, check_positive
 from .choices import CALIBRATIONS
@@ -169,6 +170,7 @@ def calibration_scale(
     inlier = d * d <= model.inlier_sigmas**2 * points.sigma2
     if not inlier.any():
         return 1.0
-    xy = transform_points(pose, points.xy[inlier])
-    blocks = np.unique(np.floor(xy / config.cell_m).astype(np.int64), axis=0)
+    x, y = transform_points(pose, points.xy[inlier]).T
+    u, v = frames.map_to_grid(field.frame, x, y)  # blocks fixed to the map's cells, not to its origin
+    blocks = np.unique(np.floor(np.stack([u, v], axis=1) / config.cell_m).astype(np.int64), axis=0)
     return max(1.0, float(inlier.sum()) / len(blocks))

@@ -151,3 +151,17 @@ def test_calibration_is_a_setting():
     s = Settings.from_options(calibration="none", cell_m=1.0)
     assert s.covariance.calibration == "none" and s.covariance.cell_m == 1.0
     assert dataclasses.replace(s.covariance, calibration="cells").calibration == "cells"
+
+
+def test_kappa_does_not_depend_on_where_the_map_origin_is():
+    """The same room and scan with the map's origin moved or turned: the same blocks, the same κ."""
+    from localizer.geometry import compose
+
+    truth = (3.1, 2.4, 0.4)
+    values = []
+    for origin in [(0.0, 0.0, 0.0), (0.25, -0.1, 0.0), (5.0, 3.0, math.radians(30))]:
+        grid = room_map(origin=origin)
+        field = build_field(grid)
+        points = scan_points([raycast(room_map(), truth, n_beams=720)], ModelConfig())
+        values.append(calibration_scale(field, points, ModelConfig(), compose(origin, truth), CovarianceConfig()))
+    assert values[0] == pytest.approx(values[1]) == pytest.approx(values[2])
