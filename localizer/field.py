@@ -69,6 +69,14 @@ class DistanceField:
         """``(rows, cols)`` of the unpadded map."""
         return self.frame.shape
 
+    @property
+    def reach(self) -> float:
+        """The diagonal of the padded field [m]: a point farther than this from a pose on the
+        map lands off the field whatever the heading, so its cost is the same everywhere.
+        """
+        h, w = self.distance.shape
+        return math.hypot(h, w) * self.resolution
+
     def view(self) -> FieldView:
         """The arrays and scalars the kernels take (`localizer.kernels.common.FieldView`)."""
         return FieldView(self.distance, self.resolution, self.pad, self.n_rows, self.outside)

@@ -314,3 +314,15 @@ def test_bad_bnb_config(kwargs, match):
 
 def test_bnb_is_the_default_method():
     assert SearchConfig().method == "bnb"
+
+
+def test_returns_beyond_the_whole_map_do_not_set_the_heading_step():
+    """A few 900 m readings (valid up to 1 km) land off the map at every pose: same T, same answer."""
+    grid = room_map()
+    scan = raycast(grid, (2.3, 2.1, 0.4), n_beams=240)
+    far = scan.ranges.copy()
+    far[:4] = 900.0
+    far_scan = dataclasses.replace(scan, ranges=far, range_max=1000.0)
+    a, b = localize(grid, [scan]), localize(grid, [far_scan])
+    assert b.stats.to_dict()["headings"] == a.stats.to_dict()["headings"]
+    assert math.hypot(b.best.pose[0] - a.best.pose[0], b.best.pose[1] - a.best.pose[1]) < 0.05

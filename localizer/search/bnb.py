@@ -166,7 +166,7 @@ def branch_and_bound(
     t1 = time.perf_counter()
     frame = prepared.frame
     res = frame.resolution
-    pts, n_t, top_j = search_points(points, config, res)
+    pts, n_t, top_j = search_points(points, config, res, prepared.field.reach)
     tables = heading_tables(pts.xy[:, 0], pts.xy[:, 1], res, n_t, top_j)
     br, bc = np.nonzero(free.level(depth))
     n_ang = n_t >> top_j

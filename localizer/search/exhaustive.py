@@ -27,7 +27,7 @@ def exhaustive_leaves(
     Slow by design: T x cells x N samples.
     """
     frame = prepared.frame
-    pts, n_t, _ = search_points(points, config, frame.resolution)
+    pts, n_t, _ = search_points(points, config, frame.resolution, prepared.field.reach)
     allowed = prepared.allowed(search.region)
     if not allowed.any():
         where = "inside the search region" if search.region is not None else "in the map"

@@ -91,17 +91,27 @@ def heading_tables(px: FloatArray, py: FloatArray, resolution: float, n_headings
     return HeadingTables(n_headings, top, offsets, lo_r, lo_c, span, fr, fc)
 
 
-def search_points(points: ScanPoints, config: BnbConfig, resolution: float) -> tuple[ScanPoints, int, int]:
+def search_points(
+    points: ScanPoints, config: BnbConfig, resolution: float, reach: float = math.inf
+) -> tuple[ScanPoints, int, int]:
     """The points that drive the search, T and J.
 
     ``config.points`` points, σ² widened by half a cell and half a heading step, in an
     order whose prefixes spread over the whole scan (so that a partial sum reaches the
-    threshold early).
+    threshold early). Points beyond ``reach`` (`DistanceField.reach`) are left out: they
+    land off the map at every pose, so they add the same cost to every pose, and keeping
+    them would set T by a return the map cannot explain (a 900 m reading made 113 000
+    headings and 1.3 GB of tables).
     """
     if len(points) == 0:
         raise LocalizerError("no scan points to search with")
     if not np.all(np.isfinite(points.xy)):
         raise LocalizerError("scan points must be finite")
+    near = np.hypot(points.xy[:, 0], points.xy[:, 1]) <= reach
+    if not near.any():
+        raise LocalizerError(f"every scan point lies farther than {reach:.0f} m, beyond the whole map")
+    if not near.all():
+        points = points.subset(np.flatnonzero(near))
     pts = points.decimate(config.points)
     n_min = heading_count(pts, resolution)
     n_headings, top_j = heading_levels(n_min, config.depth)
