@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -33,45 +34,43 @@ from .state import AppState
 LEVEL_TOLERANCE = math.radians(0.5)
 #: A zoom change of more than this factor lays the labels out again.
 RELAYOUT_ZOOM = 1.15
+#: For this long after a page's first camera report, a report of that same pose fits again [s].
+REFIT_S = 10.0
 
 
-def fit_top_down(
-    server: viser.ViserServer, lay: draw.MapLayout, clients: Sequence[viser.ClientHandle] | None = None
-) -> None:
-    """Look at the whole map from above, on ``clients`` (all pages and new ones when ``None``)."""
-    if clients is None:
-        position, look_at = draw.top_down_camera(lay)
-        initial = server.initial_camera
-        initial.position, initial.look_at = position, look_at
-        initial.far = max(1000.0, 4.0 * position[2])
-    fit_bounds(server, lay.bounds, clients)
-
-
-def fit_bounds(
-    server: viser.ViserServer, bounds: tuple[float, float, float, float],
-    clients: Sequence[viser.ClientHandle] | None = None,
-) -> None:
-    """Look at ``bounds`` from above on ``clients`` (every page when ``None``)."""
-    for c in clients if clients is not None else server.get_clients().values():
+def fit_bounds(bounds: tuple[float, float, float, float], clients: Sequence[viser.ClientHandle]) -> None:
+    """Look at ``bounds`` from above on each of ``clients`` that has reported its canvas."""
+    for c in clients:
         cam = c.camera
         if cam.update_timestamp == 0.0:
             continue  # the page has not reported its size yet; `fit_when_ready` will fit it
         position, look_at = draw.fit_bounds(bounds, cam.image_width, cam.image_height, fov=cam.fov)
         with c.atomic():
+            cam.far = max(1000.0, 4.0 * position[2])
             cam.position, cam.look_at = position, look_at
 
 
 def fit_when_ready(client: viser.ClientHandle, fit: Callable[[viser.ClientHandle], None]) -> None:
-    """Call ``fit(client)`` once, when the new page first reports its camera (and canvas size).
+    """Call ``fit(client)`` when the new page first reports its camera (and canvas size).
 
     A page may report before this runs (the connect callback waits for a thread of
-    viser's pool, which a busy machine is slow to give): then it fits at once.
+    viser's pool, which a busy machine is slow to give): then it fits at once. A page
+    that reports its first pose again within `REFIT_S` had the fit undone by messages
+    that reached it later (seen on a busy machine): it is fitted again.
     """
-    once = threading.Lock()
+    lock = threading.Lock()
+    first: list[np.ndarray] = []
+    since = [0.0]
 
-    def on_camera(_: viser.CameraHandle) -> None:
-        if once.acquire(blocking=False):
-            fit(client)
+    def on_camera(cam: viser.CameraHandle) -> None:
+        pose = np.concatenate([np.asarray(cam.position, float), np.asarray(cam.look_at, float)])
+        with lock:
+            if not first:
+                first.append(pose)
+                since[0] = time.monotonic()
+            elif not (time.monotonic() - since[0] < REFIT_S and np.allclose(pose, first[0], atol=1e-6)):
+                return
+        fit(client)
 
     client.camera.on_update(on_camera)
     if client.camera.update_timestamp > 0.0:
@@ -111,15 +110,21 @@ class CameraWatch:
     on_zoom : called (from a viser thread) when the zoom changed by `RELAYOUT_ZOOM`.
     """
 
-    def __init__(self, state: AppState, on_zoom: Callable[[], None]) -> None:
+    def __init__(self, state: AppState, on_zoom: Callable[[], None],
+                 guard: Callable[[Callable[..., None]], Callable[..., None]] = lambda f: f) -> None:
         self.state = state
         self.on_zoom = on_zoom
+        self._guard = guard
+        self._watched: set[int] = set()
         #: Clients being panned by a drag: their camera updates are expected, not re-levelled.
         self.relevels = 0
 
     def attach(self, client: viser.ClientHandle) -> None:
-        """Watch ``client``'s camera."""
-        client.camera.on_update(lambda cam: self._on_update(client, cam))
+        """Watch ``client``'s camera (once, however often this is called)."""
+        if client.client_id in self._watched:
+            return
+        self._watched.add(client.client_id)
+        client.camera.on_update(self._guard(lambda cam: self._on_update(client, cam)))
 
     def _on_update(self, client: viser.ClientHandle, cam: viser.CameraHandle) -> None:
         if cam.update_timestamp == 0.0:

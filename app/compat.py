@@ -1,32 +1,28 @@
 """Work-arounds for viser 1.1.1, each with its cause; nothing else in `app` reaches into viser.
 
-**Ghost uploads.** viser acknowledges each uploaded chunk with a ``FileTransferPartAck``
-queued on the server-wide, persistent message buffer (``GuiApi._handle_file_transfer_part``).
-A page loaded later replays those acks; its upload button then finds an upload it never
-started and notifies "Uploading undefined (0.1K) File uploaded successfully" (the ack
-carries no file name). `forget_upload_acks` drops the acks that every connected page has
-already received, so a later page replays none.
+**JavaScript on one page.** viser runs JavaScript that the server sends in a
+``RunJavascriptMessage`` (it loads plotly that way, `GuiApi.add_plotly`), but has no public
+call for it. `run_javascript` queues one on a single client's connection; `app.tabs`
+uses it to read the tab's ``sessionStorage``.
+
+**localStorage keys.** `viser.ClientHandle.local_storage` prefixes every key with
+`LOCAL_STORAGE_PREFIX` in the browser (``MessageHandler.tsx``); JavaScript that writes a
+key for Python to read must use it too.
+
+Ghost uploads (a later page replaying another page's upload acks) are gone by
+construction: each tab's widgets are its own client's, so their acks go only to it.
 """
 
 from __future__ import annotations
 
 import viser
-from viser._messages import FileTransferPartAck
+from viser._messages import RunJavascriptMessage
+
+#: The prefix of the keys that `viser.ClientHandle.local_storage` reads and writes.
+LOCAL_STORAGE_PREFIX = "viser-user:"
 
 
-def forget_upload_acks(server: viser.ViserServer) -> int:
-    """Remove delivered upload acks from ``server``'s replay buffer; returns how many.
-
-    An ack that a connected page has not consumed yet stays (it drives that page's upload
-    progress); call again later for it. Does nothing on a viser without that buffer.
-    """
-    buffer = getattr(getattr(server, "_websock_server", None), "_broadcast_buffer", None)
-    if buffer is None or not hasattr(buffer, "pop_message_locked"):
-        return 0
-    with buffer.buffer_lock:
-        floor = min(buffer.generator_cursors.values(), default=None)
-        ids = [i for i, m in buffer.message_from_id.items()
-               if isinstance(m, FileTransferPartAck) and (floor is None or i <= floor)]
-        for i in ids:
-            buffer.pop_message_locked(i)
-    return len(ids)
+def run_javascript(client: viser.ClientHandle, source: str) -> None:
+    """Run ``source`` once on ``client``'s page (after what was queued for it before)."""
+    client._websock_connection.queue_message(RunJavascriptMessage(source=source))
+    client.flush()

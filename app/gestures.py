@@ -26,13 +26,13 @@ from . import scene as draw
 from .camera import ground_m_per_px
 
 if TYPE_CHECKING:
-    from .server import GloblocApp
+    from .session import Session
 
 
 class Gestures:
     """The scene's click and drag handling for one app."""
 
-    def __init__(self, app: GloblocApp) -> None:
+    def __init__(self, app: Session) -> None:
         self.app = app
         self._targets: list[Any] = []
         #: Per client id: camera position and pointer (normalised) when a pan started.
@@ -46,14 +46,14 @@ class Gestures:
         if not self.app.state.allow_tilt:
             for h in self._targets:
                 h.remove_drag_callback()
-                h.on_drag("left")(self._on_drag)
+                h.on_drag("left")(self.app.guard(self._on_drag))
 
     def set_tilt(self, allow: bool) -> None:
         """With tilt allowed a left-drag orbits the camera (viser's own), else it pans."""
         for h in self._targets:
             h.remove_drag_callback()
             if not allow:
-                h.on_drag("left")(self._on_drag)
+                h.on_drag("left")(self.app.guard(self._on_drag))
 
     # ------------------------------------------------------------------ clicks
     def on_click(self, ev: viser.SceneClickEvent) -> None:
@@ -124,7 +124,7 @@ class Gestures:
             self.click(first, client)
             self.click(end, client)
 
-        threading.Thread(target=finish, name="globloc-gesture", daemon=True).start()
+        threading.Thread(target=self.app.guard(finish), name="globloc-gesture", daemon=True).start()
 
     def _pan(self, ev: viser.SceneNodeDragEvent[Any]) -> None:
         """Grab-pan: the map point under the pointer at the start stays under it."""

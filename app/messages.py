@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from localizer import Candidate, ConfigError, ExportError, LocalizerError, MapError, ScanError
+from localizer.errors import format_error, one_line
 
 Color = Literal["red", "yellow", "green", "blue"]
 
@@ -48,16 +49,16 @@ class Message:
 
     @property
     def notice_body(self) -> str:
-        """The notification's body: the plain text, then the detail when it belongs there."""
+        """The notification's body, one line: the plain text, then the detail when it belongs there."""
         if self.detail and self.detail_in_notice:
-            return f"{self.text}\n{self.detail}"
-        return self.text
+            return one_line(f"{self.text} {self.detail}")
+        return one_line(self.text)
 
 
 def from_error(title: str, err: LocalizerError) -> Message:
     """A library error as the user hears it: what it means, then the library's words."""
     text = next((plain for kind, plain in _PLAIN if isinstance(err, kind)), "That did not work.")
-    return Message(title, text, str(err), "red")
+    return Message(title, text, format_error(err), "red")
 
 
 def no_covariance(k: int, candidate: Candidate) -> Message:

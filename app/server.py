@@ -1,241 +1,210 @@
 """The globloc browser tool: load a map and scans, search, pick a pose, export it.
 
-`GloblocApp` wires an `app.state.AppState` to the panels of `app.panels` (Run and its
-status, Candidates, Export, then the Map, Scans and Search settings folders), the keys,
-the scene's clicks and drags (`app.gestures`), the camera (`app.camera`) and the
-background search (`app.worker`); the kernels load in the background meanwhile
-(`app.warmup`). A library error shows as a plain notification, with its detail in the
-page, and keeps the last good state. Scene changes happen under the state's lock; the
-server holds everything the page shows, so a reloaded page shows it all again. Run it
-with ``globloc serve [--map MAP.yaml] [--scan FILE ...]``.
+`GloblocApp` holds one `app.session.Session` per browser tab: each tab has its own map,
+scans, settings, candidates and search, so one tab never changes or cancels another's
+work; the prepared maps underneath are shared (`app.maps.SharedMaps`). A tab is known by
+an id in its ``sessionStorage`` (`app.tabs`), so a reload shows the tab's state again; a
+tab closed for longer than `DETACHED_S` is forgotten. The kernels load in the background
+meanwhile (`app.warmup`). Run it with ``globloc serve [--map MAP.yaml] [--scan FILE ...]``.
 """
 
 from __future__ import annotations
 
+import logging
 import sys
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import viser
 
-from localizer import Hypotheses, LocalizerError, OccupancyMap, load_map, prepare, scan_endpoints_in_map
-from localizer.ros import RosLink
+from localizer import LaserScan, OccupancyMap, PreparedMap, load_map
 from localizer.scans import read_scans
 
-from . import camera, compat
+from . import guard, tabs
 from . import scene as draw
-from .gestures import Gestures
-from .messages import Color, Message, plain_text
-from .panels.candidates import CandidatesPanel
-from .panels.export import ExportPanel
-from .panels.keys import Keys
-from .panels.map import MapPanel
-from .panels.messages import MessageArea
-from .panels.ros import RosPanel, waiting_map
-from .panels.scans import ScansPanel
-from .panels.search import SearchPanel
+from .maps import SharedMaps
+from .session import Session
 from .state import AppState
 from .warmup import start_warm_up
-from .worker import SearchWorker
+
+if TYPE_CHECKING:
+    from localizer.ros import RosLink
+
+    from .panels.ros import RosPanel
+    from .panels.search import SearchPanel
+
+_log = logging.getLogger(__name__)
+
+#: A tab whose page went away is kept this long for a reload [s], then forgotten.
+DETACHED_S = 600.0
+#: At most this many tabs without a page are kept (the oldest go first).
+DETACHED_KEPT = 8
+#: How long a reloaded page waits for its old page's disconnect [s].
+RELOAD_WAIT_S = 3.0
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What every new tab starts with: the ``serve`` map and scans."""
+
+    prepared: PreparedMap
+    scans: tuple[LaserScan, ...]
+    scan_name: str
+    scan_warnings: tuple[str, ...]
+
+    def state(self) -> AppState:
+        """A fresh state for a new tab."""
+        return AppState(self.prepared, self.scans, self.scan_name, self.scan_warnings)
 
 
 class GloblocApp:
-    """The page for one viser server (shared by all its clients): state, panels, worker.
-
-    It is the panels' `app.panels.host.Host`: what concerns more than one panel (a new
-    map, new candidates, a selection, a click gesture) goes through its methods.
+    """The server and its tabs' sessions.
 
     Parameters
     ----------
     server : the viser server to build on.
-    state : the map and scans shown at start.
-    out : when set, every export is also written there atomically.
+    inputs : what a new tab starts with.
+    out : when set, every export of every tab is also written there atomically.
+    ros : a running node (``serve --ros``): each tab gets a Robot folder over it.
+    follow_robot_map : each tab takes the maps the robot publishes.
     """
 
-    ros_panel: RosPanel | None = None  # `serve --ros`: the robot's folder (`app.panels.ros`)
-
-    def __init__(self, server: viser.ViserServer, state: AppState, out: Path | None = None) -> None:
+    def __init__(self, server: viser.ViserServer, inputs: Inputs, out: Path | None = None,
+                 ros: RosLink | None = None, follow_robot_map: bool = False) -> None:
         self.server = server
-        self.state = state
-        self.worker: SearchWorker[Hypotheses] = SearchWorker()
+        self.inputs = inputs
+        self.out = out
+        self.ros = ros
+        self.follow_robot_map = follow_robot_map
+        self.maps = SharedMaps()
+        self.sessions: dict[str, Session] = {}
+        self._by_client: dict[int, Session] = {}
+        self._detached_at: dict[str, float] = {}
+        self._lock = threading.RLock()
+        self._newest: Session | None = None
+        self._connected = threading.Condition(self._lock)
         start_warm_up()
         server.gui.configure_theme(show_share_button=False, control_width="large")
         server.scene.configure_environment_map(None)
         server.scene.set_up_direction("+z")
-        gui = server.gui
-        self.gestures = Gestures(self)
-        self.watch = camera.CameraWatch(state, self._on_zoom)
-        self.search_panel = SearchPanel(self, gui)
-        self.messages = MessageArea(gui)
-        self.candidates_panel = CandidatesPanel(self, gui)
-        self.export_panel = ExportPanel(self, gui, out)
-        self.map_panel = MapPanel(self, gui)
-        self.scans_panel = ScansPanel(self, gui)
-        self.keys = Keys(self, gui, self.export_panel.export)
-        server.scene.on_click()(self.gestures.on_click)
+        # A new page starts looking at the serve map from above (its tab then fits its own).
+        position, look_at = draw.top_down_camera(draw.map_layout(inputs.prepared.grid))
+        server.initial_camera.position, server.initial_camera.look_at = position, look_at
+        server.initial_camera.far = max(1000.0, 4.0 * position[2])
         server.on_client_connect(self._on_connect)
-        self.map_panel.show_map()
-        self.refresh_candidates()
+        server.on_client_disconnect(self._on_disconnect)
 
-    @property
-    def scene(self) -> viser.SceneApi:
-        """The scene the panels draw in."""
-        return self.server.scene
-
-    @property
-    def layout(self) -> draw.MapLayout:
-        """Where the current map lies in the scene."""
-        return self.map_panel.layout
-
-    # ------------------------------------------------------------------ messages
-    def notify(self, client: viser.ClientHandle | None, title: str, body: str, color: Color = "red") -> None:
-        """Show a plain-text notification to ``client``, or to every page when ``None``."""
-        clients = [client] if client is not None else list(self.server.get_clients().values())
-        for c in clients:
-            c.add_notification(plain_text(title), plain_text(body), color=color, auto_close_seconds=8.0)
-
-    def tell(self, client: viser.ClientHandle | None, message: Message) -> None:
-        """Notify ``message`` and keep it, with its detail folded, under Run search."""
-        self.notify(client, message.title, message.notice_body, message.color)
-        if message.color in ("red", "yellow"):
-            self.messages.show(message)
-
-    def forget_uploads(self) -> None:
-        """Drop finished upload acks now and once more in a moment (`app.compat`)."""
-        compat.forget_upload_acks(self.server)
-        later = threading.Timer(2.0, compat.forget_upload_acks, (self.server,))
-        later.daemon = True
-        later.start()
-
-    # ------------------------------------------------------------------ transitions
-    def set_map(self, grid: OccupancyMap) -> None:
-        """Replace the map; raises `MapError` (state unchanged) when it cannot be searched."""
-        prepared = prepare(grid)
-        with self.state.lock:
-            # Under the lock, so a Run either snapshots the old map and is cancelled
-            # here, or snapshots the new one (see `SearchPanel.run`).
-            self.worker.cancel()
-            self.state.set_map(prepared)
-            self.set_mode("select", None)
-            self.map_panel.show_map()
-            self.search_panel.show_region()
-            self.refresh_candidates()
-            self.messages.clear()
-
-    def set_mode(self, mode: str, client: viser.ClientHandle | None) -> None:
-        """Start a click gesture (`app.state.MODES`), or leave it (``"select"``, key Esc)."""
-        with self.state.lock:
-            ok = self.state.set_mode(mode)
-            draw.draw_click_marker(self.scene, None, self.layout)
-            draw.draw_pose_preview(self.scene, None, (0.0, 0.0), self.layout)
-            self.scene.remove_by_name("/click/box")
-            self.show_prompt()
-        if not ok:
-            self.tell(client, Message("No scans", "Upload scans before setting a pose (Scans, below)."))
-
-    def show_prompt(self) -> None:
-        """The gesture's prompt next to the button that started it (hidden in select mode)."""
-        with self.state.lock:
-            text, mode = self.state.prompt(), self.state.mode
-            self.candidates_panel.show_prompt(text if mode == "pose" else "")
-            self.search_panel.show_prompt(text if mode == "box" else "")
-
-    def select(self, k: int | None) -> None:
-        """Select candidate ``k`` (0-based): highlight, labels, scan overlay, table, export text."""
-        with self.state.lock:
-            if self.state.select(k):
-                self.refresh_selection()
-
-    def refresh_candidates(self) -> None:
-        """Show the state's candidates and selection after they changed."""
-        with self.state.lock:
-            self.candidates_panel.show_candidates()
-            self.refresh_selection()
-
-    def refresh_selection(self) -> None:
-        """Show the state's selection on every panel."""
-        with self.state.lock:
-            self.candidates_panel.show_selection()
-            self.export_panel.show()
-
-    def use_only_first_scan(self, client: viser.ClientHandle | None) -> None:
-        """Use the first scan of the last search alone (its stack moved) and search again."""
-        with self.state.lock:
-            verdict = self.state.verdict
-            first = verdict.first_scan if verdict is not None else self.state.first
-            self.scans_panel.set_range(first, first)
-        self.search_panel.run(client)
-
-    def redraw_scan(self) -> None:
-        """Draw the used scans at the selected candidate (or the preview)."""
-        self.candidates_panel.draw_scan()
-
-    def _on_zoom(self) -> None:
-        with self.state.lock:
-            self.candidates_panel.draw_candidates()
-
-    # ------------------------------------------------------------------ camera
-    def reset_camera(self, clients: Sequence[viser.ClientHandle] | None = None) -> None:
-        """Top-down on the whole map: the default for new pages, and now for ``clients``."""
-        camera.fit_top_down(self.server, self.layout, clients)
-
-    def zoom_to_selected(self, clients: Sequence[viser.ClientHandle] | None = None) -> None:
-        """Top-down on the selected candidate, wide enough for most of its scan."""
-        with self.state.lock:
-            k, scans = self.state.selected, self.state.used_scans
-            if k is None:
-                self.notify(clients[0] if clients else None, "Nothing selected", "Select a candidate first.")
-                return
-            x, y, yaw = self.state.candidates[k].pose
-            reach = 5.0
-            if scans:
-                try:
-                    pts = scan_endpoints_in_map(scans, (x, y, yaw), self.state.mount)
-                    reach = float(np.clip(np.percentile(np.hypot(pts[:, 0] - x, pts[:, 1] - y), 80), 3.0, 30.0))
-                except LocalizerError:
-                    pass
-        camera.fit_bounds(self.server, (x - reach, y - reach, x + reach, y + reach), clients)
-
-    def set_tilt(self, allow: bool) -> None:
-        """Let the camera tilt (left-drag orbits), or keep it top-down (left-drag pans)."""
-        with self.state.lock:
-            self.state.allow_tilt = allow
-            self.gestures.set_tilt(allow)
-        if not allow:
-            for c in self.server.get_clients().values():
-                camera.level(c)
-
-    def on_map_drawn(self) -> None:
-        """New map images: they take the left-drags."""
-        self.gestures.attach(self.map_panel.drag_targets)
-
+    # ------------------------------------------------------------------ tabs
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        def first_look(c: viser.ClientHandle) -> None:
-            self.reset_camera([c])
-            self.watch.attach(c)  # after the first fit: the camera before it is viser's default
+        try:
+            tab = tabs.tab_id(client)
+            session = self._reclaim(tab) if tab is not None else None
+            if session is None:
+                tab = tab if tab is not None and tab not in self.sessions else tabs.new_id()
+                tabs.set_tab_id(client, tab)
+                session = Session(self, self.inputs.state(), tab)
+            with self._lock:
+                self.sessions[session.tab] = session
+                self._detached_at.pop(session.tab, None)
+                self._by_client[client.client_id] = session
+            session.attach(client)
+            with self._connected:
+                self._newest = session
+                self._connected.notify_all()
+        except Exception as err:  # never leave a page without a word
+            _log.warning("globloc: a page could not be set up: %s", guard.one_line(str(err)), exc_info=True)
+            client.add_notification("globloc", "This page could not be set up; reload it.", color="red")
 
-        camera.fit_when_ready(client, first_look)
+    def _reclaim(self, tab: str) -> Session | None:
+        """The tab's session, if no other live page holds it (a reload's old page may still)."""
+        deadline = time.monotonic() + RELOAD_WAIT_S
+        while True:
+            with self._lock:
+                session = self.sessions.get(tab)
+                if session is None:
+                    return None
+                live = session.client is not None and session.client.client_id in self.server.get_clients()
+                if not live:
+                    return session
+            if time.monotonic() > deadline:
+                return None  # a duplicated tab: the copy gets a session of its own
+            time.sleep(0.1)
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            session = self._by_client.pop(client.client_id, None)
+            if session is None or session.client is not client:
+                return  # a page the session has left already (a reload attached it anew)
+            session.detach()
+            self._detached_at[session.tab] = time.monotonic()
+            self._forget_old()
+
+    def _forget_old(self) -> None:
+        now = time.monotonic()
+        old = sorted(self._detached_at, key=self._detached_at.__getitem__)
+        for k, tab in enumerate(old):
+            if now - self._detached_at[tab] > DETACHED_S or len(old) - k > DETACHED_KEPT:
+                self._detached_at.pop(tab)
+                gone = self.sessions.pop(tab, None)
+                if gone is not None:
+                    gone.forget()
+
+    def session_of(self, client: viser.ClientHandle) -> Session:
+        """The session of ``client``'s tab; raises `KeyError` before it is set up."""
+        with self._lock:
+            return self._by_client[client.client_id]
+
+    def newest(self, timeout: float = 30.0) -> Session:
+        """The session of the page that connected last, waiting up to ``timeout`` s for one.
+
+        For scripts and tests that drive one page; raises `TimeoutError`.
+        """
+        with self._connected:
+            if not self._connected.wait_for(lambda: self._newest is not None, timeout):
+                raise TimeoutError(f"no page connected within {timeout} s")
+            assert self._newest is not None
+            return self._newest
+
+    # Single-page scripts and tests read the newest tab's session through these three.
+    @property
+    def state(self) -> AppState:
+        """The newest tab's state (`newest`)."""
+        return self.newest().state
+
+    @property
+    def ros_panel(self) -> RosPanel | None:
+        """The newest tab's Robot folder (``serve --ros``)."""
+        return self.newest().ros_panel
+
+    @property
+    def search_panel(self) -> SearchPanel:
+        """The newest tab's Run search and settings."""
+        return self.newest().search_panel
 
 
 def start(map_path: Path | None, scans: Sequence[Path], topic: str | None = None, host: str = "127.0.0.1",
           port: int = 8080, out: Path | None = None, ros: RosLink | None = None) -> GloblocApp:
     """Load the inputs and start the server without blocking; raises `LocalizerError`.
 
-    With ``ros`` (a running node) the page gets the Robot folder; without ``map_path`` it
-    waits for the robot's map.
+    With ``ros`` (a running node) each tab gets the Robot folder; without ``map_path``
+    the tabs wait for the robot's map.
     """
-    grid = load_map(map_path) if map_path is not None else waiting_map()
+    from .panels.ros import waiting_map
+
+    grid: OccupancyMap = load_map(map_path) if map_path is not None else waiting_map()
+    guard.check_map(grid)
     reads = [read_scans(path, topic=topic) for path in scans]
-    state = AppState(grid, [s for r in reads for s in r], ", ".join(Path(p).name for p in scans),
-                     [w for r in reads for w in r.warnings])
+    maps = SharedMaps()
+    inputs = Inputs(maps.prepare(grid), tuple(s for r in reads for s in r), ", ".join(Path(p).name for p in scans),
+                    tuple(w for r in reads for w in r.warnings))
     server = viser.ViserServer(host=host, port=port, verbose=False)
     try:
-        app = GloblocApp(server, state, out=out)
-        if ros is not None:
-            app.ros_panel = RosPanel(app, server.gui, ros, app.scans_panel.show_scans, follow_map=map_path is None)
+        app = GloblocApp(server, inputs, out=out, ros=ros, follow_robot_map=ros is not None and map_path is None)
+        app.maps = maps
         return app
     except BaseException:
         server.stop()
@@ -246,8 +215,8 @@ def serve(map_path: Path | None, scans: list[Path], topic: str | None = None, ho
           port: int = 8080, out: Path | None = None, ros: RosLink | None = None) -> None:
     """Run the browser tool until Ctrl-C; prints the URL with the port actually bound."""
     app = start(map_path, scans, topic, host, port, out, ros)
-    for warning in app.state.scan_warnings:
-        print(f"globloc: warning: {warning}", file=sys.stderr, flush=True)
+    for warning in app.inputs.scan_warnings:
+        print(f"globloc: warning: {guard.one_line(warning)}", file=sys.stderr, flush=True)
     print(f"globloc: open http://{host}:{app.server.get_port()} (Ctrl-C to stop)", flush=True)
     try:
         while True:
@@ -258,4 +227,4 @@ def serve(map_path: Path | None, scans: list[Path], topic: str | None = None, ho
             ros.close()
 
 
-__all__ = ["GloblocApp", "serve", "start"]
+__all__ = ["GloblocApp", "Inputs", "serve", "start"]

@@ -6,11 +6,16 @@ arrive on two threads; `SearchWorker.start` lets only the first one through.
 
 from __future__ import annotations
 
+import logging
+import os
 import threading
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
 from localizer import LocalizerError, SearchCancelled
+from localizer.errors import format_error
+
+_log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 Progress = Callable[[float, str], bool]
@@ -60,10 +65,11 @@ class SearchWorker(Generic[T]):
             except SearchCancelled:
                 on_cancelled()
             except LocalizerError as err:
-                on_error(str(err))
-            except Exception as err:  # a bug: report it, keep the page alive
-                on_error(f"internal error: {type(err).__name__}: {err}")
-                raise
+                on_error(format_error(err))
+            except Exception as err:  # a bug: report it in one line, keep the page alive
+                _log.warning("globloc: search failed: %s", format_error(err),
+                             exc_info=bool(os.environ.get("GLOBLOC_DEBUG")))
+                on_error(format_error(err))
             else:
                 on_done(result)
             finally:

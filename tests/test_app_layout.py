@@ -10,12 +10,10 @@ import math
 
 import numpy as np
 import pytest
-import viser
 import yaml
 from viser import transforms as tf
-from viser._messages import FileTransferPartAck
 
-from app import compat, layout, legend, messages, scene, warmup
+from app import layout, legend, messages, scene, warmup
 from app.camera import is_level
 from app.panels.export import origin_yaw_warning, rounded_pose
 from localizer import Candidate, ConfigError, ExportError, MapError, ScanError
@@ -115,7 +113,7 @@ def test_keep_out_covers_arrows_ellipses_and_the_ring() -> None:
 def test_library_errors_become_plain_messages_with_their_detail() -> None:
     m = messages.from_error("Map rejected", MapError("bad.yaml: 'origin' must be a list of 3 numbers"))
     assert m.text == "This map cannot be used." and "'origin' must be" in m.detail
-    assert m.notice_body == "This map cannot be used.\nbad.yaml: 'origin' must be a list of 3 numbers"
+    assert m.notice_body == "This map cannot be used. bad.yaml: 'origin' must be a list of 3 numbers"  # one line
     for err, text in [(ScanError("x"), "scan file"), (ConfigError("x"), "setting"), (ExportError("x"), "exported")]:
         assert text in messages.from_error("t", err).text
 
@@ -184,15 +182,3 @@ def test_a_camera_is_level_when_it_looks_down_north_up(position, look_at, level)
     down = np.cross(forward, right)  # OpenCV: x right, y down, z forward
     R = np.column_stack([right, down, forward])
     assert is_level(tf.SO3.from_matrix(R).wxyz) is level
-
-
-def test_delivered_upload_acks_are_dropped_from_the_replay_buffer() -> None:
-    server = viser.ViserServer(port=0, verbose=False)
-    try:
-        server._websock_server.queue_message(FileTransferPartAck("button", "t1", 100, 100))
-        buffer = server._websock_server._broadcast_buffer
-        assert any(isinstance(m, FileTransferPartAck) for m in buffer.message_from_id.values())
-        assert compat.forget_upload_acks(server) == 1  # no page connected: all were delivered
-        assert not any(isinstance(m, FileTransferPartAck) for m in buffer.message_from_id.values())
-    finally:
-        server.stop()

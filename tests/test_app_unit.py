@@ -20,7 +20,8 @@ from viser import transforms as tf
 
 from app import scene, warmup
 from app.panels import map as map_panel_module
-from app.server import GloblocApp, start
+from app.server import start
+from app.session import Session
 from app.state import PROMPTS, AppState
 from app.worker import SearchWorker
 from localizer import (
@@ -158,28 +159,36 @@ def test_worker_runs_one_job_at_a_time_and_cancels() -> None:
     assert ended == ["cancel"] and not worker.running
 
 
+def server_session(map_path: Path, scan_path: Path, out: Path | None = None) -> Session:
+    """One tab's session drawn on the server's shared gui and scene: the panels, no browser."""
+    hub = start(map_path, [scan_path], port=0, out=out)
+    session = Session(hub, hub.inputs.state(), "unit-test-tab")
+    session.attach_server(hub.server)
+    return session
+
+
 @pytest.fixture(scope="module")
 def app(tmp_path_factory: pytest.TempPathFactory):
     folder = tmp_path_factory.mktemp("unit")
     map_path, scan_path = synthetic_inputs(folder)
-    application = start(map_path, [scan_path], port=0, out=folder / "pose.yaml")
-    yield application
-    application.server.stop()
+    session = server_session(map_path, scan_path, out=folder / "pose.yaml")
+    yield session
+    session.hub.server.stop()
 
 
-def _click(app: GloblocApp, x: float, y: float) -> None:
+def _click(app: Session, x: float, y: float) -> None:
     app.gestures.on_click(SimpleNamespace(ray_origin=(x, y - 1.0, 10.0),
                                           ray_direction=(0.0, 0.1, -1.0), client=None))
 
 
-def _notifications(app: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str, str]]:
+def _notifications(app: Session, monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str, str]]:
     """Record what the app shows as notifications (no browser is connected)."""
     shown: list[tuple[str, str, str]] = []
     monkeypatch.setattr(app, "notify", lambda client, title, body, color="red": shown.append((title, body, color)))
     return shown
 
 
-def test_search_finds_the_scan_pose_and_exports_it(app: GloblocApp) -> None:
+def test_search_finds_the_scan_pose_and_exports_it(app: Session) -> None:
     app.search_panel.run(None)
     app.worker.join(60.0)
     state = app.state
@@ -193,7 +202,7 @@ def test_search_finds_the_scan_pose_and_exports_it(app: GloblocApp) -> None:
     assert "▶#1" in app.candidates_panel.md_table.content
 
 
-def test_click_reads_map_metres_and_selects_nearest(app: GloblocApp) -> None:
+def test_click_reads_map_metres_and_selects_nearest(app: Session) -> None:
     x, y, _ = app.state.candidates[1].pose
     _click(app, x + 0.05, y - 0.05)
     assert app.state.last_click == pytest.approx((x + 0.05, y - 0.05))
@@ -202,7 +211,7 @@ def test_click_reads_map_metres_and_selects_nearest(app: GloblocApp) -> None:
     assert "Candidate #2" in app.export_panel.md_summary.content  # the export text follows
 
 
-def test_box_region_by_two_clicks(app: GloblocApp) -> None:
+def test_box_region_by_two_clicks(app: Session) -> None:
     prompt = app.search_panel.html_prompt
     app.set_mode("box", None)
     assert prompt.visible and PROMPTS["box"][0] in html.unescape(prompt.content)
@@ -217,7 +226,7 @@ def test_box_region_by_two_clicks(app: GloblocApp) -> None:
     assert app.search_panel.dd_region.value == "Box"
 
 
-def test_manual_pose_on_a_candidate_merges_into_it(app: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_manual_pose_on_a_candidate_merges_into_it(app: Session, monkeypatch: pytest.MonkeyPatch) -> None:
     shown = _notifications(app, monkeypatch)
     n = len(app.state.candidates)
     app.select(1)
@@ -233,7 +242,7 @@ def test_manual_pose_on_a_candidate_merges_into_it(app: GloblocApp, monkeypatch:
     assert shown and shown[-1][0] == "Same as #1" and "0.5 m and 20°" in shown[-1][1]
 
 
-def test_manual_pose_elsewhere_is_refined_and_added(app: GloblocApp) -> None:
+def test_manual_pose_elsewhere_is_refined_and_added(app: Session) -> None:
     n = len(app.state.candidates)
     app.set_mode("pose", None)
     _click(app, 3.1, 2.9)  # the same place, facing the other way: a distinct hypothesis
@@ -247,7 +256,7 @@ def test_manual_pose_elsewhere_is_refined_and_added(app: GloblocApp) -> None:
     app.refresh_candidates()
 
 
-def test_unusable_map_keeps_the_old_one(app: GloblocApp) -> None:
+def test_unusable_map_keeps_the_old_one(app: Session) -> None:
     before = app.state.grid
     empty = OccupancyMap(np.zeros((10, 10), np.int8), 0.05, (0.0, 0.0, 0.0), source="empty")
     with pytest.raises(MapError, match="no occupied cells"):
@@ -255,7 +264,7 @@ def test_unusable_map_keeps_the_old_one(app: GloblocApp) -> None:
     assert app.state.grid is before and app.state.candidates
 
 
-def test_edt_toggle_swaps_the_images(app: GloblocApp) -> None:
+def test_edt_toggle_swaps_the_images(app: Session) -> None:
     panel = app.map_panel
     panel.cb_edt.value = True
     assert panel._edt_image is not None and panel._edt_image.visible
@@ -265,7 +274,7 @@ def test_edt_toggle_swaps_the_images(app: GloblocApp) -> None:
 
 
 def test_run_is_guarded_and_cancel_stops_the_search(
-    app: GloblocApp, monkeypatch: pytest.MonkeyPatch
+    app: Session, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     calls, started = [], threading.Event()
 
@@ -294,7 +303,7 @@ def test_run_is_guarded_and_cancel_stops_the_search(
     assert app.state.candidates is before
 
 
-def test_bad_settings_are_rejected_at_run(app: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_bad_settings_are_rejected_at_run(app: Session, monkeypatch: pytest.MonkeyPatch) -> None:
     shown = _notifications(app, monkeypatch)
     panel = app.search_panel
     panel.num_sr.value, panel.num_sm.value = 0.0, 0.0
@@ -307,7 +316,7 @@ def test_bad_settings_are_rejected_at_run(app: GloblocApp, monkeypatch: pytest.M
     assert app.state.inputs.sigma_r == 0.03  # the widgets write the state
 
 
-def test_ambiguous_result_shows_a_warning(app: GloblocApp) -> None:
+def test_ambiguous_result_shows_a_warning(app: Session) -> None:
     cands = list(app.state.candidates)
     note = "candidate #2 is 80% as likely as #1: check the candidates before you choose"
     app.state.set_result(Hypotheses(cands, True, note))
@@ -325,15 +334,15 @@ def test_ambiguous_result_shows_a_warning(app: GloblocApp) -> None:
 @pytest.fixture
 def fresh(tmp_path: Path):
     map_path, scan_path = synthetic_inputs(tmp_path)
-    application = start(map_path, [scan_path], port=0)
-    yield application
-    application.worker.cancel()
-    application.worker.join(10.0)
-    application.server.stop()
+    session = server_session(map_path, scan_path)
+    yield session
+    session.worker.cancel()
+    session.worker.join(10.0)
+    session.hub.server.stop()
 
 
 def test_map_uploads_on_two_threads_load_the_map_once(
-    fresh: GloblocApp, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    fresh: Session, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     yaml_path = save_map(room(0.3), tmp_path / "other" / "map.yaml")
     yaml_bytes = yaml_path.read_bytes()
@@ -386,7 +395,7 @@ def test_map_uploads_on_two_threads_load_the_map_once(
 
 
 def test_search_result_for_a_replaced_map_is_dropped(
-    fresh: GloblocApp, monkeypatch: pytest.MonkeyPatch
+    fresh: Session, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     started, gate, seen = threading.Event(), threading.Event(), []
 
@@ -411,7 +420,7 @@ def test_search_result_for_a_replaced_map_is_dropped(
 
 
 def test_run_waits_for_the_warm_up_and_can_be_cancelled_meanwhile(
-    fresh: GloblocApp, monkeypatch: pytest.MonkeyPatch
+    fresh: Session, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(warmup, "KERNELS_WARM", threading.Event())  # a warm-up still running
     calls = []
@@ -447,14 +456,14 @@ def test_warm_up_loads_the_kernels_and_never_raises(
     assert warmup.KERNELS_WARM.is_set()
 
 
-def test_start_up_leaves_the_distance_image_for_later(fresh: GloblocApp) -> None:
+def test_start_up_leaves_the_distance_image_for_later(fresh: Session) -> None:
     panel = fresh.map_panel
     assert panel._edt_image is None  # no JPEG encoded until the toggle is switched on
     panel.cb_edt.value = True
     assert panel._edt_image is not None and panel._edt_image.visible
 
 
-def test_export_text_without_a_selection(fresh: GloblocApp) -> None:
+def test_export_text_without_a_selection(fresh: Session) -> None:
     fresh.select(None)
     assert fresh.export_panel.md_summary.content == "Nothing to export yet: select a candidate."
     assert fresh.export_panel.btn_export.disabled
@@ -463,7 +472,7 @@ def test_export_text_without_a_selection(fresh: GloblocApp) -> None:
 
 
 def test_export_of_a_candidate_without_covariance_fails(
-    fresh: GloblocApp, monkeypatch: pytest.MonkeyPatch
+    fresh: Session, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     shown = _notifications(fresh, monkeypatch)
     flat = Candidate((3.0, 3.0, 0.4), 1.0, 1.0, 1.0, None, False, "flat along x")
@@ -478,7 +487,7 @@ def test_export_of_a_candidate_without_covariance_fails(
     assert "flat along x" in fresh.messages.md_detail.content and fresh.messages.fold.visible
 
 
-def test_pose_mode_without_scans_is_refused(fresh: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_pose_mode_without_scans_is_refused(fresh: Session, monkeypatch: pytest.MonkeyPatch) -> None:
     shown = _notifications(fresh, monkeypatch)
     fresh.state.set_scans([], "")
     fresh.set_mode("pose", None)
@@ -499,7 +508,7 @@ def _flaser_log(n_lines: int) -> bytes:
     return ("\n".join(lines) + "\n").encode()
 
 
-def test_carmen_upload_starts_with_one_scan_and_takes_a_range(app: GloblocApp) -> None:
+def test_carmen_upload_starts_with_one_scan_and_takes_a_range(app: Session) -> None:
     app.scans_panel.upload_scans("run.log", _flaser_log(25), None)
     state = app.state
     assert len(state.scans) == 25 and len(state.used_scans) == 1
@@ -511,7 +520,7 @@ def test_carmen_upload_starts_with_one_scan_and_takes_a_range(app: GloblocApp) -
     assert (app.scans_panel.num_first.value, app.scans_panel.num_last.value) == (20, 24)
 
 
-def test_bag_upload_lists_topics_and_reads_the_chosen_one(app: GloblocApp, tmp_path: Path) -> None:
+def test_bag_upload_lists_topics_and_reads_the_chosen_one(app: Session, tmp_path: Path) -> None:
     from tests.test_scans_bag import LINKS, ros1_store, ros2_store, write_bag
 
     bag = write_bag(tmp_path / "run.bag", "bag1", ros1_store(), ros2_store(), topics=("/scan", "/scan_rear"),
@@ -526,7 +535,7 @@ def test_bag_upload_lists_topics_and_reads_the_chosen_one(app: GloblocApp, tmp_p
     assert "/scan_rear" in panel.md_scans.content
 
 
-def test_scan_warnings_are_shown_in_yellow(app: GloblocApp, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_scan_warnings_are_shown_in_yellow(app: Session, monkeypatch: pytest.MonkeyPatch) -> None:
     shown = _notifications(app, monkeypatch)
     ranges = ", ".join(["2.0"] * 100)
     odd = (f"angle_min: -1.5\nangle_max: 1.5\nangle_increment: 0.01\nrange_min: 0.1\n"
@@ -537,15 +546,49 @@ def test_scan_warnings_are_shown_in_yellow(app: GloblocApp, monkeypatch: pytest.
     assert app.state.scan_warnings == (shown[1][1],)
 
 
-def test_bad_scan_upload_keeps_the_scans(app: GloblocApp) -> None:
+def test_bad_scan_upload_keeps_the_scans(app: Session) -> None:
     before = app.state.scans
     app.scans_panel.upload_scans("junk.yaml", b"just: text\n", None)
     assert app.state.scans is before
 
 
+def test_a_lidar_mount_out_of_range_is_refused_and_the_old_one_kept(
+    app: Session, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    shown = _notifications(app, monkeypatch)
+    before = app.state.mount
+    panel = app.scans_panel
+    panel.num_lx.value = 1e300
+    panel._on_mount_edit(SimpleNamespace(client=object()))
+    assert app.state.mount == before and shown and shown[-1][0] == "Lidar mount rejected"
+    assert "lidar mount x and y must lie in [-100, 100] m" in shown[-1][1] and "\n" not in shown[-1][1]
+    assert panel.num_lx.value == before[0]  # the widget shows the mount in use again
+
+
+def test_a_map_the_page_cannot_draw_keeps_the_old_one(app: Session) -> None:
+    before = app.state.prepared
+    data = np.zeros((10, 10), np.int8)
+    data[0, :] = 100
+    with pytest.raises(MapError, match="beyond the 1e\\+07 m that can be drawn"):
+        app.set_map(OccupancyMap(data, 1e300, (0.0, 0.0, 0.0), source="huge.yaml"))
+    assert app.state.prepared is before
+
+
+def test_a_failing_callback_becomes_one_notification_line(app: Session, monkeypatch: pytest.MonkeyPatch) -> None:
+    shown = _notifications(app, monkeypatch)
+
+    def broken(_: object) -> None:
+        raise OverflowError("can't serialize ints\nsecond line")
+
+    assert app.guard(broken)(None) is None  # no exception reaches viser
+    title, body, color = shown[-1]
+    assert title == "Something went wrong" and color == "red"
+    assert body == "The page keeps what it had. internal error (OverflowError: can't serialize ints second line)"
+
+
 @pytest.mark.realdata
 @pytest.mark.skipif(not STATA.is_dir(), reason="shared Stata map not available")
-def test_map_upload_with_another_image_name_and_yaw(app: GloblocApp) -> None:
+def test_map_upload_with_another_image_name_and_yaw(app: Session) -> None:
     panel = app.map_panel
     panel.upload_map_image("upload.png", (STATA / "basement_fixed.png").read_bytes(), None)
     assert app.state.grid.source != "basement_fixed.map.yaml"

@@ -28,6 +28,7 @@ sync_api = pytest.importorskip("playwright.sync_api")
 
 from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
 from app.server import GloblocApp, start  # noqa: E402
+from app.session import Session  # noqa: E402
 from tests.test_app_unit import synthetic_inputs  # noqa: E402
 
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -35,8 +36,15 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-f
 LOCAL_HOSTS = {"127.0.0.1", "localhost"}
 
 
+def stop(hub: GloblocApp) -> None:
+    """Cancel every tab's search and stop the server."""
+    for session in list(hub.sessions.values()):
+        session.worker.cancel()
+    hub.server.stop()
+
+
 @pytest.fixture(scope="module")
-def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GloblocApp]:
+def hub(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GloblocApp]:
     folder = tmp_path_factory.mktemp("e2e")
     if DEMO_MAP.is_file() and DEMO_SCAN.is_file():
         map_path, scan_path = DEMO_MAP, DEMO_SCAN
@@ -44,8 +52,7 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GloblocApp]:
         map_path, scan_path = synthetic_inputs(folder)  # before the demo existed
     application = start(map_path, [scan_path], port=0, out=folder / "saved_pose.yaml")
     yield application
-    application.worker.cancel()
-    application.server.stop()
+    stop(application)
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +61,7 @@ def requests_seen() -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def page(app: GloblocApp, requests_seen: list[str]) -> Iterator[object]:
+def page(hub: GloblocApp, requests_seen: list[str]) -> Iterator[object]:
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
         context = browser.new_context(viewport={"width": 1000, "height": 700},
@@ -62,9 +69,15 @@ def page(app: GloblocApp, requests_seen: list[str]) -> Iterator[object]:
         pg = context.new_page()
         pg.on("request", lambda r: requests_seen.append(r.url))
         pg.on("websocket", lambda ws: requests_seen.append(ws.url))
-        pg.goto(f"http://127.0.0.1:{app.server.get_port()}")
+        pg.goto(f"http://127.0.0.1:{hub.server.get_port()}")
         yield pg
         browser.close()
+
+
+@pytest.fixture(scope="module")
+def app(hub: GloblocApp, page) -> Session:
+    """The page's tab: its session (state, panels, scene)."""
+    return hub.newest()
 
 
 def _wait(predicate, timeout: float = 20.0, what: str = "condition") -> None:
@@ -97,7 +110,7 @@ def open_folder(page, title: str, exact: bool = False) -> None:
         header.locator("svg.tabler-icon-chevron-up").wait_for(timeout=5000)
 
 
-def _client(app: GloblocApp):
+def _client(app: Session):
     _wait(lambda: len(app.server.get_clients()) == 1, what="one connected client")
     return next(iter(app.server.get_clients().values()))
 
@@ -178,7 +191,7 @@ def dismiss_webgl_notice(page, timeout_ms: float = 3000) -> None:
 wait_until, settle, project, client_of = _wait, _settle, _project, _client
 
 
-def test_demo_page_opens(app: GloblocApp, page) -> None:
+def test_demo_page_opens(app: Session, page) -> None:
     page.get_by_role("button", name="Run search").wait_for(timeout=20000)
     assert page.get_by_text("Map · intel.yaml", exact=False).is_visible()  # set: a closed folder
     assert not page.get_by_text("Show distance field").is_visible()
@@ -193,7 +206,7 @@ def test_demo_page_opens(app: GloblocApp, page) -> None:
     assert page.get_by_role("button", name="Share").count() == 0
 
 
-def test_search_shows_progress_and_candidates(app: GloblocApp, page) -> None:
+def test_search_shows_progress_and_candidates(app: Session, page) -> None:
     page.evaluate("""() => { window.__progress = [];
         new MutationObserver(ms => ms.forEach(m => window.__progress.push(
             Number(m.target.getAttribute('aria-valuenow'))))).observe(document.body,
@@ -211,7 +224,7 @@ def test_search_shows_progress_and_candidates(app: GloblocApp, page) -> None:
     assert page.get_by_text("#2", exact=True).count() >= 1
 
 
-def test_click_candidate_two_in_scene(app: GloblocApp, page) -> None:
+def test_click_candidate_two_in_scene(app: Session, page) -> None:
     client = _client(app)
     x, y, _ = app.state.candidates[1].pose
     others = [np.hypot(c.pose[0] - x, c.pose[1] - y) for c in app.state.candidates if c is not app.state.candidates[1]]
@@ -229,7 +242,7 @@ def test_click_candidate_two_in_scene(app: GloblocApp, page) -> None:
     assert page.get_by_role("combobox", name="Candidate").input_value() == "#2"
 
 
-def test_export_downloads_candidate_two(app: GloblocApp, page) -> None:
+def test_export_downloads_candidate_two(app: Session, page) -> None:
     with page.expect_download(timeout=30000) as info:
         page.get_by_role("button", name="Export pose").click()
     doc = yaml.safe_load(Path(info.value.path()).read_text())
@@ -245,7 +258,7 @@ def test_export_downloads_candidate_two(app: GloblocApp, page) -> None:
     assert page.get_by_text("set_initial_pose", exact=False).count() >= 1
 
 
-def test_malformed_map_upload_is_reported(app: GloblocApp, page) -> None:
+def test_malformed_map_upload_is_reported(app: Session, page) -> None:
     grid_before = app.state.grid
     bad = b"image: map.pgm\nresolution: 0.05\norigin: [1.0, 2.0]\nnegate: 0\n"
     open_folder(page, "Map · ")
@@ -262,7 +275,7 @@ def test_malformed_map_upload_is_reported(app: GloblocApp, page) -> None:
     page.get_by_text("▶#1").wait_for(timeout=5000)
 
 
-def test_doubtful_scan_upload_shows_its_warning(app: GloblocApp, page) -> None:
+def test_doubtful_scan_upload_shows_its_warning(app: Session, page) -> None:
     ranges = ", ".join(["2.0"] * 100)  # angle_max implies 301 beams
     odd = (f"header:\n  frame_id: laser\nangle_min: -1.5\nangle_max: 1.5\nangle_increment: 0.01\n"
            f"range_min: 0.1\nrange_max: 10.0\nranges: [{ranges}]\n---\n").encode()

@@ -30,6 +30,7 @@ from app import scene, warmup  # noqa: E402
 from app.camera import is_level  # noqa: E402
 from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
 from app.server import GloblocApp, start  # noqa: E402
+from app.session import Session  # noqa: E402
 from app.state import PROMPTS  # noqa: E402
 from localizer import Candidate, Hypotheses, save_map, scan_endpoints_in_map  # noqa: E402
 from tests.test_app_unit import room  # noqa: E402
@@ -42,6 +43,7 @@ from tests.test_gui_e2e import (  # noqa: E402
     project_many,
     screenshot_rgb,
     settle,
+    stop,
     wait_until,
 )
 from tests.test_gui_task import close_notices  # noqa: E402
@@ -55,11 +57,10 @@ if not (DEMO_MAP.is_file() and DEMO_SCAN.is_file()):
 
 
 @pytest.fixture(scope="module")
-def app() -> Iterator[GloblocApp]:
+def hub() -> Iterator[GloblocApp]:
     application = start(DEMO_MAP, [DEMO_SCAN], port=0)
     yield application
-    application.worker.cancel()
-    application.server.stop()
+    stop(application)
 
 
 @pytest.fixture(scope="module")
@@ -78,21 +79,27 @@ def context(browser) -> Iterator[object]:
 
 
 @pytest.fixture(scope="module")
-def page(app: GloblocApp, context) -> Iterator[object]:
+def page(hub: GloblocApp, context) -> Iterator[object]:
     pg = context.new_page()
-    pg.goto(f"http://127.0.0.1:{app.server.get_port()}")
+    pg.goto(f"http://127.0.0.1:{hub.server.get_port()}")
     pg.get_by_role("button", name="Run search").wait_for(timeout=30000)
     yield pg
 
 
-def _client(app: GloblocApp):
+@pytest.fixture(scope="module")
+def app(hub: GloblocApp, page) -> Session:
+    """The page's tab: its session (state, panels, scene)."""
+    return hub.newest()
+
+
+def _client(app: Session):
     wait_until(lambda: bool(app.server.get_clients()), what="a connected client")
     client = min(app.server.get_clients().values(), key=lambda c: c.client_id)
     wait_until(lambda: client.camera.update_timestamp > 0, what="the page's camera")
     return client
 
 
-def _px(page, app: GloblocApp, x: float, y: float) -> tuple[float, float]:
+def _px(page, app: Session, x: float, y: float) -> tuple[float, float]:
     u, v = project_many(page, _client(app), np.array([x, y, 0.0]))[0]
     return float(u), float(v)
 
@@ -112,7 +119,7 @@ def _cursor(page) -> str:
     return page.evaluate("() => getComputedStyle(document.querySelector('canvas')).cursor")
 
 
-def test_set_pose_prompts_next_to_its_button_and_in_the_scene(app: GloblocApp, page) -> None:
+def test_set_pose_prompts_next_to_its_button_and_in_the_scene(app: Session, page) -> None:
     page.get_by_role("button", name="Set pose (2 clicks)").click()
     first = _prompt(page, PROMPTS["pose"][0])
     first.wait_for(timeout=10000)
@@ -132,7 +139,7 @@ def test_set_pose_prompts_next_to_its_button_and_in_the_scene(app: GloblocApp, p
     page.get_by_text("▶#1").wait_for(timeout=10000)
 
 
-def test_dragging_a_pose_shows_a_preview_arrow(app: GloblocApp, page) -> None:
+def test_dragging_a_pose_shows_a_preview_arrow(app: Session, page) -> None:
     page.get_by_role("button", name="Set pose (2 clicks)").click()
     _prompt(page, PROMPTS["pose"][0]).wait_for(timeout=10000)
     start, end = (8.9, 5.5), (6.9, 5.5)
@@ -155,7 +162,7 @@ def test_dragging_a_pose_shows_a_preview_arrow(app: GloblocApp, page) -> None:
     assert abs(abs(app.state.candidates[1].pose[2]) - math.pi) < math.radians(45)
 
 
-def test_draw_box_prompts_next_to_its_button_and_takes_a_drag(app: GloblocApp, page) -> None:
+def test_draw_box_prompts_next_to_its_button_and_takes_a_drag(app: Session, page) -> None:
     open_folder(page, "Search settings")
     page.get_by_role("button", name="Draw box (2 clicks)").click()
     first = _prompt(page, PROMPTS["box"][0])
@@ -182,7 +189,7 @@ def test_draw_box_prompts_next_to_its_button_and_takes_a_drag(app: GloblocApp, p
     wait_until(lambda: app.state.region is None, what="the whole map again")
 
 
-def test_the_heat_map_has_a_legend_in_metres(app: GloblocApp, page) -> None:
+def test_the_heat_map_has_a_legend_in_metres(app: Session, page) -> None:
     open_folder(page, "Map · ")
     legend = page.get_by_text("Distance to the nearest wall: 0 m", exact=False)
     assert not legend.is_visible()
@@ -198,7 +205,7 @@ def test_the_heat_map_has_a_legend_in_metres(app: GloblocApp, page) -> None:
     legend.wait_for(state="hidden", timeout=10000)
 
 
-def test_a_left_drag_pans_and_the_view_stays_top_down(app: GloblocApp, page) -> None:
+def test_a_left_drag_pans_and_the_view_stays_top_down(app: Session, page) -> None:
     client = _client(app)
     before = np.asarray(client.camera.position).copy()
     # On the map the drag pans; beyond it viser orbits and the page levels the view again.
@@ -225,7 +232,7 @@ def test_a_left_drag_pans_and_the_view_stays_top_down(app: GloblocApp, page) -> 
     page.get_by_role("button", name="Whole map").click()
 
 
-def test_the_first_search_says_the_kernels_are_loading(app: GloblocApp, page, monkeypatch) -> None:
+def test_the_first_search_says_the_kernels_are_loading(app: Session, page, monkeypatch) -> None:
     loading = threading.Event()
     monkeypatch.setattr(warmup, "KERNELS_WARM", loading)
     monkeypatch.setattr(warmup, "_times", {"start": None, "end": None})
@@ -237,7 +244,7 @@ def test_the_first_search_says_the_kernels_are_loading(app: GloblocApp, page, mo
     page.get_by_text("▶#1").wait_for(timeout=10000)
 
 
-def test_export_numbers_are_rounded_and_the_file_is_exact(app: GloblocApp, page) -> None:
+def test_export_numbers_are_rounded_and_the_file_is_exact(app: Session, page) -> None:
     open_folder(page, "Details: ros2 command")
     amcl = page.locator("code:visible, pre:visible").filter(has_text="initial_pose:").first  # not a Copy button's
     amcl.wait_for(timeout=10000)
@@ -252,7 +259,7 @@ def test_export_numbers_are_rounded_and_the_file_is_exact(app: GloblocApp, page)
     assert yaml.safe_load(Path(info.value.path()).read_text())["pose"]["pose"]["position"]["x"] == x
 
 
-def test_a_refused_export_says_why_in_plain_words(app: GloblocApp, page) -> None:
+def test_a_refused_export_says_why_in_plain_words(app: Session, page) -> None:
     good = list(app.state.candidates)
     flat = Candidate((4.7, -0.4, 0.0), 1.0, 1.0, 1.0, None, False,
                      "Hessian is not positive definite (eigenvalues -1.64e+04..)")
@@ -278,7 +285,7 @@ def _upload(page, button: str, path: Path) -> None:
     chooser.value.set_files(str(path))
 
 
-def test_a_new_map_leaves_no_stale_drawings(app: GloblocApp, page, tmp_path: Path) -> None:
+def test_a_new_map_leaves_no_stale_drawings(app: Session, page, tmp_path: Path) -> None:
     assert "/scan/points" in app.scene._handle_from_node_name and app.state.selected is not None
     yaml_path = save_map(room(0.3), tmp_path / "room.yaml")
     image = yaml_path.parent / yaml.safe_load(yaml_path.read_text())["image"]
@@ -310,7 +317,7 @@ def test_a_new_map_leaves_no_stale_drawings(app: GloblocApp, page, tmp_path: Pat
     assert (blue & (expected == 1)).sum() > 20  # the preview itself is drawn
 
 
-def test_a_later_page_shows_no_ghost_upload(app: GloblocApp, context) -> None:
+def test_a_later_page_shows_no_ghost_upload(app: Session, context) -> None:
     later = context.new_page()
     try:
         later.goto(f"http://127.0.0.1:{app.server.get_port()}")
@@ -321,7 +328,7 @@ def test_a_later_page_shows_no_ghost_upload(app: GloblocApp, context) -> None:
         later.close()
 
 
-def test_the_lidar_mount_says_where_it_came_from(app: GloblocApp, page, tmp_path: Path) -> None:
+def test_the_lidar_mount_says_where_it_came_from(app: Session, page, tmp_path: Path) -> None:
     lines = [robotlaser1([2.0 + 0.01 * (b % 7) for b in range(181)], (0.96, 2.0, 0.0), (1.0, 2.0, 0.0), res=0.0174533)
              for _ in range(3)]
     log = tmp_path / "run.log"

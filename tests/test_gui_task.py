@@ -27,6 +27,7 @@ from app import scene, verdicts  # noqa: E402
 from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
 from app.layout import MIN_ELLIPSE_PX  # noqa: E402
 from app.server import GloblocApp, start  # noqa: E402
+from app.session import Session  # noqa: E402
 from localizer import scan_endpoints_in_map  # noqa: E402
 from localizer.api import beam_fit  # noqa: E402
 from tests.test_gui_e2e import (  # noqa: E402
@@ -38,6 +39,7 @@ from tests.test_gui_e2e import (  # noqa: E402
     project_many,
     screenshot_rgb,
     settle,
+    stop,
     wait_until,
 )
 
@@ -46,11 +48,10 @@ if not (DEMO_MAP.is_file() and DEMO_SCAN.is_file()):
 
 
 @pytest.fixture(scope="module")
-def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GloblocApp]:
+def hub(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GloblocApp]:
     application = start(DEMO_MAP, [DEMO_SCAN], port=0, out=tmp_path_factory.mktemp("task") / "pose.yaml")
     yield application
-    application.worker.cancel()
-    application.server.stop()
+    stop(application)
 
 
 @pytest.fixture(scope="module")
@@ -62,15 +63,21 @@ def browser() -> Iterator[object]:  # one browser, one page (the 1920 check resi
 
 
 @pytest.fixture(scope="module")
-def page(app: GloblocApp, browser) -> Iterator[object]:
+def page(hub: GloblocApp, browser) -> Iterator[object]:
     context = browser.new_context(viewport={"width": 1366, "height": 768}, accept_downloads=True)
     pg = context.new_page()
-    pg.goto(f"http://127.0.0.1:{app.server.get_port()}")
+    pg.goto(f"http://127.0.0.1:{hub.server.get_port()}")
     yield pg
     context.close()
 
 
-def _client(app: GloblocApp, page):
+@pytest.fixture(scope="module")
+def app(hub: GloblocApp, page) -> Session:
+    """The page's tab: its session (state, panels, scene)."""
+    return hub.newest()
+
+
+def _client(app: Session, page):
     """The viser client of ``page`` (the newest one)."""
     wait_until(lambda: len(app.server.get_clients()) >= 1, what="a connected client")
     return max(app.server.get_clients().values(), key=lambda c: c.client_id)
@@ -107,7 +114,7 @@ def fit_colour_near(rgb: np.ndarray, uv: np.ndarray, classes: np.ndarray, radius
     return hits / max(len(uv), 1)
 
 
-def test_the_scan_is_previewed_before_the_search(app: GloblocApp, page) -> None:
+def test_the_scan_is_previewed_before_the_search(app: Session, page) -> None:
     page.get_by_role("button", name="Run search").wait_for(timeout=30000)
     client = _client(app, page)
     wait_until(lambda: client.camera.update_timestamp > 0, what="the page's camera")
@@ -122,7 +129,7 @@ def test_the_scan_is_previewed_before_the_search(app: GloblocApp, page) -> None:
     assert _blue_near(screenshot_rgb(page), uv[keep]) > 0.6
 
 
-def test_two_clicks_from_page_load_to_initialpose_without_scrolling(app: GloblocApp, page) -> None:
+def test_two_clicks_from_page_load_to_initialpose_without_scrolling(app: Session, page) -> None:
     clicks: list[str] = []
 
     def click(locator, name: str) -> None:
@@ -152,7 +159,7 @@ def test_two_clicks_from_page_load_to_initialpose_without_scrolling(app: Globloc
     assert panel_scrolled(page) == 0.0
 
 
-def test_candidates_and_export_are_in_view_at_1920(app: GloblocApp, page) -> None:
+def test_candidates_and_export_are_in_view_at_1920(app: Session, page) -> None:
     page.set_viewport_size({"width": 1920, "height": 1080})
     try:
         run = page.get_by_role("button", name="Run search")
@@ -177,7 +184,7 @@ def _min_width_px(uv: np.ndarray) -> float:
     return float((proj.max(axis=0) - proj.min(axis=0)).min())
 
 
-def _ellipse_widths(app: GloblocApp, page) -> list[float]:
+def _ellipse_widths(app: Session, page) -> list[float]:
     """Each drawn 95 % ellipse's smallest width on screen, from the drawn line segments."""
     handle = app.scene._handle_from_node_name["/cands/uncertainty"]
     segs = np.asarray(handle.points)
@@ -187,7 +194,7 @@ def _ellipse_widths(app: GloblocApp, page) -> list[float]:
             for i in range(len(segs) // per)]
 
 
-def test_uncertainty_is_visible_by_default_with_its_factor(app: GloblocApp, page) -> None:
+def test_uncertainty_is_visible_by_default_with_its_factor(app: Session, page) -> None:
     page.get_by_text("▶#1").wait_for(timeout=30000)
     settle(page)
     widths = _ellipse_widths(app, page)
@@ -206,7 +213,7 @@ def test_uncertainty_is_visible_by_default_with_its_factor(app: GloblocApp, page
     wait_until(lambda: app.candidates_panel.scale > 1, what="the automatic scale back")
 
 
-def _label_blobs(app: GloblocApp, page) -> list[tuple[int, int, int, int]]:
+def _label_blobs(app: Session, page) -> list[tuple[int, int, int, int]]:
     """Bounding boxes of the labels on screen: the difference made by showing them."""
     labels = [h for name, h in app.scene._handle_from_node_name.items() if name.startswith("/cands/labels/")]
     for h in labels:
@@ -224,7 +231,7 @@ def _label_blobs(app: GloblocApp, page) -> list[tuple[int, int, int, int]]:
     return [tuple(int(v) for v in stats[i, :4]) for i in range(1, n) if stats[i, 4] > 15]
 
 
-def test_labels_never_overlap_each_other_or_the_selection_ring(app: GloblocApp, page) -> None:
+def test_labels_never_overlap_each_other_or_the_selection_ring(app: Session, page) -> None:
     close_notices(page)
     blobs = _label_blobs(app, page)
     assert len(blobs) == len(app.state.candidates), blobs  # two overlapping labels make one blob
@@ -242,7 +249,7 @@ def test_labels_never_overlap_each_other_or_the_selection_ring(app: GloblocApp, 
         assert np.hypot(*(nearest - centre)) >= radius - 2.0, "a label sits inside the selection ring"
 
 
-def test_a_manual_pose_on_a_candidate_merges_into_it(app: GloblocApp, page) -> None:
+def test_a_manual_pose_on_a_candidate_merges_into_it(app: Session, page) -> None:
     n = len(app.state.candidates)
     client = _client(app, page)
     x, y, yaw = app.state.candidates[0].pose
@@ -257,7 +264,7 @@ def test_a_manual_pose_on_a_candidate_merges_into_it(app: GloblocApp, page) -> N
     assert len(app.state.candidates) == n and app.state.selected == 0
 
 
-def test_keys_select_export_and_leave_the_click_mode(app: GloblocApp, page) -> None:
+def test_keys_select_export_and_leave_the_click_mode(app: Session, page) -> None:
     page.keyboard.press("2")
     page.get_by_text("▶#2").wait_for(timeout=10000)
     page.get_by_role("button", name="Set pose (2 clicks)").click()
@@ -274,7 +281,7 @@ def test_keys_select_export_and_leave_the_click_mode(app: GloblocApp, page) -> N
     assert app.state.mode == "select"
 
 
-def test_zoom_to_the_selected_candidate_and_back(app: GloblocApp, page) -> None:
+def test_zoom_to_the_selected_candidate_and_back(app: Session, page) -> None:
     client = _client(app, page)
     whole = float(np.linalg.norm(np.asarray(client.camera.position) - np.asarray(client.camera.look_at)))
     page.get_by_role("button", name="Zoom to selected").click()
@@ -289,7 +296,7 @@ def test_zoom_to_the_selected_candidate_and_back(app: GloblocApp, page) -> None:
                            - whole) < 0.05 * whole, what="the whole map again")
 
 
-def test_a_reload_shows_everything_again(app: GloblocApp, page) -> None:
+def test_a_reload_shows_everything_again(app: Session, page) -> None:
     page.reload()
     page.get_by_text("▶#2").wait_for(timeout=30000)
     assert page.get_by_role("combobox", name="Candidate").input_value() == "#2"

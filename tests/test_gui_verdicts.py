@@ -23,12 +23,23 @@ sync_api = pytest.importorskip("playwright.sync_api")
 
 from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
 from app.server import GloblocApp, start  # noqa: E402
+from app.session import Session  # noqa: E402
 from localizer import load_map  # noqa: E402
 from localizer.api import beam_fit  # noqa: E402
 from localizer.rank import BEAM_THROUGH  # noqa: E402
 from localizer.scans import to_echo_yaml  # noqa: E402
 from tests.synth import raycast  # noqa: E402
-from tests.test_gui_e2e import ARGS, in_view, open_folder, panel_left, project_many, screenshot_rgb, settle, wait_until  # noqa: E402
+from tests.test_gui_e2e import (  # noqa: E402
+    ARGS,
+    in_view,
+    open_folder,
+    panel_left,
+    project_many,
+    screenshot_rgb,
+    settle,
+    stop,
+    wait_until,
+)
 from tests.test_gui_task import close_notices, fit_colour_near  # noqa: E402
 
 if not (DEMO_MAP.is_file() and DEMO_SCAN.is_file()):
@@ -36,26 +47,31 @@ if not (DEMO_MAP.is_file() and DEMO_SCAN.is_file()):
 
 
 @pytest.fixture(scope="module")
-def app() -> Iterator[GloblocApp]:
+def hub() -> Iterator[GloblocApp]:
     application = start(DEMO_MAP, [DEMO_SCAN], port=0)
     yield application
-    application.worker.cancel()
-    application.server.stop()
+    stop(application)
 
 
 @pytest.fixture(scope="module")
-def page(app: GloblocApp) -> Iterator[object]:
+def page(hub: GloblocApp) -> Iterator[object]:
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
         context = browser.new_context(viewport={"width": 1366, "height": 768})
         pg = context.new_page()
-        pg.goto(f"http://127.0.0.1:{app.server.get_port()}")
+        pg.goto(f"http://127.0.0.1:{hub.server.get_port()}")
         pg.get_by_role("button", name="Run search").wait_for(timeout=30000)
         yield pg
         browser.close()
 
 
-def _client(app: GloblocApp):
+@pytest.fixture(scope="module")
+def app(hub: GloblocApp, page) -> Session:
+    """The page's tab: its session (state, panels, scene)."""
+    return hub.newest()
+
+
+def _client(app: Session):
     wait_until(lambda: bool(app.server.get_clients()), what="a connected client")
     client = max(app.server.get_clients().values(), key=lambda c: c.client_id)
     wait_until(lambda: client.camera.update_timestamp > 0, what="the page's camera")
@@ -68,7 +84,7 @@ def _row(page, k: int) -> str:
     return cell.first.locator("xpath=..").inner_text().replace("\xa0", " ")
 
 
-def test_the_table_says_how_each_candidate_fits(app: GloblocApp, page) -> None:
+def test_the_table_says_how_each_candidate_fits(app: Session, page) -> None:
     page.get_by_role("button", name="Run search").click()
     page.get_by_text("▶#1").wait_for(timeout=60000)
     verdict = page.get_by_text("One clear answer", exact=False)
@@ -81,7 +97,7 @@ def test_the_table_says_how_each_candidate_fits(app: GloblocApp, page) -> None:
     assert in_view(page, page.get_by_role("button", name="Export pose"))
 
 
-def test_the_selected_scan_is_coloured_by_fit_with_a_legend(app: GloblocApp, page) -> None:
+def test_the_selected_scan_is_coloured_by_fit_with_a_legend(app: Session, page) -> None:
     close_notices(page)
     page.keyboard.press("2")
     page.get_by_text("▶#2").wait_for(timeout=10000)
@@ -97,6 +113,7 @@ def test_the_selected_scan_is_coloured_by_fit_with_a_legend(app: GloblocApp, pag
     uv = project_many(page, client, np.column_stack([pts, np.full(len(pts), 0.03)]))
     keep = (uv[:, 0] > 320) & (uv[:, 0] < panel_left(page)) & (uv[:, 1] > 160) & (uv[:, 1] < 768)
     rgb = screenshot_rgb(page)
+    assert keep.sum() > 30, f"the scan is not in view: camera {client.camera.position}, {client.camera.look_at}"
     assert fit_colour_near(rgb, uv[keep], classes[keep]) > 0.7
     through = keep & (classes == BEAM_THROUGH)
     assert fit_colour_near(rgb, uv[through], classes[through]) > 0.7  # the red points are where they fit worst
@@ -114,7 +131,7 @@ def _moving_stack(folder: Path) -> Path:
     return path
 
 
-def test_a_moving_stack_names_the_scans_and_offers_the_first_alone(app: GloblocApp, page, tmp_path: Path) -> None:
+def test_a_moving_stack_names_the_scans_and_offers_the_first_alone(app: Session, page, tmp_path: Path) -> None:
     open_folder(page, "Scans · ")
     with page.expect_file_chooser() as chooser:
         page.get_by_role("button", name="Upload scans").click()

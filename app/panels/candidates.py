@@ -60,11 +60,12 @@ class CandidatesPanel:
             self.btn_manual = gui.add_button("Set pose (2 clicks)", hint="like RViz's 2D Pose Estimate, then refined")
             self.html_prompt = gui.add_html("", visible=False)
             self.bg_view = gui.add_button_group("View", (ZOOM, WHOLE), hint="key Z zooms to the selected candidate")
-        self.dd_cand.on_update(self._on_choice)
-        self.btn_first.on_click(lambda ev: self.host.use_only_first_scan(ev.client))
-        self.cb_true.on_update(self._on_true_size)
-        self.btn_manual.on_click(lambda ev: self.host.set_mode("pose", ev.client))
-        self.bg_view.on_click(self._on_view)
+        g = host.guard
+        self.dd_cand.on_update(g(self._on_choice))
+        self.btn_first.on_click(g(lambda ev: self.host.use_only_first_scan(ev.client)))
+        self.cb_true.on_update(g(self._on_true_size))
+        self.btn_manual.on_click(g(lambda ev: self.host.set_mode("pose", ev.client)))
+        self.bg_view.on_click(g(self._on_view))
 
     # ------------------------------------------------------------------ showing
     def show_candidates(self) -> None:

@@ -16,6 +16,7 @@ from typing import Any
 import viser
 
 from localizer import ExportError, LocalizerError, Pose
+from localizer.errors import format_error
 from localizer.export import amcl_initial_pose_yaml, ros2_pub_command, write_pose_yaml
 
 from ..messages import Message, from_error, no_covariance
@@ -68,7 +69,7 @@ class ExportPanel:
             with self.fold:
                 self.html_copy = gui.add_html("")  # copy buttons (`app.panels.copy`)
                 self.md_export = gui.add_markdown("")
-        self.btn_export.on_click(self._on_export)
+        self.btn_export.on_click(host.guard(self._on_export))
 
     def show(self) -> None:
         """Show how to use the selected pose, or why there is nothing to export."""
@@ -129,7 +130,7 @@ class ExportPanel:
                 self.host.tell(client, self._refusal(err))
                 return
             except LocalizerError as err:
-                self.host.tell(client, Message("Nothing to export", "Select a candidate first.", str(err)))
+                self.host.tell(client, Message("Nothing to export", "Select a candidate first.", format_error(err)))
                 return
             self.show()
         if client is not None:

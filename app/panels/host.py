@@ -7,8 +7,8 @@ every panel that shows it.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any, Protocol
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import viser
 
@@ -19,6 +19,11 @@ from ..messages import Message
 from ..scene import MapLayout
 from ..state import AppState
 from ..worker import SearchWorker
+
+if TYPE_CHECKING:
+    from .search import SearchPanel
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 #: The page from top to bottom: what the task needs first comes first. Run and its
 #: status, the candidates and Export stay in view after a search at 1366 x 768; the
@@ -39,6 +44,7 @@ class Host(Protocol):
 
     state: AppState
     worker: SearchWorker[Hypotheses]
+    search_panel: SearchPanel  # the tab's of the moment (a reconnected page gets a new one)
 
     @property
     def scene(self) -> viser.SceneApi:
@@ -94,8 +100,8 @@ class Host(Protocol):
         """The map's images were drawn anew: let them take drags (`app.gestures`)."""
         ...
 
-    def forget_uploads(self) -> None:
-        """Drop viser's finished upload acks, so that a page loaded later shows no ghost upload."""
+    def guard(self, fn: F) -> F:
+        """``fn`` as a page callback: an exception becomes a one-line notification."""
         ...
 
     def use_only_first_scan(self, client: viser.ClientHandle | None) -> None:

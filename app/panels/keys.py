@@ -32,7 +32,7 @@ class Keys:
 
     def _add(self, label: str, key: Any, action: Callable[[Any], None]) -> None:
         handle = self._gui.add_command(label, hotkey=key)
-        handle.on_trigger(action)
+        handle.on_trigger(self.host.guard(action))
         self.commands.append(handle)
 
     def _selector(self, k: int) -> Callable[[Any], None]:

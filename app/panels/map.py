@@ -49,10 +49,11 @@ class MapPanel:
         self.cb_tilt = gui.add_checkbox("Allow camera tilt", self.host.state.allow_tilt,
                                         hint="off: the view stays top-down (drag pans, wheel zooms)")
         self.md_click = gui.add_markdown("Click the map to read map coordinates.")
-        self.up_yaml.on_upload(self._on_map_yaml)
-        self.up_image.on_upload(self._on_map_image)
-        self.cb_edt.on_update(self._on_edt)
-        self.cb_tilt.on_update(self._on_tilt)
+        g = self.host.guard
+        self.up_yaml.on_upload(g(self._on_map_yaml))
+        self.up_image.on_upload(g(self._on_map_image))
+        self.cb_edt.on_update(g(self._on_edt))
+        self.cb_tilt.on_update(g(self._on_tilt))
 
     def summary(self) -> str:
         """The map's size, resolution and origin, in one line."""
@@ -120,7 +121,6 @@ class MapPanel:
 
     def upload_map_yaml(self, name: str, content: bytes, client: viser.ClientHandle | None) -> None:
         """Check an uploaded map YAML; load the map once its image is there too."""
-        self.host.forget_uploads()
         try:
             text = content.decode("utf-8")
         except UnicodeDecodeError:
@@ -140,7 +140,6 @@ class MapPanel:
 
     def upload_map_image(self, name: str, content: bytes, client: viser.ClientHandle | None) -> None:
         """Check an uploaded map image; load the map once its YAML is there too."""
-        self.host.forget_uploads()
         try:
             decode_image(content, name)
         except LocalizerError as err:

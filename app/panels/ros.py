@@ -21,6 +21,7 @@ import viser
 from localizer import ExportError, LocalizerError, OccupancyMap
 from localizer.ros import RosLink, RosStatus
 
+from .. import guard
 from ..messages import Message, from_error
 from .host import Host, set_value
 
@@ -75,8 +76,8 @@ class RosPanel:
             self.btn_send = gui.add_button("Send to robot", color="green",
                                            hint=f"publish the selected candidate once on {link.config.pose_topic}")
             self.md_sent = gui.add_markdown("")
-        self.btn_take.on_click(self._on_take)
-        self.btn_send.on_click(self._on_send)
+        self.btn_take.on_click(host.guard(self._on_take))
+        self.btn_send.on_click(host.guard(self._on_send))
         self._thread = threading.Thread(target=self._watch, name="globloc-ros-panel", daemon=True)
         self._thread.start()
 
@@ -112,7 +113,7 @@ class RosPanel:
 
     # ------------------------------------------------------------------ actions
     def _on_take(self, ev: viser.GuiEvent[Any]) -> None:
-        self.take_scans(int(self.num_take.value), ev.client)
+        self.take_scans(guard.bounded_int(self.num_take.value, 1, 10**6, 1), ev.client)
 
     def take_scans(self, n: int, client: viser.ClientHandle | None) -> None:
         """Use the robot's last ``n`` scans (with the mount ``/tf_static`` gives)."""

@@ -14,8 +14,10 @@ from typing import Any
 import viser
 
 from localizer import LocalizerError
+from localizer._validate import check_lidar_pose
 from localizer.scans import ScanRead, Upload, list_scan_topics, read_scans
 
+from .. import guard
 from ..messages import Message, from_error
 from .host import ORDER, Host, set_value
 from .section import Section
@@ -51,12 +53,13 @@ class ScansPanel:
         self.num_ly = gui.add_number("Lidar y [m]", 0.0, step=0.01)
         self.num_lyaw = gui.add_number("Lidar yaw [°]", 0.0, step=0.1)
         self.md_mount = gui.add_markdown("")
-        self.up_scan.on_upload(self._on_scan_upload)
-        self.dd_topic.on_update(self._on_topic)
-        self.num_first.on_update(self._on_range_edit)
-        self.num_last.on_update(self._on_range_edit)
+        g = self.host.guard
+        self.up_scan.on_upload(g(self._on_scan_upload))
+        self.dd_topic.on_update(g(self._on_topic))
+        self.num_first.on_update(g(self._on_range_edit))
+        self.num_last.on_update(g(self._on_range_edit))
         for handle in (self.num_lx, self.num_ly, self.num_lyaw):
-            handle.on_update(self._on_mount_edit)
+            handle.on_update(g(self._on_mount_edit))
         if self._topics:
             self.dd_topic.options = tuple(self._topics)
             self.dd_topic.visible = True
@@ -111,14 +114,23 @@ class ScansPanel:
     # ------------------------------------------------------------------ callbacks
     def _on_range_edit(self, ev: viser.GuiEvent[Any]) -> None:
         if ev.client is not None:  # set from Python: the state has it already
-            self.set_range(int(self.num_first.value), int(self.num_last.value))
+            top = max(len(self.host.state.scans) - 1, 0)
+            self.set_range(guard.bounded_int(self.num_first.value, 0, top, 0),
+                           guard.bounded_int(self.num_last.value, 0, top, 0))
 
     def _on_mount_edit(self, ev: viser.GuiEvent[Any]) -> None:
         if ev.client is None:
             return
         with self.host.state.lock:
-            self.host.state.set_mount((float(self.num_lx.value), float(self.num_ly.value),
-                                       math.radians(float(self.num_lyaw.value))))
+            try:
+                mount = check_lidar_pose("lidar mount", (self.num_lx.value, self.num_ly.value,
+                                                         math.radians(float(self.num_lyaw.value))))
+            except (LocalizerError, ValueError, OverflowError) as err:
+                self.show_scans(redraw=False)  # the widgets show the mount in use again
+                self.host.tell(ev.client, from_error("Lidar mount rejected", err) if isinstance(err, LocalizerError)
+                               else Message("Lidar mount rejected", "The mount must be three numbers."))
+                return
+            self.host.state.set_mount(mount)
             self._show_mount()
             self.host.redraw_scan()
 
@@ -132,7 +144,6 @@ class ScansPanel:
     # ------------------------------------------------------------------ reading
     def upload_scans(self, name: str, content: bytes, client: viser.ClientHandle | None) -> None:
         """Read an uploaded scan file (the bag's first LaserScan topic until one is picked)."""
-        self.host.forget_uploads()
         upload = Upload(name, content)
         try:
             topics = list_scan_topics(upload)

@@ -14,12 +14,11 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import viser
 
 from localizer import LOSSES, METHODS, Hypotheses, LocalizerError, SearchCancelled, localize
 
-from .. import legend, warmup
+from .. import guard, legend, warmup
 from .. import scene as draw
 from ..messages import Message, from_error
 from ..state import SearchInputs, SearchJob
@@ -63,13 +62,17 @@ class SearchPanel:
                 self.dd_method = gui.add_dropdown("Method", METHODS, initial_value=i.method,
                                                   hint="bnb: exact branch and bound; grid: the seed's coarse grid")
                 gui.add_markdown("Defaults: the library's (`Settings()`).")
+        g = host.guard
         for handle in (self.num_sr, self.num_st, self.num_sm, self.dd_loss, self.num_yaw,
                        self.num_xy, self.dd_method, self.num_topk):
-            handle.on_update(lambda _: self._store_inputs())
-        self.dd_region.on_update(self._on_region_choice)
-        self.btn_box.on_click(self._on_box)
-        self.btn_run.on_click(self._on_run)
-        self.btn_cancel.on_click(lambda _: self.host.worker.cancel())
+            handle.on_update(g(lambda _: self._store_inputs()))
+        self.dd_region.on_update(g(self._on_region_choice))
+        self.btn_box.on_click(g(self._on_box))
+        self.btn_run.on_click(g(self._on_run))
+        self.btn_cancel.on_click(g(lambda _: self.host.worker.cancel()))
+        if host.worker.running:  # a page that came back during its tab's search
+            self.show_running()
+            self.md_status.content = "Searching…"
 
     def _label(self) -> str:
         state = self.host.state
@@ -83,7 +86,7 @@ class SearchPanel:
             sigma_r=float(self.num_sr.value), sigma_theta=float(self.num_st.value),
             sigma_map=float(self.num_sm.value), loss=str(self.dd_loss.value),
             yaw_step_deg=float(self.num_yaw.value), xy_step=float(self.num_xy.value),
-            method=str(self.dd_method.value), top_k=int(self.num_topk.value)))
+            method=str(self.dd_method.value), top_k=guard.bounded_int(self.num_topk.value, 1, 10**9, 5)))
         self.folder.label = self._label()
 
     # ------------------------------------------------------------------ region
@@ -138,11 +141,15 @@ class SearchPanel:
         self.host.tell(client, message)
 
     def _start(self, job: SearchJob, client: viser.ClientHandle | None) -> bool:
-        """Start the search of ``job`` in the worker; returns whether it started."""
+        """Start the search of ``job`` in the worker; returns whether it started.
+
+        The callbacks draw on the tab's search panel of the moment (`Host.search_panel`):
+        a page that reconnects during the search gets new panels, and the result.
+        """
+        host = self.host
 
         def work(progress: Progress) -> Hypotheses:
-            self.btn_run.disabled, self.btn_cancel.visible = True, True
-            self.progress.visible = True
+            host.search_panel.show_running()
             while not warmup.KERNELS_WARM.wait(0.25):  # share the CPU with no half-done warm-up
                 if not progress(0.0, WAITING):
                     raise SearchCancelled("search cancelled")
@@ -150,42 +157,50 @@ class SearchPanel:
             return localize(job.prepared, job.scans, job.settings, T_base_lidar=job.T_base_lidar,
                             progress=progress)
 
-        def on_progress(fraction: float, stage: str) -> None:
-            waiting = stage == WAITING
-            self.progress.animated = waiting
-            set_value(self.progress, 100.0 if waiting else float(np.clip(100.0 * fraction, 0.0, 100.0)))
-            self.md_status.content = (warmup.waiting_text(warmup.seconds_so_far()) if waiting
-                                      else f"Searching: {stage} ({fraction:.0%})")
-
         def on_done(hyps: Hypotheses) -> None:
-            state = self.host.state
+            state = host.state
             with state.lock:  # check and draw in one step: no new map in between
-                self._ended()
                 if not state.is_current(job):
-                    set_value(self.progress, 0.0)
-                    self.md_status.content = "The map changed during the search: run it again."
+                    host.search_panel.show_ended("The map changed during the search: run it again.", 0.0)
                     return
                 state.set_result(hyps, job.first)
-                self.host.refresh_candidates()
+                host.refresh_candidates()
                 t = hyps.timing.get("total_s", float("nan"))
-                self.md_status.content = f"Done in {t:.2f} s: {len(hyps.candidates)} candidates."
+                host.search_panel.show_ended(f"Done in {t:.2f} s: {len(hyps.candidates)} candidates.")
                 verdict = state.verdict
             if verdict is not None and verdict.title():
-                self.host.notify(client, verdict.title(), verdict.lines()[0], color="yellow")
+                host.notify(None, verdict.title(), verdict.lines()[0], color="yellow")
 
         def on_error(message: str) -> None:
-            self._ended()
-            self.md_status.content = "Search failed: see the message below."
-            self.host.tell(client, Message("Search failed", "The search stopped with an error; "
-                                           "the page keeps what it had.", message))
+            host.search_panel.show_ended("Search failed: see the message below.")
+            host.tell(None, Message("Search failed", "The search stopped with an error; "
+                                    "the page keeps what it had.", message))
 
         def on_cancelled() -> None:
-            self._ended()
-            set_value(self.progress, 0.0)
-            self.md_status.content = "Search cancelled."
+            host.search_panel.show_ended("Search cancelled.", 0.0)
 
-        return self.host.worker.start(work, on_progress, on_done, on_error, on_cancelled)
+        g = host.guard
+        return host.worker.start(work, g(lambda f, stage: host.search_panel.show_progress(f, stage)), g(on_done),
+                                 g(on_error), g(on_cancelled))
 
-    def _ended(self) -> None:
+    # ------------------------------------------------------------------ the run's look
+    def show_running(self) -> None:
+        """Run disabled, Cancel and the progress bar shown."""
+        self.btn_run.disabled, self.btn_cancel.visible = True, True
+        self.progress.visible = True
+
+    def show_progress(self, fraction: float, stage: str) -> None:
+        """The progress bar and the status line of the running search."""
+        waiting = stage == WAITING
+        self.progress.animated = waiting
+        set_value(self.progress, 100.0 if waiting else guard.bounded(100.0 * fraction, 0.0, 100.0, 0.0))
+        self.md_status.content = (warmup.waiting_text(warmup.seconds_so_far()) if waiting
+                                  else f"Searching: {stage} ({guard.bounded(fraction, 0.0, 1.0, 0.0):.0%})")
+
+    def show_ended(self, status: str, progress: float | None = None) -> None:
+        """Run enabled again, ``status`` said; the bar set to ``progress`` when given."""
         self.btn_run.disabled, self.btn_cancel.visible = False, False
         self.progress.animated = False
+        if progress is not None:
+            set_value(self.progress, progress)
+        self.md_status.content = status
