@@ -102,8 +102,8 @@ def add_map_image(scene: viser.SceneApi, grid: OccupancyMap) -> viser.ImageHandl
     size = 2 * math.ceil(max(xmax - xmin, ymax - ymin) / 2 + 1)
     scene.add_grid(
         "/map/grid", size, size, plane="xy", cell_size=1.0, section_size=10.0,
-        cell_color=(170, 200, 230), section_color=(70, 120, 200), cell_thickness=0.6,
-        section_thickness=1.2, shadow_opacity=0.0, fade_distance=10 * size,
+        cell_color=(200, 215, 232), section_color=(150, 170, 200), cell_thickness=0.6,
+        section_thickness=1.0, shadow_opacity=0.0, fade_distance=10 * size,
         position=(float(cx), float(cy), 0.002),
     )
     return handle
