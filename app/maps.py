@@ -4,7 +4,9 @@ Each tab has its own `app.state.AppState`; the `localizer.PreparedMap` under it 
 distance field and, on first search, the pyramids) depends only on the map, so
 `SharedMaps` keeps the last few by content (`localizer.prepared.map_content_hash`) and
 name, and hands the same one to every tab that loads that map. A `PreparedMap` is safe
-to search from several threads at once.
+to search from several threads at once. Underneath, the library's disk cache
+(`localizer.cache.MapCache`, the same one as ``globloc localize``) keeps the distance
+field and pyramids across restarts.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import threading
 from collections import OrderedDict
 
 from localizer import OccupancyMap, PreparedMap, prepare
+from localizer.cache import MapCache
 from localizer.prepared import map_content_hash
 
 #: Prepared maps kept (the serve map and the last few uploads).
@@ -35,7 +38,7 @@ class SharedMaps:
             if found is not None:
                 self._maps.move_to_end(key)
                 return found
-        built = prepare(grid)
+        built = prepare(grid, cache=MapCache.default())
         with self._lock:
             found = self._maps.setdefault(key, built)
             self._maps.move_to_end(key)
