@@ -8,10 +8,10 @@ does it ahead of time).
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from . import limits
+from ._lazy import lazy_names
 from .errors import ConfigError, ExportError, LocalizerError, MapError, OutputError, ScanError, format_error
 
 #: Where each lazily loaded name lives.
@@ -31,23 +31,7 @@ _LAZY = {
     ".search": ("METHODS", "BnbConfig", "GridConfig", "SearchCancelled", "SearchConfig", "SearchStats"),
     ".settings": ("Settings",),
 }
-_MODULE_OF = {name: module for module, names in _LAZY.items() for name in names}
-
-
-def __getattr__(name: str) -> Any:
-    module = _MODULE_OF.get(name)
-    if module is None:  # a submodule, as ``localizer.frames`` after a bare ``import localizer``
-        try:
-            return importlib.import_module(f".{name}", __name__)
-        except ModuleNotFoundError:
-            raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(module, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_MODULE_OF))
+__getattr__, __dir__ = lazy_names(__name__, globals(), _LAZY)
 
 
 if TYPE_CHECKING:
