@@ -45,3 +45,36 @@ def bounded(value: float, low: float, high: float, default: float) -> float:
 def bounded_int(value: float, low: int, high: int, default: int) -> int:
     """``value`` as an integer clamped to ``[low, high]`` (never one that msgpack cannot pack)."""
     return int(round(bounded(value, low, high, default)))
+
+
+#: Markdown that would change how a line renders mid-sentence (HTML is made entities first).
+_MD_SPECIAL = str.maketrans({c: "\\" + c for c in "\\`*[]"})
+
+
+def md(text: str, limit: int = 400) -> str:
+    """``text`` (a file name, a library message) as literal text inside markdown.
+
+    viser renders raw HTML in markdown unsanitised (``Markdown.tsx``), so an uploaded
+    file named ``<img onerror=...>.yaml`` must not reach it as HTML: ``&``, ``<``, ``>``
+    become entities and emphasis, code and link marks are backslash-escaped; one line, capped.
+    """
+    flat = one_line(text, limit)
+    return flat.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").translate(_MD_SPECIAL)
+
+
+def md_code(text: str, language: str = "text") -> str:
+    """``text`` as a fenced code block that no backtick run in it can close."""
+    longest = max((len(run) for run in text.split("\n") for run in _backtick_runs(run)), default=0)
+    fence = "`" * max(3, longest + 1)
+    return f"{fence}{language}\n{text}\n{fence}"
+
+
+def _backtick_runs(line: str) -> list[str]:
+    runs, current = [], ""
+    for ch in line:
+        if ch == "`":
+            current += ch
+        elif current:
+            runs.append(current)
+            current = ""
+    return runs + ([current] if current else [])

@@ -222,6 +222,7 @@ def test_a_left_drag_pans_and_the_view_stays_top_down(app: Session, page) -> Non
     tilt = page.get_by_label("Allow camera tilt")
     tilt.check()
     wait_until(lambda: app.state.allow_tilt, what="tilt allowed")
+    settle(page, frames=6)  # the page has dropped the map's drag callbacks too: a drag now orbits
     page.mouse.move(500, 450)
     page.mouse.down()
     page.mouse.move(500, 350, steps=6)

@@ -240,3 +240,22 @@ def test_the_1e300_map_breaks_nothing_on_this_page_or_a_new_one(hub: GloblocApp,
         assert not [t for t in _notices(fresh) if "rror" in t]
     finally:
         fresh.close()
+
+
+def test_a_file_name_with_html_or_control_bytes_shows_as_text(app: Session, page) -> None:
+    close_notices(page)
+    scan = DEMO_SCAN.read_bytes()
+    name = '<img src=x onerror="window.__xss=1">\x1b[2J.yaml'
+    open_folder(page, "Scans · ")
+    with page.expect_file_chooser() as chooser:
+        page.get_by_role("button", name="Upload scans").click()
+    chooser.value.set_files(files=[{"name": name, "mimeType": "text/yaml", "buffer": scan}])
+    notice = page.locator(".mantine-Notification-root", has_text="Scans loaded").first
+    notice.wait_for(timeout=20000)
+    body = _one_line_notice(notice.inner_text())
+    assert "\x1b" not in body and "\\x1b[2J" in body  # escaped, not passed to the page
+    wait_until(lambda: app.state.scan_name.startswith("<img"), what="the scans under that name")
+    open_folder(page, "Scans · ")
+    page.get_by_text('<img src=x onerror="window.__xss=1">', exact=False).first.wait_for(timeout=10000)
+    assert page.evaluate("() => window.__xss") is None  # shown as text, never run
+    assert page.locator("img[src='x']").count() == 0

@@ -19,6 +19,7 @@ from localizer import ExportError, LocalizerError, Pose
 from localizer.errors import format_error
 from localizer.export import amcl_initial_pose_yaml, ros2_pub_command, write_pose_yaml
 
+from .. import guard
 from ..messages import Message, from_error, no_covariance
 from .copy import copy_block
 from .host import ORDER, Host
@@ -82,7 +83,7 @@ class ExportPanel:
             except ExportError as err:
                 message = self._refusal(err)
                 self.md_summary.content = f"Nothing to export: {message.text}"
-                self.md_export.content = f"```text\n{message.detail}\n```"
+                self.md_export.content = guard.md_code(message.detail)
                 self.html_copy.content = ""
                 self.btn_export.disabled = True
                 return
@@ -99,10 +100,10 @@ class ExportPanel:
         snippet = amcl_initial_pose_yaml(rounded_pose(cand.pose))
         self.html_copy.content = (copy_block("Copy ros2 topic pub command", ros2_pub_command(text))
                                   + copy_block("Copy nav2 AMCL snippet", snippet))
-        self.md_export.content = (
-            f"Publish it once:\n\n```bash\n{ros2_pub_command(text)}\n```\n\n"
+        self.md_export.content = (  # fenced so that no frame id or text in them can end the block
+            f"Publish it once:\n\n{guard.md_code(ros2_pub_command(text), 'bash')}\n\n"
             f"or start nav2 AMCL there (`nav2_params.yaml`):\n\n"
-            f"```yaml\n{amcl_initial_pose_yaml(rounded_pose(cand.pose))}```"
+            f"{guard.md_code(snippet.rstrip(), 'yaml')}"
         )
 
     def _refusal(self, err: ExportError) -> Message:

@@ -15,7 +15,7 @@ import viser
 
 from localizer import LocalizerError, decode_image, map_from_bytes, parse_map_yaml
 
-from .. import legend
+from .. import guard, legend
 from .. import scene as draw
 from ..messages import Message, from_error
 from .host import ORDER, Host, set_value
@@ -60,7 +60,7 @@ class MapPanel:
         g = self.host.state.grid
         w, h = g.size_m
         ox, oy, oyaw = g.origin
-        return (f"**{Path(g.source).name}**: {w:.1f} × {h:.1f} m, {g.resolution:g} m/cell, "
+        return (f"**{guard.md(Path(g.source).name)}**: {w:.1f} × {h:.1f} m, {g.resolution:g} m/cell, "
                 f"origin [{ox:.3f}, {oy:.3f}, {oyaw:.3f}]. Grid: 1 m cells, 10 m lines.")
 
     def show_click(self, text: str) -> None:
@@ -161,4 +161,6 @@ class MapPanel:
             return
         with self.host.state.lock:
             self.section.collapse()  # set: close the folder; its title names the map
-        self.host.notify(client, "Map loaded", self.summary().replace("**", ""), color="green")
+        g = self.host.state.grid
+        self.host.notify(client, "Map loaded", f"{Path(g.source).name}: {g.size_m[0]:.1f} × {g.size_m[1]:.1f} m, "
+                         f"{g.resolution:g} m/cell.", color="green")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import viser
 
+from .. import guard
 from ..messages import Message
 from .host import ORDER
 
@@ -28,9 +29,9 @@ class MessageArea:
         """Keep ``message`` on the page (its detail folded away)."""
         self.message = message
         mark = {"red": "⚠", "yellow": "⚠", "green": "✓", "blue": "→"}[message.color]
-        self.md_text.content = f"{mark} **{message.title}.** {message.text}"
+        self.md_text.content = f"{mark} **{guard.md(message.title)}.** {guard.md(message.text)}"
         self.md_text.visible = True
-        self.md_detail.content = f"```text\n{message.detail}\n```" if message.detail else ""
+        self.md_detail.content = guard.md_code(message.detail) if message.detail else ""
         self.fold.visible = bool(message.detail)
 
     def clear(self) -> None:

@@ -87,7 +87,7 @@ class ScansPanel:
         state = self.host.state
         mx, my, myaw = state.mount
         self.md_mount.content = (f"Lidar mount x {mx:.3f} m, y {my:.3f} m, yaw {math.degrees(myaw):.1f}°: "
-                                 f"{state.mount_source}.")
+                                 f"{guard.md(state.mount_source)}.")
 
     def _show_range(self, redraw: bool = True) -> None:
         state = self.host.state
@@ -100,7 +100,7 @@ class ScansPanel:
                 self.md_scans.content = "No scans: upload a scan file."
             else:
                 beams = sum(int(s.valid.sum()) for s in state.used_scans)
-                self.md_scans.content = (f"**{state.scan_name}**: {n} scan(s); "
+                self.md_scans.content = (f"**{guard.md(state.scan_name)}**: {n} scan(s); "
                                          f"using {lo}..{hi} ({beams} valid beams).")
             if redraw:
                 self.host.redraw_scan()
@@ -160,7 +160,8 @@ class ScansPanel:
                 self.section.collapse()  # set: close the folder; its title names the scans
             if topics:
                 set_value(self.dd_topic, topics[0])
-        self.host.notify(client, "Scans loaded", self.md_scans.content.replace("**", ""), color="green")
+        self.host.notify(client, "Scans loaded", f"{name}: {len(state.scans)} scan(s), using "
+                         f"{state.first}..{state.last}.", color="green")
         self._warn(read, client)
 
     def choose_topic(self, topic: str, client: viser.ClientHandle | None) -> None:
