@@ -85,8 +85,9 @@ class StackCheck:
         if not self.moved:
             return ""
         which = ", ".join(f"#{k + 1}" for k in self.moved_scans)
+        verb = "sits" if len(self.moved_scans) == 1 else "sit"
         return (
-            f"the robot moved while the scans were taken: scan {which} sits up to "
+            f"the robot moved while the scans were taken: scan {which} {verb} up to "
             f"{self.spread_m:.2f} m and {math.degrees(self.spread_yaw):.1f}° from scan #1 "
             "(or sees little of the same); the candidates come from the scans that agree with "
             "scan #1 only: check them, or use scans taken standing still"
