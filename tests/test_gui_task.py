@@ -213,17 +213,30 @@ def test_uncertainty_is_visible_by_default_with_its_factor(app: Session, page) -
     wait_until(lambda: app.candidates_panel.scale > 1, what="the automatic scale back")
 
 
+def _still(page, tries: int = 20) -> np.ndarray:
+    """A screenshot once two in a row agree: a late camera fit or texture upload between the
+    two shots of `_label_blobs` would otherwise show up as hundreds of "labels"."""
+    settle(page)
+    shot = screenshot_rgb(page).astype(int)
+    for _ in range(tries):
+        settle(page)
+        again = screenshot_rgb(page).astype(int)
+        if np.count_nonzero(np.abs(again - shot).max(axis=2) > 30) < 20:
+            return again
+        shot = again
+    return shot
+
+
 def _label_blobs(app: Session, page) -> list[tuple[int, int, int, int]]:
     """Bounding boxes of the labels on screen: the difference made by showing them."""
     labels = [h for name, h in app.scene._handle_from_node_name.items() if name.startswith("/cands/labels/")]
+    _still(page)
     for h in labels:
         h.visible = False
-    settle(page)
-    without = screenshot_rgb(page).astype(int)
+    without = _still(page)
     for h in labels:
         h.visible = True
-    settle(page)
-    with_ = screenshot_rgb(page).astype(int)
+    with_ = _still(page)
     diff = (np.abs(with_ - without).max(axis=2) > 30).astype(np.uint8)
     diff[:, int(panel_left(page)):] = 0
     diff = cv2.dilate(diff, np.ones((3, 3), np.uint8), iterations=2)
