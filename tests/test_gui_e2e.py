@@ -217,6 +217,9 @@ def test_search_shows_progress_and_candidates(app: Session, page) -> None:
     _wait(lambda: bool(app.state.candidates), timeout=40, what="search result")
     page.get_by_text("▶#1").wait_for(timeout=10000)
     assert len(app.state.candidates) >= 2
+    # The bar's last step may reach the page after the candidates' list (a busy machine).
+    page.wait_for_function("() => document.querySelector('[role=progressbar]')"
+                           "?.getAttribute('aria-valuenow') === '100'", timeout=20000)
     seen = page.evaluate("window.__progress")
     assert seen and max(seen) == 100, seen
     assert any(0 < v < 100 for v in seen), f"progress bar never moved in between: {seen}"

@@ -213,35 +213,51 @@ def test_uncertainty_is_visible_by_default_with_its_factor(app: Session, page) -
     wait_until(lambda: app.candidates_panel.scale > 1, what="the automatic scale back")
 
 
-def _still(page, tries: int = 20) -> np.ndarray:
-    """A screenshot once two in a row agree: a late camera fit or texture upload between the
-    two shots of `_label_blobs` would otherwise show up as hundreds of "labels"."""
+def _still(page, tries: int = 20) -> tuple[np.ndarray, bool]:
+    """A screenshot once two in a row agree, and whether they did: a late camera fit or
+    texture upload between the two shots of `_label_blobs` would otherwise show up as
+    hundreds of "labels"."""
     settle(page)
     shot = screenshot_rgb(page).astype(int)
     for _ in range(tries):
         settle(page)
         again = screenshot_rgb(page).astype(int)
         if np.count_nonzero(np.abs(again - shot).max(axis=2) > 30) < 20:
-            return again
+            return again, True
         shot = again
-    return shot
+    return shot, False
 
 
-def _label_blobs(app: Session, page) -> list[tuple[int, int, int, int]]:
-    """Bounding boxes of the labels on screen: the difference made by showing them."""
+def _camera_pose(app: Session, page) -> np.ndarray:
+    cam = _client(app, page).camera
+    return np.concatenate([np.asarray(cam.position, float), np.asarray(cam.look_at, float)])
+
+
+def _label_blobs(app: Session, page, tries: int = 4) -> list[tuple[int, int, int, int]]:
+    """Bounding boxes of the labels on screen: the difference made by showing them.
+
+    Measured again while the camera moved (a reload's late refit, seen on a busy machine)
+    or the page would not keep still between the two shots.
+    """
     labels = [h for name, h in app.scene._handle_from_node_name.items() if name.startswith("/cands/labels/")]
-    _still(page)
-    for h in labels:
-        h.visible = False
-    without = _still(page)
-    for h in labels:
-        h.visible = True
-    with_ = _still(page)
-    diff = (np.abs(with_ - without).max(axis=2) > 30).astype(np.uint8)
-    diff[:, int(panel_left(page)):] = 0
-    diff = cv2.dilate(diff, np.ones((3, 3), np.uint8), iterations=2)
-    n, _, stats, _ = cv2.connectedComponentsWithStats(diff)
-    return [tuple(int(v) for v in stats[i, :4]) for i in range(1, n) if stats[i, 4] > 15]
+    blobs: list[tuple[int, int, int, int]] = []
+    for _ in range(tries):
+        _still(page)
+        before = _camera_pose(app, page)
+        for h in labels:
+            h.visible = False
+        without, still_without = _still(page)
+        for h in labels:
+            h.visible = True
+        with_, still_with = _still(page)
+        diff = (np.abs(with_ - without).max(axis=2) > 30).astype(np.uint8)
+        diff[:, int(panel_left(page)):] = 0
+        diff = cv2.dilate(diff, np.ones((3, 3), np.uint8), iterations=2)
+        n, _, stats, _ = cv2.connectedComponentsWithStats(diff)
+        blobs = [tuple(int(v) for v in stats[i, :4]) for i in range(1, n) if stats[i, 4] > 15]
+        if still_without and still_with and np.allclose(before, _camera_pose(app, page), atol=1e-6):
+            break
+    return blobs
 
 
 def test_labels_never_overlap_each_other_or_the_selection_ring(app: Session, page) -> None:
