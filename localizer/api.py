@@ -22,6 +22,7 @@ from . import frames, verdicts
 from ._types import FloatArray, IntArray
 from .cache import MapCache
 from .covariance import pose_covariance
+from .drive import plan_drive
 from .geometry import Pose, transform_points
 from .hypotheses import Candidate, Hypotheses, probabilities
 from .maps import OccupancyMap
@@ -91,7 +92,10 @@ def localize(
     ----------
     map_ : the map, or the map already prepared with `prepare` (saves the EDT and,
         for the branch and bound, the pyramids on every later call).
-    scans : one or more scans taken while the robot stood still.
+    scans : one or more scans: taken while the robot stood still, or, when they carry
+        odometry that shows motion, along a short drive (`localizer.drive`; the poses
+        are then those of the last scan's base). Raises `localizer.drive.DriveError`
+        for a drive beyond the drift limits.
     settings : every stage's parameters; defaults when ``None``.
     T_base_lidar : lidar mount, to base from lidar; overrides what the scans carry.
     progress : called as ``progress(fraction, stage)``; returning ``False`` cancels the
@@ -108,13 +112,17 @@ def localize(
     prepared = _prepared(map_, cache)
     t_edt = time.perf_counter() - t0
     t1 = time.perf_counter()
-    check = settings.stack.enabled and len(scans) > 1
+    drive = plan_drive(scans, settings.model, T_base_lidar, settings.drive)
+    check = drive is None and settings.stack.enabled and len(scans) > 1
     stack = check_stack(scans, settings.model, T_base_lidar, settings.stack) if check else None
     if stack is not None and stack.moved:
         # never search a smear: search the scans that agree with the first, and say so
         scans = [s for k, s in enumerate(scans) if k not in stack.moved_scans]
     t_stack = time.perf_counter() - t1
-    points = scan_points(scans, settings.model, T_base_lidar)
+    if drive is not None:
+        points = scan_points(drive.scans, settings.model, T_base_lidar, drive.poses)
+    else:
+        points = scan_points(scans, settings.model, T_base_lidar)
     result = _search(prepared, points, settings, progress)
     t2 = time.perf_counter()
     fine = result.points
@@ -137,7 +145,7 @@ def localize(
     return Hypotheses(
         candidates, bool(why), " ".join(r.text for r in why), timing, result.stats, len(fine),
         ambiguity_reasons=tuple(why), consistent=not inconsistent, consistency_reasons=tuple(inconsistent),
-        moved=stack is not None and stack.moved, stack=stack, certified=result.certified,
+        moved=stack is not None and stack.moved, stack=stack, certified=result.certified, motion=drive,
     )
 
 

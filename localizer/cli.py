@@ -32,18 +32,6 @@ if TYPE_CHECKING:  # the rest loads when a command runs, so that a bad flag answ
     from .prepared import PreparedMap
     from .settings import Settings
 
-SHARED_LOGS = Path("../shared/data/logs")
-DEFAULT_BENCH_LOGS = [
-    SHARED_LOGS / "radish_gmapping_corrected" / f"{name}-corrected.log.gz"
-    for name in ("intel", "aces", "csail", "freiburg-079")
-]
-SHARED_MAPS = Path("../shared/data/maps")
-DEFAULT_SIM_MAPS = [
-    SHARED_MAPS / "mit_building_31" / "building_31.yaml",
-    SHARED_MAPS / "nav2_depot" / "depot.yaml",
-]
-
-
 #: ``(add_parser(subparsers), handler(args) -> exit code)`` of a command added from outside.
 ExtraCommand = tuple[Callable[[argparse._SubParsersAction], None], Callable[[argparse.Namespace], int]]  # type: ignore[type-arg]
 
@@ -101,6 +89,8 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
                    help="covariance: cells (kappa H^-1, default), neff, or none (H^-1)")
     v.add_argument("--no-stack-check", action="store_true",
                    help="stack several scans without checking that the robot stood still")
+    v.add_argument("--stationary", action="store_true",
+                   help="stack the scans as taken standing still even when their odometry shows a drive")
 
 
 def _settings(args: argparse.Namespace) -> Settings:
@@ -121,6 +111,7 @@ def _settings(args: argparse.Namespace) -> Settings:
         "rank_pool": args.rank_pool,
         "calibration": args.calibration,
         "stack_enabled": False if args.no_stack_check else None,
+        "drive_stationary": True if args.stationary else None,
     }
     return Settings.from_options(**{k: v for k, v in options.items() if v is not None})
 
@@ -137,6 +128,11 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     loc.add_argument("--topic", default=None, help="LaserScan topic in a bag")
     loc.add_argument("--lidar-pose", type=float, nargs=3, metavar=("X", "Y", "YAW"),
                      help="base→lidar static transform [m, m, rad]")
+    loc.add_argument("--span", type=int, nargs=2, metavar=("FIRST", "LAST"),
+                     help="use scans FIRST..LAST (1-based, inclusive, over all --scan files): a drive when "
+                          "their odometry shows motion")
+    loc.add_argument("--last-seconds", type=float, default=None, metavar="S",
+                     help="use the scans of the last S seconds (of the span)")
     loc.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     loc.add_argument("--out", type=Path,
                      help="write the best pose as PoseWithCovarianceStamped YAML (a regular file only: a "
@@ -155,28 +151,9 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     prep.add_argument("map", type=Path, help="map_server YAML")
     add_limit_args(prep)
 
-    bench = sub.add_parser("bench", help="success rate and timing on logs with corrected poses")
-    bench.add_argument("--log", type=Path, action="append", help="CARMEN log (repeat); default: the four shared logs")
-    bench.add_argument("--cases", type=int, default=20, help="random odd scans per log (20)")
-    bench.add_argument("--seed", type=int, default=0)
-    bench.add_argument("--out-dir", type=Path, default=Path("bench_out"), help="where maps are saved")
-    bench.add_argument("--sim-map", type=Path, action="append", default=None,
-                       help="map_server YAML to localize ray-cast scans in (repeat); "
-                            "default with --compare: MIT Building 31 and the Nav2 depot")
-    bench.add_argument("--no-logs", action="store_true", help="skip the logs (only --sim-map maps)")
-    bench.add_argument("--compare", action="store_true",
-                       help="run every case with both methods (bnb and grid): times, EDT lookups, agreement")
-    bench.add_argument("--exhaustive", type=int, default=0, metavar="N",
-                       help="with --compare, also score every leaf for the first N cases per map (slow)")
-    bench.add_argument("--variants", metavar="NAMES", default=None,
-                       help="corrupt the scans as real robots see them and score the verdicts: 'all' or a "
-                            "comma list of clean, clutter, fov90, mount_x, mount_yaw, stationary, moving, cross")
-    bench.add_argument("--before", action="store_true",
-                       help="with --variants, also run each case as before the ray model and verdicts (issue 8)")
-    bench.add_argument("--json", type=Path, default=None, metavar="FILE",
-                       help="write every case and the summary rows to FILE as JSON, for scripts")
-    _add_model_args(bench)
-    add_limit_args(bench)
+    from .bench_cli import add_bench_parser
+
+    add_bench_parser(sub)
 
     for add_parser, _ in extra_commands.values():
         add_parser(sub)
@@ -235,6 +212,8 @@ def _print_human(hyps: Hypotheses) -> None:
         out(f"NOT CONSISTENT WITH THIS MAP ({reason.code}): {reason.text}")
     if hyps.moved and hyps.stack is not None:
         out(f"MOVED: {hyps.stack.note}")
+    if hyps.motion is not None:
+        out(f"drive: {hyps.motion.note}; the poses are the last scan's")
     if hyps.trusted:
         out("verdict: trusted (one clear pose that explains the scan)")
     t = hyps.timing
@@ -293,6 +272,11 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         for warning in read.warnings:
             _warn(warning)
         scans += list(read)
+    if args.span or args.last_seconds is not None:
+        from .drive import select_span
+
+        first, last = args.span or (None, None)
+        scans = select_span(scans, first, last, args.last_seconds)
     from .cache import MapCache
 
     hyps = localize(_prepared_for(grid, settings), scans, settings, T_base_lidar=lidar,
@@ -345,65 +329,9 @@ def _cmd_prepare(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import run_bench
-    from .fileio import check_target
+    from .bench_cli import cmd_bench
 
-    apply_limit_args(args)
-    logs = [] if args.no_logs else (args.log or DEFAULT_BENCH_LOGS)
-    sim_maps = args.sim_map if args.sim_map is not None else (DEFAULT_SIM_MAPS if args.compare else [])
-    for log in logs:
-        if not Path(log).is_file():
-            raise LocalizerError(f"{log}: log not found")
-    for map_path in sim_maps:
-        if not Path(map_path).is_file():
-            raise LocalizerError(f"{map_path}: map YAML not found")
-    if args.cases < 1:
-        raise ConfigError(f"--cases must be >= 1, got {args.cases}")
-    if args.exhaustive < 0 or (args.exhaustive and not args.compare):
-        raise ConfigError(f"--exhaustive N needs --compare and N >= 0, got {args.exhaustive}")
-    if args.variants is not None:
-        return _bench_variants(args, logs)
-    if args.before:
-        raise ConfigError("--before goes with --variants")
-    target = check_target(args.json) if args.json else None  # fail before the bench, not after
-    text, doc = run_bench(logs, args.out_dir, args.cases, args.seed, _settings(args),
-                          sim_maps=sim_maps, compare=args.compare, exhaustive=args.exhaustive)
-    _OUT.print(text)
-    if target is not None:
-        _write_json(args.json, {"command": sys.argv, **doc})
-    _OUT.flush()
-    return 0
-
-
-def _write_json(path: Path, doc: dict[str, Any]) -> None:
-    """``doc`` as JSON (NaN and inf as null), written atomically."""
-    from .fileio import atomic_write
-    from .hypotheses import json_safe
-
-    atomic_write(path, json.dumps(json_safe(doc), allow_nan=False).encode())
-
-
-def _bench_variants(args: argparse.Namespace, logs: Sequence[Path]) -> int:
-    """``globloc bench --variants``: the variant table after (and before) issue 8's verdicts."""
-    from .bench.variants import VARIANTS, echo_case, format_variants, run_variants, variant_rows
-    from .fileio import check_target
-
-    names = list(VARIANTS) if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
-    unknown = [v for v in names if v not in VARIANTS]
-    if unknown or not names:
-        raise ConfigError(f"--variants: unknown {', '.join(unknown) or 'empty list'}; pick from {', '.join(VARIANTS)}")
-    target = check_target(args.json) if args.json else None
-    after, before = run_variants(logs, args.cases, args.seed, _settings(args), names, args.before, echo_case)
-    tables = {"after": variant_rows(after)} | ({"before": variant_rows(before)} if before else {})
-    for name, rows in tables.items():
-        _OUT.print(f"\n{name}:\n{format_variants(rows)}")
-    if target is not None:
-        doc = {"command": sys.argv, "tables": tables, "cases": {
-            "after": [c.to_dict() for c in after.cases],
-            **({"before": [c.to_dict() for c in before.cases]} if before else {})}}
-        _write_json(args.json, doc)
-    _OUT.flush()
-    return 0
+    return cmd_bench(args)
 
 
 def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCommand] | None = None) -> int:

@@ -14,6 +14,7 @@ from .geometry import Pose, wrap_angles
 from .stats import SearchStats
 
 if TYPE_CHECKING:
+    from .drive import Drive
     from .stack import StackCheck
 
 
@@ -195,6 +196,8 @@ class Hypotheses:
     ambiguity_reasons : why it is ambiguous (`localizer.verdicts`).
     consistent, consistency_reasons : whether the best pose explains the scan, and why not.
     moved, stack : whether stacked scans disagree (`localizer.stack.StackCheck`).
+    motion : the drive the scans were taken on (`localizer.drive.Drive`), ``None`` for a
+        robot standing still; the poses are then those of its last scan.
     certified : whether the search proved that #1 has the least ranked cost over the whole
         map (the branch and bound's pool covered it); not a verdict: a search that cannot
         prove it is still usually right, and the grid method never proves it.
@@ -212,6 +215,7 @@ class Hypotheses:
     moved: bool = False
     stack: StackCheck | None = None
     certified: bool = False
+    motion: Drive | None = None
 
     @property
     def consistency_note(self) -> str:
@@ -243,6 +247,7 @@ class Hypotheses:
             "consistency_reasons": [r.to_dict() for r in self.consistency_reasons],
             "moved": self.moved,
             "stack": None if self.stack is None else self.stack.to_dict(),
+            "motion": None if self.motion is None else self.motion.to_dict(),
             "certified": self.certified,
         }
 

@@ -27,7 +27,7 @@ from ._types import FloatArray, IntArray
 from ._validate import check_lidar_pose, check_range, check_sigma
 from .errors import ConfigError, ScanError, shown
 from .field import DistanceField
-from .geometry import Pose, transform_points
+from .geometry import Pose, compose, transform_points
 from .kernels.common import GAUSSIAN, MIXTURE, TRUNCATED, LossView, PointsView
 from .kernels.cost import _batch_costs, _grid_costs, _point_distances
 from .scans import LaserScan
@@ -155,20 +155,27 @@ class ScanPoints:
 
 
 def scan_points(
-    scans: Sequence[LaserScan], model: ModelConfig, T_base_lidar: Pose | None = None
+    scans: Sequence[LaserScan], model: ModelConfig, T_base_lidar: Pose | None = None,
+    base_poses: Sequence[Pose] | None = None,
 ) -> ScanPoints:
-    """Stack the valid endpoints of scans taken by a standing robot, in the base frame.
+    """Stack the valid endpoints of scans, in the base frame.
 
     ``T_base_lidar`` (to base from lidar) overrides what each scan carries; a scan that
-    carries none and gets none is taken to be at the base origin.
+    carries none and gets none is taken to be at the base origin. ``base_poses`` places
+    each scan's base in the frame of the base the points are wanted in (a drive,
+    `localizer.drive`: the last scan's base); ``None``: the robot stood still.
     """
     if not scans:
         raise ScanError("no scans given")
+    if base_poses is not None and len(base_poses) != len(scans):
+        raise ScanError(f"{len(base_poses)} base poses for {len(scans)} scans")
     if T_base_lidar is not None:
         T_base_lidar = check_lidar_pose("lidar pose", T_base_lidar)
     xy_parts, r_parts, o_parts = [], [], []
-    for scan in scans:
+    for k, scan in enumerate(scans):
         mount = T_base_lidar or scan.T_base_lidar or (0.0, 0.0, 0.0)
+        if base_poses is not None:
+            mount = compose(base_poses[k], mount)
         pts = scan.points()
         if len(pts) == 0:
             continue

@@ -13,11 +13,12 @@ Each stage owns a small frozen config, validated where it is defined:
 ``covariance``              `CovarianceConfig`                 the FD Hessian
 ``rank``                    `localizer.rank.RankConfig`        the ray model, its pool
 ``stack``                   `localizer.stack.StackConfig`      do stacked scans agree
+``drive``                   `localizer.drive.DriveConfig`      scans from a short drive
 ==========================  ================================  ==========================
 
 `Settings.from_options` takes flat option names (the CLI's flags without dashes, the
 GUI's fields) and routes each to its stage; the branch-and-bound fields take a ``bnb_``
-prefix, the ray model's ``rank_`` and the stack check's ``stack_`` (as its error
+prefix, the ray model's ``rank_`` and the stack check's ``stack_`` and the drive's ``drive_`` (as its error
 messages name them). `localizer.api.localize` hands each stage only its own config.
 
 Examples
@@ -38,6 +39,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .covariance import CovarianceConfig
+from .drive import DriveConfig
 from .errors import ConfigError
 from .hypotheses import HypothesisConfig
 from .model import ModelConfig
@@ -54,6 +56,7 @@ _STAGES: dict[str, tuple[type[Any], str]] = {
     "covariance": (CovarianceConfig, ""),
     "rank": (RankConfig, "rank_"),
     "stack": (StackConfig, "stack_"),
+    "drive": (DriveConfig, "drive_"),
 }
 
 #: Option name → (stage, field of that stage's config).
@@ -76,6 +79,7 @@ class Settings:
     covariance: CovarianceConfig = field(default_factory=CovarianceConfig)
     rank: RankConfig = field(default_factory=RankConfig)
     stack: StackConfig = field(default_factory=StackConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
 
     @classmethod
     def from_options(cls, **options: Any) -> Settings:

@@ -16,12 +16,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import frames
+from ._types import FloatArray
 from ._validate import check_positive, check_range
 from .field import build_field
 from .frames import GridFrame
 from .geometry import Pose, wrap_angle
 from .maps import FREE, OCCUPIED, OccupancyMap
-from .model import ModelConfig, ScanPoints, inlier_fraction, scan_points
+from .model import ModelConfig, inlier_fraction, scan_points
 from .scans import LaserScan
 from .search.common import local_refine
 from .search.config import GridConfig
@@ -104,25 +105,27 @@ class StackCheck:
         }
 
 
-def _endpoint_map(points: ScanPoints) -> OccupancyMap:
-    """The first scan as a map: its endpoints within `STACK_RANGE_M` occupied, the rest free.
+def endpoint_map(xy: FloatArray, resolution: float = STACK_RESOLUTION, range_m: float = STACK_RANGE_M,
+                 source: str = "<first scan>") -> OccupancyMap:
+    """Scan endpoints ``xy`` (base frame) as a map: those within ``range_m`` of the base
+    occupied, the rest free.
 
-    The range bound keeps the map small (at most 1 600 x 1 600 cells) whatever the lidar's
-    longest return; far endpoints pin a registration down least anyway.
+    The range bound keeps the map small (at most 1 600 x 1 600 cells by default) whatever
+    the lidar's longest return; far endpoints pin a registration down least anyway.
     """
-    near = points.xy[np.hypot(points.xy[:, 0], points.xy[:, 1]) <= STACK_RANGE_M]
+    near = xy[np.hypot(xy[:, 0], xy[:, 1]) <= range_m]
     if len(near) == 0:
         near = np.zeros((1, 2))
     lo = np.minimum(near.min(axis=0) - STACK_BORDER_M, -STACK_BORDER_M)  # keep the base origin on the map
     hi = np.maximum(near.max(axis=0) + STACK_BORDER_M, STACK_BORDER_M)
-    cols = int(math.ceil((hi[0] - lo[0]) / STACK_RESOLUTION))
-    rows = int(math.ceil((hi[1] - lo[1]) / STACK_RESOLUTION))
+    cols = int(math.ceil((hi[0] - lo[0]) / resolution))
+    rows = int(math.ceil((hi[1] - lo[1]) / resolution))
     data = np.full((rows, cols), FREE, np.int8)
-    frame = GridFrame(rows, cols, STACK_RESOLUTION, (float(lo[0]), float(lo[1]), 0.0))
+    frame = GridFrame(rows, cols, resolution, (float(lo[0]), float(lo[1]), 0.0))
     r, c = frames.cell_containing(frame, near[:, 0] - lo[0], near[:, 1] - lo[1])
     ok = frames.on_map(frame, r, c)
     data[r[ok], c[ok]] = OCCUPIED
-    return OccupancyMap(data, STACK_RESOLUTION, frame.origin, source="<first scan>")
+    return OccupancyMap(data, resolution, frame.origin, source=source)
 
 
 def check_stack(
@@ -145,7 +148,7 @@ def check_stack(
     first = next((p for p in per_scan if p is not None), None)
     if first is None:
         return StackCheck(False, 0.0, 0.0, (zero,) * len(scans), (1.0,) * len(scans), ())
-    field = build_field(_endpoint_map(first), pad_m=STACK_BORDER_M)
+    field = build_field(endpoint_map(first.xy), pad_m=STACK_BORDER_M)
     grid = GridConfig(xy_step=0.2, yaw_step=math.radians(4.0), levels=5)
     offsets: list[Pose] = []
     overlaps: list[float] = []

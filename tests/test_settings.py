@@ -14,7 +14,7 @@ from localizer.model import ModelConfig
 from localizer.search import BnbConfig, GridConfig, SearchConfig
 from localizer.settings import OPTIONS, Settings
 
-STAGES = ("model", "search", "grid", "bnb", "hypotheses", "covariance", "rank", "stack")
+STAGES = ("model", "search", "grid", "bnb", "hypotheses", "covariance", "rank", "stack", "drive")
 
 # A valid value, different from the default, for every option.
 NON_DEFAULT = {
@@ -62,6 +62,18 @@ NON_DEFAULT = {
     "stack_tolerance_yaw": math.radians(4.0),
     "stack_min_overlap": 0.5,
     "stack_enabled": False,
+    "drive_stationary": True,
+    "drive_min_motion_m": 0.1,
+    "drive_min_motion_yaw": math.radians(3.0),
+    "drive_max_distance_m": 8.0,
+    "drive_max_turn": math.radians(180.0),
+    "drive_max_duration_s": 60.0,
+    "drive_max_scans": 8,
+    "drive_correction_m": 0.2,
+    "drive_correction_per_m": 0.1,
+    "drive_correction_yaw": math.radians(2.0),
+    "drive_correction_yaw_per_m": math.radians(3.0),
+    "drive_min_overlap": 0.7,
 }
 
 

@@ -1,7 +1,8 @@
 """ROS 1 ``.bag`` files and ROS 2 bags (a folder, or one ``.db3``/``.mcap``) through ``rosbags``.
 
 `read_bag` reads the ``sensor_msgs/LaserScan`` messages of one topic, with ``T_base_lidar``
-from ``/tf_static`` (see `localizer.scans.tf`); `list_scan_topics` lists the LaserScan
+from ``/tf_static`` (see `localizer.scans.tf`) and ``odom_pose`` from ``nav_msgs/Odometry``
+or ``/tf`` (see `localizer.scans.odom`); `list_scan_topics` lists the LaserScan
 topics, for a topic picker. An upload is read from a temporary copy, removed afterwards.
 """
 
@@ -11,7 +12,7 @@ import contextlib
 import math
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -25,9 +26,13 @@ from .bagio import _call, _field, _guarded, _open_bag
 from .cloudbag import _read_clouds
 from .common import ScanRead, _count_mismatch, _make_scan
 from .laserscan import LaserScan
+from .odom import attach_odometry, read_odometry
 from .pointcloud import CloudConfig
 from .source import Format, Input, ScanBudget, ScanSource, _check_file, _check_size, open_input
 from .tf import _lidar_mount, _read_static_tf
+
+if TYPE_CHECKING:
+    from rosbags.highlevel import AnyReader
 
 _LASERSCAN_TYPE = "sensor_msgs/msg/LaserScan"
 _CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
@@ -208,7 +213,8 @@ def _read_bag_at(
         name = _pick_topic(topics, topic, label)
         static_tf = _read_static_tf(reader, topics, label, bag)
         if topics[name].msgtype == _CLOUD_TYPE:
-            return _read_clouds(reader, topics[name], name, (label, bag), static_tf, warnings, cloud)
+            clouds = _read_clouds(reader, topics[name], name, (label, bag), static_tf, warnings, cloud)
+            return _with_odometry(clouds, reader, topics, label, bag, warnings)
         T_cache: dict[str, Pose | None] = {}
         scans: list[LaserScan] = []
         mismatched = 0
@@ -247,13 +253,26 @@ def _read_bag_at(
                     T_base_lidar=T_cache[frame],
                 )
             )
-    if not scans:
-        raise ScanError(f"{label}: topic {name} has no messages")
+        if not scans:
+            raise ScanError(f"{label}: topic {name} has no messages")
+        scans = _with_odometry(scans, reader, topics, label, bag, warnings)
     if mismatched:
         warnings.append(
             f"{label}: {mismatched} {name} messages have a ranges length that does not match "
             "angle_min/angle_max/angle_increment; using len(ranges)"
         )
+    return scans
+
+
+def _with_odometry(scans: list[LaserScan], reader: AnyReader, topics: Mapping[str, Any], label: str, bag: Path,
+                   warnings: list[str]) -> list[LaserScan]:
+    """``scans`` with the bag's odometry (`localizer.scans.odom`), when it has any."""
+    track = read_odometry(reader, topics, label, bag)
+    if track is None:
+        return scans
+    scans, missing = attach_odometry(scans, track, label)
+    if missing:
+        warnings.append(missing)
     return scans
 
 

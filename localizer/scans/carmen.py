@@ -26,6 +26,12 @@ from .source import Format, Input, ScanBudget, ScanSource, _check_beams, open_in
 _CARMEN_RANGE_MIN = math.nextafter(0.0, 1.0)
 """Smallest positive float: with ``valid`` testing ``r >= range_min`` it keeps every r > 0."""
 
+_ODOM_SOURCE = {b"FLASER": "the FLASER lines' odometry fields", b"ROBOTLASER1": "the ROBOTLASER1 lines' robot pose"}
+"""Where a CARMEN scan's odometry comes from. The laser line's own odometry is taken at the
+scan's instant; ``ODOM`` lines are not read: in the shared logs their stamps go backwards
+(intel: 14 541 lines, 11 217 distinct stamps) and, interpolated to the scans, they disagree
+with the logged motion over 2-5 m by 0.19 m and 4.3° (median)."""
+
 _FRONTLASER_PARAMS = {
     b"robot_frontlaser_offset": 0,
     b"robot_frontlaser_side_offset": 1,
@@ -53,7 +59,8 @@ def read_carmen(source: ScanSource) -> ScanRead:
     Returns
     -------
     ScanRead
-        One scan per laser line, in file order, with ``reference_pose`` set; format
+        One scan per laser line, in file order, with ``reference_pose`` and ``odom_pose``
+        set; format
         `Format.CARMEN`, no warnings.
 
     Raises
@@ -69,14 +76,15 @@ def read_carmen(source: ScanSource) -> ScanRead:
     ``FLASER n r_1..r_n x y theta odom_x odom_y odom_theta ipc_ts host logger_ts``: a 180°
     fan from -90° counter-clockwise; odd n has both end beams (increment 180°/(n-1)), even
     n is CARMEN style (-90° + i·180°/n, the last beam at 90° - 180°/n).
-    ``reference_pose = (x, y, theta)``; ``T_base_lidar`` comes from the
+    ``reference_pose = (x, y, theta)``, ``odom_pose = (odom_x, odom_y, odom_theta)``;
+    ``T_base_lidar`` comes from the
     ``PARAM robot_frontlaser_offset`` (and ``_side_offset``, ``_angular_offset``) lines when
     the log has any, else it is ``None``.
 
     ``ROBOTLASER1 type start fov res maxrange accuracy remission_mode n r_1..r_n k rem_1..rem_k
     laser_x laser_y laser_theta robot_x robot_y robot_theta tv rv fwd side turn_axis ipc_ts
     host logger_ts``: beam i at ``start + i·res`` (``fov`` is ignored: the logs write n·res);
-    ``reference_pose`` = robot pose, ``T_base_lidar = invert(robot) ∘ laser``.
+    ``reference_pose`` = ``odom_pose`` = robot pose, ``T_base_lidar = invert(robot) ∘ laser``.
 
     Only the laser lines and the ``PARAM robot_frontlaser_*`` lines are split and parsed;
     the text is scanned in blocks, so a log of comments costs only the scan of its bytes,
@@ -114,6 +122,7 @@ class _CarmenRecord:
     stamp: float
     reference_pose: Pose
     T_base_lidar: Pose | None
+    odom_pose: Pose
 
 
 def _floats(tokens: Sequence[bytes], first: int, where: str, kind: str) -> np.ndarray:
@@ -188,6 +197,7 @@ def _parse_flaser(tokens: list[bytes], lineno: int, where: str, hint: str) -> _C
         stamp=_carmen_stamp(tokens, where, "FLASER"),
         reference_pose=_carmen_pose(poses[:3], where, "FLASER pose"),
         T_base_lidar=None,
+        odom_pose=_carmen_pose(poses[3:], where, "FLASER odometry"),
     )
 
 
@@ -224,6 +234,7 @@ def _parse_robotlaser1(tokens: list[bytes], lineno: int, where: str, hint: str) 
         T_base_lidar=check_lidar_pose(
             "ROBOTLASER1 laser pose on the robot", compose(invert(robot), laser), where=f"{where}: ", error=ScanError
         ),
+        odom_pose=robot,
     )
 
 
@@ -293,6 +304,8 @@ def _read_carmen_stream(raw: BinaryIO, label: str) -> list[LaserScan]:
                 source=f"{label}:{rec.lineno}",
                 T_base_lidar=T_flaser if rec.kind == b"FLASER" else rec.T_base_lidar,
                 reference_pose=rec.reference_pose,
+                odom_pose=rec.odom_pose,
+                odom_source=_ODOM_SOURCE[rec.kind],
             )
         )
     return scans

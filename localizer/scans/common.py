@@ -126,7 +126,7 @@ def _make_scan(
     stamp = extra.get("stamp")
     if stamp is not None:
         check_stamp("stamp", stamp, where=f"{where}: ", error=ScanError)
-    for key, check in (("T_base_lidar", check_lidar_pose), ("reference_pose", check_pose)):
+    for key, check in (("T_base_lidar", check_lidar_pose), ("reference_pose", check_pose), ("odom_pose", check_pose)):
         if extra.get(key) is not None:
             check(key, extra[key], where=f"{where}: ", error=ScanError)
     return LaserScan(

@@ -28,6 +28,11 @@ class LaserScan:
         (ROBOTLASER1 lines, ``/tf_static`` in a bag). ``None`` means unknown.
     reference_pose : the base pose that the log recorded with the scan (CARMEN logs),
         used by ``globloc bench`` as ground truth. ``None`` for live data.
+    odom_pose : the base pose in the odometry frame when the scan was taken (a CARMEN
+        laser line's odometry fields; a bag's ``/odom`` or ``/tf`` odom → base,
+        interpolated to ``stamp``); ``None`` when the source has no odometry. Several
+        scans with odometry that shows motion are searched as a drive (`localizer.drive`).
+    odom_source : where ``odom_pose`` came from, in words ("" without one).
     """
 
     ranges: np.ndarray
@@ -40,6 +45,8 @@ class LaserScan:
     source: str = ""
     T_base_lidar: Pose | None = None
     reference_pose: Pose | None = None
+    odom_pose: Pose | None = None
+    odom_source: str = ""
 
     @property
     def angles(self) -> np.ndarray:

@@ -1,0 +1,139 @@
+"""``globloc bench``: its flags and its command (the rest of the CLI is `localizer.cli`).
+
+Loaded when the parser is built; the bench itself (numpy, the search) loads only when
+the command runs, so that ``globloc --help`` stays quick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .cli import _OUT, _add_model_args, _settings, add_limit_args, apply_limit_args
+from .errors import ConfigError, LocalizerError
+
+SHARED_LOGS = Path("../shared/data/logs")
+DEFAULT_BENCH_LOGS = [
+    SHARED_LOGS / "radish_gmapping_corrected" / f"{name}-corrected.log.gz"
+    for name in ("intel", "aces", "csail", "freiburg-079")
+]
+SHARED_MAPS = Path("../shared/data/maps")
+DEFAULT_SIM_MAPS = [
+    SHARED_MAPS / "mit_building_31" / "building_31.yaml",
+    SHARED_MAPS / "nav2_depot" / "depot.yaml",
+]
+
+
+
+def add_bench_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """The ``bench`` subcommand's flags."""
+    bench = sub.add_parser("bench", help="success rate and timing on logs with corrected poses")
+    bench.add_argument("--log", type=Path, action="append", help="CARMEN log (repeat); default: the four shared logs")
+    bench.add_argument("--cases", type=int, default=20, help="random odd scans per log (20)")
+    bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument("--out-dir", type=Path, default=Path("bench_out"), help="where maps are saved")
+    bench.add_argument("--sim-map", type=Path, action="append", default=None,
+                       help="map_server YAML to localize ray-cast scans in (repeat); "
+                            "default with --compare: MIT Building 31 and the Nav2 depot")
+    bench.add_argument("--no-logs", action="store_true", help="skip the logs (only --sim-map maps)")
+    bench.add_argument("--compare", action="store_true",
+                       help="run every case with both methods (bnb and grid): times, EDT lookups, agreement")
+    bench.add_argument("--exhaustive", type=int, default=0, metavar="N",
+                       help="with --compare, also score every leaf for the first N cases per map (slow)")
+    bench.add_argument("--variants", metavar="NAMES", default=None,
+                       help="corrupt the scans as real robots see them and score the verdicts: 'all' or a "
+                            "comma list of clean, clutter, fov90, mount_x, mount_yaw, stationary, moving, cross")
+    bench.add_argument("--before", action="store_true",
+                       help="with --variants, also run each case as before the ray model and verdicts (issue 8)")
+    bench.add_argument("--drives", action="store_true",
+                       help="localize short drives (spans of 2-5 m with the log's odometry) against their "
+                            "first and last scans alone, with clean and perturbed odometry; --cases spans per log")
+    bench.add_argument("--json", type=Path, default=None, metavar="FILE",
+                       help="write every case and the summary rows to FILE as JSON, for scripts")
+    _add_model_args(bench)
+    add_limit_args(bench)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """``globloc bench`` (the variants and drives benches are flags of it)."""
+    from .bench import run_bench
+    from .fileio import check_target
+
+    apply_limit_args(args)
+    logs = [] if args.no_logs else (args.log or DEFAULT_BENCH_LOGS)
+    sim_maps = args.sim_map if args.sim_map is not None else (DEFAULT_SIM_MAPS if args.compare else [])
+    for log in logs:
+        if not Path(log).is_file():
+            raise LocalizerError(f"{log}: log not found")
+    for map_path in sim_maps:
+        if not Path(map_path).is_file():
+            raise LocalizerError(f"{map_path}: map YAML not found")
+    if args.cases < 1:
+        raise ConfigError(f"--cases must be >= 1, got {args.cases}")
+    if args.exhaustive < 0 or (args.exhaustive and not args.compare):
+        raise ConfigError(f"--exhaustive N needs --compare and N >= 0, got {args.exhaustive}")
+    if args.variants is not None:
+        return _bench_variants(args, logs)
+    if args.drives:
+        return _bench_drives(args, logs)
+    if args.before:
+        raise ConfigError("--before goes with --variants")
+    target = check_target(args.json) if args.json else None  # fail before the bench, not after
+    text, doc = run_bench(logs, args.out_dir, args.cases, args.seed, _settings(args),
+                          sim_maps=sim_maps, compare=args.compare, exhaustive=args.exhaustive)
+    _OUT.print(text)
+    if target is not None:
+        _write_json(args.json, {"command": sys.argv, **doc})
+    _OUT.flush()
+    return 0
+
+
+def _write_json(path: Path, doc: dict[str, Any]) -> None:
+    """``doc`` as JSON (NaN and inf as null), written atomically."""
+    from .fileio import atomic_write
+    from .hypotheses import json_safe
+
+    atomic_write(path, json.dumps(json_safe(doc), allow_nan=False).encode())
+
+
+def _bench_variants(args: argparse.Namespace, logs: Sequence[Path]) -> int:
+    """``globloc bench --variants``: the variant table after (and before) issue 8's verdicts."""
+    from .bench.variants import VARIANTS, echo_case, format_variants, run_variants, variant_rows
+    from .fileio import check_target
+
+    names = list(VARIANTS) if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown or not names:
+        raise ConfigError(f"--variants: unknown {', '.join(unknown) or 'empty list'}; pick from {', '.join(VARIANTS)}")
+    target = check_target(args.json) if args.json else None
+    after, before = run_variants(logs, args.cases, args.seed, _settings(args), names, args.before, echo_case)
+    tables = {"after": variant_rows(after)} | ({"before": variant_rows(before)} if before else {})
+    for name, rows in tables.items():
+        _OUT.print(f"\n{name}:\n{format_variants(rows)}")
+    if target is not None:
+        doc = {"command": sys.argv, "tables": tables, "cases": {
+            "after": [c.to_dict() for c in after.cases],
+            **({"before": [c.to_dict() for c in before.cases]} if before else {})}}
+        _write_json(args.json, doc)
+    _OUT.flush()
+    return 0
+
+
+
+
+def _bench_drives(args: argparse.Namespace, logs: Sequence[Path]) -> int:
+    """``globloc bench --drives``: one scan against a short drive (`localizer.bench.drives`)."""
+    from .bench.drives import run_drive_bench
+    from .fileio import check_target
+
+    target = check_target(args.json) if args.json else None
+    text, doc = run_drive_bench(logs, args.out_dir, args.cases, args.seed, _settings(args))
+    _OUT.print(text)
+    if target is not None:
+        _write_json(args.json, {"command": sys.argv, **doc})
+    _OUT.flush()
+    return 0

@@ -1,0 +1,298 @@
+"""A short drive as one rigid scan set: odometry places the scans, registration corrects it.
+
+Some places cannot be told apart from one scan (a corridor with doors at regular spacing,
+a symmetric hall); a few metres of driving can. `plan_drive` takes scans that carry
+odometry (``LaserScan.odom_pose``) and, when it shows motion:
+
+1. checks the span against the drift limits (distance, turn, time): odometry drifts with
+   distance, so a longer span is refused with the reason rather than searched;
+2. places every scan in the frame of the **last** scan's base with odometry (the robot is
+   where it is now, so the answer is its pose now), keeping at most ``max_scans``
+   spread evenly along the path;
+3. registers each earlier scan against a small map of the endpoints of the few scans
+   after it, placed already (a chain back from the last scan: the grid descent of the
+   stack check, started at odometry's step from the next scan; `_register`), and bounds the
+   correction by ``correction_m + correction_per_m · d`` (and likewise in yaw), d the
+   path length from that scan to the last: a scan that registers well but farther than
+   that from its odometry means the odometry drifted beyond what the search can trust,
+   and the drive is refused (`DriveError`). A scan that sees too little of the
+   local map, or whose odometry pose fits the last scan's endpoints about as well as
+   the registered one (within `AS_GOOD` of its overlap), keeps its odometry pose.
+
+The search then runs on all the scans' endpoints together (`localizer.model.scan_points`
+with ``base_poses``); the heading step shrinks with the wider footprint by itself, since
+it is set by the farthest point (`localizer.search.headings.heading_count`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validate import check_positive, check_range
+from .errors import LocalizerError
+from .field import build_field
+from .geometry import Pose, compose, invert, transform_points, wrap_angle
+from .model import ModelConfig, inlier_fraction, scan_points
+from .scans import LaserScan
+from .search.common import local_refine
+from .search.config import GridConfig
+from .stack import STACK_BORDER_M, STACK_POINTS, endpoint_map
+
+#: Odometry's pose is kept when its overlap is within this of the registered pose's.
+AS_GOOD = 0.1
+#: Scans after a scan that make the local map it registers against.
+REGISTER_WINDOW = 3
+#: Cell size [m] and reach from the last base [m] of the local map scans register against.
+REGISTER_RESOLUTION = 0.1
+REGISTER_RANGE_M = 25.0
+
+
+class DriveError(LocalizerError):
+    """A drive that cannot be searched: beyond the drift limits, or odometry that disagrees."""
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """When scans with odometry are searched as a drive, and how far odometry is trusted.
+
+    Attributes
+    ----------
+    stationary : treat the scans as taken standing still, whatever the odometry says
+        (the stack check of `localizer.stack` then applies).
+    min_motion_m, min_motion_yaw : odometry that moves less than this over the span is
+        a robot standing still [m, rad].
+    max_distance_m, max_turn, max_duration_s : the drift limits: a span whose path,
+        summed turn or time is longer is refused [m, rad, s].
+    max_scans : scans used, spread evenly along the path (the last always).
+    correction_m, correction_per_m : a registered scan may sit at most
+        ``correction_m + correction_per_m · d`` from its odometry pose, d [m] the path
+        from it to the last scan.
+    correction_yaw, correction_yaw_per_m : the same for yaw [rad, rad/m].
+    min_overlap : a scan whose registered points fall near the last scan's less often
+        than this (a share) keeps its odometry pose.
+    """
+
+    stationary: bool = False
+    min_motion_m: float = 0.05
+    min_motion_yaw: float = math.radians(2.0)
+    max_distance_m: float = 15.0
+    max_turn: float = math.radians(540.0)
+    max_duration_s: float = 600.0
+    max_scans: int = 12
+    correction_m: float = 0.15
+    correction_per_m: float = 0.08
+    correction_yaw: float = math.radians(1.5)
+    correction_yaw_per_m: float = math.radians(2.0)
+    min_overlap: float = 0.65
+
+    def __post_init__(self) -> None:
+        for name in ("min_motion_m", "min_motion_yaw", "max_distance_m", "max_turn", "max_duration_s",
+                     "correction_m", "correction_yaw"):
+            check_positive(f"drive_{name}", getattr(self, name))
+        check_range("drive_correction_per_m", self.correction_per_m, 0.0, 1.0)
+        check_range("drive_correction_yaw_per_m", self.correction_yaw_per_m, 0.0, math.pi)
+        check_range("drive_min_overlap", self.min_overlap, 0.0, 1.0)
+        check_range("drive_max_scans", self.max_scans, 2, 100)
+
+
+@dataclass(frozen=True)
+class Drive:
+    """The scans of a drive, placed in the frame of the last scan's base.
+
+    Attributes
+    ----------
+    scans : the scans used, in time order; the last is where the robot is now.
+    poses : each scan's base pose in the last scan's base frame, corrected.
+    odometry : the same poses as odometry alone gave them.
+    registered : whether each scan's pose was corrected by registration.
+    span_scans : scans in the span (``scans`` keeps at most ``max_scans`` of them).
+    distance_m, turn, duration_s : the path length, summed turn [rad] and time of the span.
+    odometry_source : where the odometry came from, in words.
+    """
+
+    scans: tuple[LaserScan, ...]
+    poses: tuple[Pose, ...]
+    odometry: tuple[Pose, ...]
+    registered: tuple[bool, ...]
+    span_scans: int
+    distance_m: float
+    turn: float
+    duration_s: float
+    odometry_source: str
+
+    @property
+    def corrections(self) -> list[tuple[float, float]]:
+        """Each scan's correction from its odometry pose: (metres, radians)."""
+        return [(math.hypot(p[0] - o[0], p[1] - o[1]), abs(wrap_angle(p[2] - o[2])))
+                for p, o in zip(self.poses, self.odometry, strict=True)]
+
+    @property
+    def note(self) -> str:
+        """The drive in words, for the user."""
+        return (f"{self.span_scans} scans over {self.distance_m:.1f} m (turning {math.degrees(self.turn):.0f}°), "
+                f"odometry from {self.odometry_source}")
+
+    def to_dict(self) -> dict[str, object]:
+        """As ``--json`` prints it under ``"motion"``."""
+        return {
+            "scans": self.span_scans,
+            "scans_used": len(self.scans),
+            "distance_m": self.distance_m,
+            "turn_deg": math.degrees(self.turn),
+            "duration_s": self.duration_s,
+            "odometry_source": self.odometry_source,
+            "max_correction_m": max(c[0] for c in self.corrections),
+            "max_correction_deg": math.degrees(max(c[1] for c in self.corrections)),
+            "registered": sum(self.registered),
+        }
+
+
+def _relative(a: Pose, b: Pose) -> Pose:
+    """``b`` in the frame of ``a``."""
+    return compose(invert(a), b)
+
+
+def _path(odom: Sequence[Pose]) -> tuple[np.ndarray, np.ndarray]:
+    """Cumulative path length [m] and summed |turn| [rad] at each scan."""
+    xy = np.array([p[:2] for p in odom])
+    steps = np.hypot(*np.diff(xy, axis=0).T) if len(xy) > 1 else np.zeros(0)
+    turns = np.abs([wrap_angle(b[2] - a[2]) for a, b in itertools.pairwise(odom)])
+    return np.concatenate([[0.0], np.cumsum(steps)]), np.concatenate([[0.0], np.cumsum(turns)])
+
+
+def _keep(distance: np.ndarray, n: int) -> list[int]:
+    """At most ``n`` indices spread evenly along the path, the last always among them."""
+    if len(distance) <= n:
+        return list(range(len(distance)))
+    targets = np.linspace(0.0, distance[-1], n)
+    picked = sorted({int(np.argmin(np.abs(distance - t))) for t in targets} | {len(distance) - 1})
+    return picked
+
+
+def plan_drive(
+    scans: Sequence[LaserScan],
+    model: ModelConfig,
+    T_base_lidar: Pose | None = None,
+    config: DriveConfig | None = None,
+) -> Drive | None:
+    """The drive the scans make, or ``None`` when they are not one (see the module).
+
+    ``None``: one scan, ``stationary`` set, a scan without odometry (the stack check then
+    says whether the robot moved), or odometry that shows no motion. Raises `DriveError`
+    when the span is beyond the drift limits or the odometry disagrees with the scans.
+    """
+    config = config or DriveConfig()
+    if config.stationary or len(scans) < 2 or any(s.odom_pose is None for s in scans):
+        return None
+    odom: list[Pose] = [s.odom_pose for s in scans]  # type: ignore[misc]
+    start = odom[0]
+    moved = max(math.hypot(p[0] - start[0], p[1] - start[1]) for p in odom)
+    swung = max(abs(wrap_angle(p[2] - start[2])) for p in odom)
+    if moved < config.min_motion_m and swung < config.min_motion_yaw:
+        return None
+    distance, turn = _path(odom)
+    duration = abs(scans[-1].stamp - scans[0].stamp)
+    _check_limits(float(distance[-1]), float(turn[-1]), duration, config)
+    keep = _keep(distance, config.max_scans)
+    used = [scans[k] for k in keep]
+    last = odom[-1]
+    odometry = [_relative(last, odom[k]) for k in keep[:-1]] + [(0.0, 0.0, 0.0)]
+    to_go = [float(distance[-1] - distance[k]) for k in keep]
+    poses, registered = _register(used, odometry, to_go, model, T_base_lidar, config)
+    sources = sorted({s.odom_source or "odometry" for s in scans})
+    return Drive(tuple(used), tuple(poses), tuple(odometry), tuple(registered), len(scans), float(distance[-1]),
+                 float(turn[-1]), duration, " and ".join(sources))
+
+
+def _check_limits(distance: float, turn: float, duration: float, config: DriveConfig) -> None:
+    if distance > config.max_distance_m:
+        raise DriveError(f"the drive is {distance:.1f} m long, more than the {config.max_distance_m:g} m that "
+                         "odometry is trusted over: pick a shorter span")
+    if turn > config.max_turn:
+        raise DriveError(f"the drive turns {math.degrees(turn):.0f}° in all, more than the "
+                         f"{math.degrees(config.max_turn):.0f}° that odometry is trusted over: pick a shorter span")
+    if duration > config.max_duration_s:
+        raise DriveError(f"the drive lasts {duration:.0f} s, more than the {config.max_duration_s:g} s that "
+                         "odometry is trusted over: pick a shorter span")
+
+
+def _register(
+    scans: Sequence[LaserScan], odometry: Sequence[Pose], to_go: Sequence[float], model: ModelConfig,
+    T_base_lidar: Pose | None, config: DriveConfig,
+) -> tuple[list[Pose], list[bool]]:
+    """Each scan registered against a local map of the next `REGISTER_WINDOW` scans, which
+    are placed already: the chain runs back from the last scan (placed by definition).
+
+    A scan starts from odometry's step applied to the corrected pose of the scan after
+    it; one that sees too little of the local map, or whose start fits it about as well
+    as the registered pose, keeps that start. Neighbouring scans see the most of each
+    other, so the chain registers where the last scan alone sees too little (a robot
+    that turns, a lidar of 180°).
+    """
+    n = len(scans)
+    points = [scan_points([s], model, T_base_lidar).decimate(STACK_POINTS) if s.valid.any() else None
+              for s in scans]
+    poses: list[Pose] = list(odometry)
+    registered = [False] * n
+    grid = GridConfig(xy_step=0.1, yaw_step=math.radians(2.0), levels=4)
+    for k in range(n - 2, -1, -1):
+        start = compose(poses[k + 1], _relative(odometry[k + 1], odometry[k]))
+        poses[k] = start
+        pts = points[k]
+        window = [points[j] is not None for j in range(k + 1, min(n, k + 1 + REGISTER_WINDOW))]
+        if pts is None or not any(window):
+            continue
+        cloud = np.concatenate([transform_points(poses[j], points[j].xy)  # type: ignore[union-attr]
+                                for j in range(k + 1, min(n, k + 1 + REGISTER_WINDOW)) if points[j] is not None])
+        field = build_field(endpoint_map(cloud, REGISTER_RESOLUTION, REGISTER_RANGE_M, "<drive>"),
+                            pad_m=STACK_BORDER_M)
+        found, _ = local_refine(field, pts, model, start, grid)
+        pose: Pose = (float(found[0]), float(found[1]), wrap_angle(float(found[2])))
+        overlap = inlier_fraction(field, pts, model, pose)
+        if overlap >= config.min_overlap and inlier_fraction(field, pts, model, start) < overlap - AS_GOOD:
+            poses[k] = pose
+            registered[k] = True
+        _check_correction(scans[k], k, poses[k], odometry[k], to_go[k], config)
+    return poses, registered
+
+
+def _check_correction(scan: LaserScan, k: int, pose: Pose, guess: Pose, to_go: float, config: DriveConfig) -> None:
+    """Raise `DriveError` when a registered scan sits farther from odometry than allowed."""
+    shift = math.hypot(pose[0] - guess[0], pose[1] - guess[1])
+    swing = abs(wrap_angle(pose[2] - guess[2]))
+    bound_m = config.correction_m + config.correction_per_m * to_go
+    bound_yaw = config.correction_yaw + config.correction_yaw_per_m * to_go
+    if shift > bound_m or swing > bound_yaw:
+        raise DriveError(
+            f"odometry disagrees with the scans: scan {scan.source or k + 1} registers "
+            f"{shift:.2f} m and {math.degrees(swing):.1f}° from where odometry puts it, more than the "
+            f"{bound_m:.2f} m and {math.degrees(bound_yaw):.1f}° allowed {to_go:.1f} m before the end; "
+            "the odometry drifted (or slipped): pick a shorter span, or --stationary for the last scan alone"
+        )
+
+
+def select_span(scans: Sequence[LaserScan], first: int | None = None, last: int | None = None,
+                seconds: float | None = None) -> list[LaserScan]:
+    """The scans of a span: ``first``..``last`` (1-based, inclusive), then those of the last
+    ``seconds`` before the span's last scan; raises `DriveError` on an empty span.
+    """
+    n = len(scans)
+    lo = 1 if first is None else first
+    hi = n if last is None else last
+    if not 1 <= lo <= hi <= n:
+        raise DriveError(f"the span {lo}..{hi} is not within the {n} scans read (1..{n})")
+    picked = list(scans[lo - 1:hi])
+    if seconds is not None:
+        if not (math.isfinite(seconds) and seconds > 0.0):
+            raise DriveError(f"the last seconds must be a positive number, got {seconds!r}")
+        end = picked[-1].stamp
+        picked = [s for s in picked if end - seconds <= s.stamp <= end]
+    return picked
+
+
+__all__ = ["Drive", "DriveConfig", "DriveError", "plan_drive", "select_span"]
