@@ -47,12 +47,15 @@ def distance_gradient() -> str:
     return "linear-gradient(90deg," + ",".join(_rgb(c) for c in rgb) + ")"
 
 
-def candidates_legend(k: int | None = None, counts: tuple[int, int, int, int] | None = None) -> str:
+def candidates_legend(k: int | None = None, counts: tuple[int, int, int, int] | None = None,
+                      drive: bool = False) -> str:
     """What the arrows' colours, the ring, the ellipses and the scan points' colours mean.
 
     With ``counts`` (beams per class, `app.verdicts.beam_counts`) of candidate ``k``
-    (0-based), the scan entry counts the points drawn in each colour.
+    (0-based), the scan entry counts the points drawn in each colour; with ``drive`` the
+    path of the drive is named too.
     """
+    path = f"{_swatch(scene.PATH_RGB)}the drive's path to the pose (a dot per scan)." if drive else ""
     inl, through, unexplained = ("",) * 3
     head = "Scan at the selected candidate:"
     if k is not None and counts is not None:
@@ -65,7 +68,7 @@ def candidates_legend(k: int | None = None, counts: tuple[int, int, int, int] | 
         "ellipse: 95 % of x, y; wedge: ±2σ of yaw.<br>"
         f"{head}{_swatch(verdicts.INLIER_RGB, 'dot')}{inl}on a wall of the map,"
         f"{_swatch(verdicts.THROUGH_RGB, 'dot')}{through}through a wall,"
-        f"{_swatch(verdicts.UNEXPLAINED_RGB, 'dot')}{unexplained}far from any wall.</div>"
+        f"{_swatch(verdicts.UNEXPLAINED_RGB, 'dot')}{unexplained}far from any wall.{path}</div>"
     )
 
 

@@ -36,6 +36,8 @@ MANUAL_RGB = (200, 0, 200)
 #: The scan's colour: its preview, and its points that lie on a wall at the selected candidate.
 SCAN_RGB = INLIER_RGB
 REGION_RGB = (0, 170, 0)
+#: The path of a drive (its scans' base positions) drawn up to the pose.
+PATH_RGB = (0, 110, 90)
 LEADER_RGB = (90, 90, 90)
 #: The selection ring's radius and the selected arrow's length, in marker lengths.
 RING_MARKERS = 0.55
@@ -232,6 +234,18 @@ def draw_scan(
         (cx, cy), text = caption
         scene.add_label("/scan/caption", text, position=(cx, cy, 0.06), anchor="top-center",
                         font_screen_scale=1.0)
+
+
+def draw_drive_path(scene: viser.SceneApi, path_xy: np.ndarray | None, marker: float) -> None:
+    """The path of a drive (its scans' base positions, the last at the pose), or nothing."""
+    scene.remove_by_name("/drive")
+    if path_xy is None or len(path_xy) < 2:
+        return
+    pts = np.column_stack([path_xy, np.full(len(path_xy), 0.04)])
+    scene.add_line_segments("/drive/path", np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32), PATH_RGB,
+                            thickness=3.0, thickness_units="screen")
+    scene.add_point_cloud("/drive/stops", pts.astype(np.float32), PATH_RGB, point_size=0.3 * marker,
+                          point_shape="circle", precision="float32")
 
 
 def draw_region(

@@ -297,7 +297,8 @@ class Session:
     def zoom_to_selected(self, clients: Sequence[viser.ClientHandle] | None = None) -> None:
         """Top-down on the selected candidate, wide enough for most of its scan."""
         with self.state.lock:
-            k, scans = self.state.selected, self.state.used_scans
+            k = self.state.selected
+            scans, poses = self.state.overlay()
             if k is None:
                 self.notify(clients[0] if clients else None, "Nothing selected", "Select a candidate first.")
                 return
@@ -305,7 +306,7 @@ class Session:
             reach = 5.0
             if scans:
                 try:
-                    pts = scan_endpoints_in_map(scans, (x, y, yaw), self.state.mount)
+                    pts = scan_endpoints_in_map(scans, (x, y, yaw), self.state.mount, poses)
                     reach = float(np.clip(np.percentile(np.hypot(pts[:, 0] - x, pts[:, 1] - y), 80), 3.0, 30.0))
                 except LocalizerError:
                     pass

@@ -33,6 +33,7 @@ from localizer import (
     Settings,
     prepare,
 )
+from localizer.drive import Drive, odometry_poses
 from localizer.export import candidate_pose_yaml
 from localizer.scans import Upload
 
@@ -117,6 +118,8 @@ class AppState:
         self.candidates: list[Candidate] = []
         #: What the last search said about its result (kept while manual poses are added).
         self.verdict: Verdict | None = None
+        #: The drive the last search's scans were taken on (`localizer.drive.Drive`), if any.
+        self.motion: Drive | None = None
         self.selected: int | None = None
         self.mode = "select"
         self.first_click: tuple[float, float] | None = None
@@ -199,6 +202,17 @@ class AppState:
         with self.lock:
             return self.scans[self.first : self.last + 1]
 
+    def overlay(self) -> tuple[list[LaserScan], list[Pose] | None]:
+        """The scans to draw at a pose, with each one's base in that pose's frame: the last
+        search's drive (registered), else the used scans placed by odometry when they are a
+        drive, else the used scans as taken standing still (``None``).
+        """
+        with self.lock:
+            if self.motion is not None:
+                return list(self.motion.scans), list(self.motion.poses)
+            scans = self.used_scans
+            return scans, odometry_poses(scans)
+
     def set_mount(self, T_base_lidar: Pose) -> None:
         """The lidar mount, to base from lidar (overrides what the scans carry)."""
         with self.lock:
@@ -241,6 +255,7 @@ class AppState:
         with self.lock:
             self.candidates = list(hyps.candidates)
             self.verdict = Verdict.of(hyps, first_scan) if self.candidates else None
+            self.motion = hyps.motion if self.candidates else None
             self.selected = 0 if self.candidates else None
 
     @property
@@ -258,6 +273,7 @@ class AppState:
         with self.lock:
             self.candidates, self.selected = [], None
             self.verdict = None
+            self.motion = None
 
     def add_candidate(self, candidate: Candidate) -> int:
         """Append a (manual) candidate and select it; returns its index."""

@@ -58,6 +58,7 @@ class Verdict:
     moved_scans : the scans that disagree with the first one used, by file index.
     first_scan : file index of the first scan used.
     spread_m, spread_deg : how far the farthest of them sits from the first [m, °].
+    drive : the drive the scans were taken on, in words ("" for a robot standing still).
     """
 
     ambiguity: tuple[str, ...] = ()
@@ -66,6 +67,7 @@ class Verdict:
     first_scan: int = 0
     spread_m: float = 0.0
     spread_deg: float = 0.0
+    drive: str = ""
 
     @classmethod
     def of(cls, hyps: Hypotheses, first_scan: int = 0) -> Verdict:
@@ -82,6 +84,7 @@ class Verdict:
             first_scan=first_scan,
             spread_m=stack.spread_m if stack is not None and moved else 0.0,
             spread_deg=math.degrees(stack.spread_yaw) if stack is not None and moved else 0.0,
+            drive=hyps.motion.note if hyps.motion is not None else "",
         )
 
     @property
@@ -117,6 +120,8 @@ class Verdict:
             out.append("**⚠ Ambiguous:** " + " ".join(_sentence(t) for t in self.ambiguity))
         if not out:
             out.append("**✓ One clear answer:** no other place fits nearly as well.")
+        if self.drive:
+            out.append(f"**Drive:** {_sentence(self.drive)} The poses are where the robot is now, at the last scan.")
         return out
 
     def title(self) -> str:

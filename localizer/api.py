@@ -22,7 +22,7 @@ from . import frames, verdicts
 from ._types import FloatArray, IntArray
 from .cache import MapCache
 from .covariance import pose_covariance
-from .drive import plan_drive
+from .drive import check_at, moved_much, plan_drive
 from .geometry import Pose, transform_points
 from .hypotheses import Candidate, Hypotheses, probabilities
 from .maps import OccupancyMap
@@ -124,6 +124,19 @@ def localize(
     else:
         points = scan_points(scans, settings.model, T_base_lidar)
     result = _search(prepared, points, settings, progress)
+    if drive is not None and len(result.poses):
+        # the drive against the map at the answer: odometry that drifted beyond the bound is
+        # refused; one corrected by more than a little is searched again, placed as the map says
+        p0 = result.poses[0]
+        checked = check_at(prepared.field, drive, (float(p0[0]), float(p0[1]), float(p0[2])), settings.model,
+                           T_base_lidar, settings.drive)
+        if moved_much(drive, checked):
+            points = scan_points(checked.scans, settings.model, T_base_lidar, checked.poses)
+            first = result.timing
+            result = _search(prepared, points, settings, progress)
+            result.timing.update({f"first_{k}": v for k, v in first.items()})
+            result.timing["search_s"] += first["search_s"]  # the user waits for both
+        drive = checked
     t2 = time.perf_counter()
     fine = result.points
     ranked = result.ranked_cost
@@ -156,11 +169,15 @@ def refine_pose(
     settings: Settings | None = None,
     *,
     T_base_lidar: Pose | None = None,
+    base_poses: Sequence[Pose] | None = None,
 ) -> Candidate:
-    """Refine a rough guess (RViz-style click) into a candidate with its covariance."""
+    """Refine a rough guess (RViz-style click) into a candidate with its covariance.
+
+    ``base_poses`` places each scan's base in the frame of the pose sought (a drive).
+    """
     settings = settings or Settings()
     prepared = _prepared(map_)
-    points = scan_points(scans, settings.model, T_base_lidar).decimate(settings.search.fine_points)
+    points = scan_points(scans, settings.model, T_base_lidar, base_poses).decimate(settings.search.fine_points)
     pose, cost = local_refine(prepared.field, points, settings.model, guess, settings.grid)
     return _candidate(
         prepared, points, settings, (float(pose[0]), float(pose[1]), float(pose[2])), cost, float("nan"), "manual"
@@ -168,10 +185,14 @@ def refine_pose(
 
 
 def scan_endpoints_in_map(
-    scans: Sequence[LaserScan], pose: Pose, T_base_lidar: Pose | None = None
+    scans: Sequence[LaserScan], pose: Pose, T_base_lidar: Pose | None = None,
+    base_poses: Sequence[Pose] | None = None,
 ) -> FloatArray:
-    """Scan endpoints drawn at ``pose`` in the map frame, for overlays."""
-    pts = scan_points(scans, ModelConfig(), T_base_lidar).xy
+    """Scan endpoints drawn at ``pose`` in the map frame, for overlays.
+
+    ``base_poses``: each scan's base in the frame of ``pose``'s (a drive, `Drive.poses`).
+    """
+    pts = scan_points(scans, ModelConfig(), T_base_lidar, base_poses).xy
     return transform_points(pose, pts)
 
 
@@ -182,8 +203,11 @@ def beam_fit(
     settings: Settings | None = None,
     *,
     T_base_lidar: Pose | None = None,
+    base_poses: Sequence[Pose] | None = None,
 ) -> tuple[FloatArray, IntArray]:
     """Every scan endpoint at ``pose`` in the map frame, with its beam's class there.
+
+    ``base_poses`` places each scan's base in the frame of ``pose``'s (a drive).
 
     The classes are the ray model's (`localizer.rank`): ``BEAM_INLIER``, ``BEAM_THROUGH``
     (the ray crosses a wall), ``BEAM_FREE`` or ``BEAM_UNKNOWN`` (an endpoint far from any
@@ -191,7 +215,7 @@ def beam_fit(
     """
     settings = settings or Settings()
     prepared = _prepared(map_)
-    points = scan_points(scans, settings.model, T_base_lidar)
+    points = scan_points(scans, settings.model, T_base_lidar, base_poses)
     pose_grid = frames.poses_map_to_grid(prepared.frame, np.array([pose], dtype=np.float64))[0]
     ranker = RayRanker(prepared, settings.model, settings.rank)
     classes = ranker.beam_classes(points, (float(pose_grid[0]), float(pose_grid[1]), float(pose_grid[2])))

@@ -26,6 +26,7 @@ it is set by the farthest point (`localizer.search.headings.heading_count`).
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Sequence
@@ -35,7 +36,7 @@ import numpy as np
 
 from ._validate import check_positive, check_range
 from .errors import LocalizerError
-from .field import build_field
+from .field import DistanceField, build_field
 from .geometry import Pose, compose, invert, transform_points, wrap_angle
 from .model import ModelConfig, inlier_fraction, scan_points
 from .scans import LaserScan
@@ -45,6 +46,9 @@ from .stack import STACK_BORDER_M, STACK_POINTS, endpoint_map
 
 #: Odometry's pose is kept when its overlap is within this of the registered pose's.
 AS_GOOD = 0.1
+#: A drive whose scans the map moves by more than this (metres or radians) is searched again.
+RESEARCH_M = 0.05
+RESEARCH_YAW = math.radians(1.0)
 #: Scans after a scan that make the local map it registers against.
 REGISTER_WINDOW = 3
 #: Cell size [m] and reach from the last base [m] of the local map scans register against.
@@ -187,14 +191,9 @@ def plan_drive(
     when the span is beyond the drift limits or the odometry disagrees with the scans.
     """
     config = config or DriveConfig()
-    if config.stationary or len(scans) < 2 or any(s.odom_pose is None for s in scans):
+    if config.stationary or not shows_motion(scans, config):
         return None
     odom: list[Pose] = [s.odom_pose for s in scans]  # type: ignore[misc]
-    start = odom[0]
-    moved = max(math.hypot(p[0] - start[0], p[1] - start[1]) for p in odom)
-    swung = max(abs(wrap_angle(p[2] - start[2])) for p in odom)
-    if moved < config.min_motion_m and swung < config.min_motion_yaw:
-        return None
     distance, turn = _path(odom)
     duration = abs(scans[-1].stamp - scans[0].stamp)
     _check_limits(float(distance[-1]), float(turn[-1]), duration, config)
@@ -207,6 +206,34 @@ def plan_drive(
     sources = sorted({s.odom_source or "odometry" for s in scans})
     return Drive(tuple(used), tuple(poses), tuple(odometry), tuple(registered), len(scans), float(distance[-1]),
                  float(turn[-1]), duration, " and ".join(sources))
+
+
+def shows_motion(scans: Sequence[LaserScan], config: DriveConfig | None = None) -> bool:
+    """Whether ``scans`` (two or more) all carry odometry and it moves beyond ``min_motion``."""
+    config = config or DriveConfig()
+    if len(scans) < 2 or any(s.odom_pose is None for s in scans):
+        return False
+    start: Pose = scans[0].odom_pose  # type: ignore[assignment]
+    moved = max(math.hypot(s.odom_pose[0] - start[0], s.odom_pose[1] - start[1]) for s in scans)  # type: ignore[index]
+    swung = max(abs(wrap_angle(s.odom_pose[2] - start[2])) for s in scans)  # type: ignore[index]
+    return moved >= config.min_motion_m or swung >= config.min_motion_yaw
+
+
+def odometry_distance(scans: Sequence[LaserScan]) -> float:
+    """The path length [m] odometry gives over ``scans`` (0 without odometry)."""
+    if len(scans) < 2 or any(s.odom_pose is None for s in scans):
+        return 0.0
+    return float(_path([s.odom_pose for s in scans])[0][-1])  # type: ignore[misc]
+
+
+def odometry_poses(scans: Sequence[LaserScan]) -> list[Pose] | None:
+    """Each scan's base pose in the last scan's base frame by odometry alone (no
+    registration: cheap, for a preview), or ``None`` when the scans are no drive.
+    """
+    if not shows_motion(scans):
+        return None
+    last: Pose = scans[-1].odom_pose  # type: ignore[assignment]
+    return [_relative(last, s.odom_pose) for s in scans[:-1]] + [(0.0, 0.0, 0.0)]  # type: ignore[arg-type]
 
 
 def _check_limits(distance: float, turn: float, duration: float, config: DriveConfig) -> None:
@@ -276,6 +303,49 @@ def _check_correction(scan: LaserScan, k: int, pose: Pose, guess: Pose, to_go: f
         )
 
 
+def check_at(
+    field: DistanceField, drive: Drive, pose: Pose, model: ModelConfig, T_base_lidar: Pose | None = None,
+    config: DriveConfig | None = None,
+) -> Drive:
+    """The drive checked against the map at ``pose`` (its last scan's base in the map).
+
+    Each earlier scan is registered on its own in the map, from where the drive puts it;
+    one that fits the map there but sits farther from its odometry pose than the
+    correction bound means the odometry drifted beyond what can be trusted (or ``pose`` is
+    wrong): `DriveError`. Otherwise the drive comes back with those scans' poses taken from
+    the map (a scan-to-map correction of odometry, within the same bound).
+    """
+    config = config or DriveConfig()
+    distance, _ = _path([p for p in drive.odometry])
+    to_go = distance[-1] - distance
+    poses = list(drive.poses)
+    registered = list(drive.registered)
+    grid = GridConfig(xy_step=0.1, yaw_step=math.radians(2.0), levels=4)
+    for k, scan in enumerate(drive.scans[:-1]):
+        if not scan.valid.any():
+            continue
+        pts = scan_points([scan], model, T_base_lidar).decimate(STACK_POINTS)
+        start = compose(pose, drive.poses[k])
+        found, _ = local_refine(field, pts, model, start, grid)
+        in_map: Pose = (float(found[0]), float(found[1]), wrap_angle(float(found[2])))
+        overlap = inlier_fraction(field, pts, model, in_map)
+        if overlap < config.min_overlap or inlier_fraction(field, pts, model, start) >= overlap - AS_GOOD:
+            continue
+        relative = _relative(pose, in_map)
+        _check_correction(scan, k, relative, drive.odometry[k], float(to_go[k]), config)
+        poses[k] = relative
+        registered[k] = True
+    return dataclasses.replace(drive, poses=tuple(poses), registered=tuple(registered))
+
+
+def moved_much(a: Drive, b: Drive) -> bool:
+    """Whether some scan of ``b`` sits more than `RESEARCH_M` or `RESEARCH_YAW` from its
+    place in ``a`` (the same drive, placed again).
+    """
+    return any(math.hypot(p[0] - q[0], p[1] - q[1]) > RESEARCH_M or abs(wrap_angle(p[2] - q[2])) > RESEARCH_YAW
+               for p, q in zip(a.poses, b.poses, strict=True))
+
+
 def select_span(scans: Sequence[LaserScan], first: int | None = None, last: int | None = None,
                 seconds: float | None = None) -> list[LaserScan]:
     """The scans of a span: ``first``..``last`` (1-based, inclusive), then those of the last
@@ -295,4 +365,5 @@ def select_span(scans: Sequence[LaserScan], first: int | None = None, last: int 
     return picked
 
 
-__all__ = ["Drive", "DriveConfig", "DriveError", "plan_drive", "select_span"]
+__all__ = ["Drive", "DriveConfig", "DriveError", "check_at", "odometry_distance", "odometry_poses", "plan_drive",
+           "select_span", "shows_motion"]

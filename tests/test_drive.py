@@ -179,3 +179,44 @@ def test_select_span() -> None:
 def test_drive_config_refuses_bad_values(bad: dict[str, float]) -> None:
     with pytest.raises(ConfigError):
         DriveConfig(**bad)  # type: ignore[arg-type]
+
+
+def robotlaser_log(scans: list[LaserScan]) -> str:
+    """The scans as a CARMEN log of ROBOTLASER1 lines whose robot pose is their odometry."""
+    lines = []
+    for k, s in enumerate(scans):
+        r = " ".join(f"{v:.3f}" if np.isfinite(v) else "0.0" for v in s.ranges)
+        odom = " ".join(repr(float(v)) for v in s.odom_pose)  # type: ignore[union-attr]
+        fov = s.angle_increment * len(s.ranges)
+        lines.append(f"ROBOTLASER1 0 {s.angle_min!r} {fov!r} {s.angle_increment!r} {s.range_max!r} 0.01 0 "
+                     f"{len(s.ranges)} {r} 0 {odom} {odom} 0.0 0.0 0.5 0.3 0.0 {k + 100.0!r} host {k + 100.0!r}")
+    return "\n".join(lines) + "\n"
+
+
+def test_cli_searches_a_log_with_odometry_as_a_drive(corridor, tmp_path, capsys) -> None:
+    import json
+
+    from localizer.cli import main
+    from localizer.maps import save_map
+
+    grid, _ = corridor
+    map_path = save_map(grid, tmp_path / "corridor.yaml")
+    scans = drive_scans(grid, 2.0, 10.0)
+    log = tmp_path / "drive.log"
+    log.write_text(robotlaser_log(scans))
+    assert main(["localize", "--map", str(map_path), "--scan", str(log), "--json", "--no-cache"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["motion"]["scans"] == len(scans) and abs(doc["motion"]["distance_m"] - 10.0) < 0.05
+    assert doc["motion"]["odometry_source"] == "the ROBOTLASER1 lines' robot pose"
+    assert close(tuple(doc["candidates"][0][k] for k in ("x", "y", "yaw")), scans[-1].reference_pose)
+    assert main(["localize", "--map", str(map_path), "--scan", str(log), "--no-cache", "--span", "19", "21"]) == 0
+    out = capsys.readouterr().out
+    assert "drive: 3 scans over 1.0 m" in out
+    assert main(["localize", "--map", str(map_path), "--scan", str(log), "--no-cache", "--stationary", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["motion"] is None and doc["moved"]
+    for bad, words in ((["--span", "0", "3"], "not within the 21 scans"), (["--last-seconds", "nan"], "positive"),
+                       (["--last-seconds", "1e300", "--max-scans", "5"], "more than 5")):
+        assert main(["localize", "--map", str(map_path), "--scan", str(log), "--no-cache", *bad]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err, err

@@ -19,6 +19,7 @@ import viser
 
 from localizer import LocalizerError, Pose, Settings, refine_pose, scan_endpoints_in_map
 from localizer.api import beam_fit
+from localizer.geometry import transform_points
 
 from .. import layout, legend, verdicts
 from .. import scene as draw
@@ -152,23 +153,28 @@ class CandidatesPanel:
         """The used scans at the selected candidate, coloured by fit, or a preview at the map centre."""
         state = self.host.state
         with state.lock:
-            pts, colours, caption, counts = None, None, None, None
-            if state.used_scans:
+            pts, colours, caption, counts, path = None, None, None, None, None
+            scans, poses = state.overlay()
+            if scans:
                 try:
                     if state.selected is not None:
-                        k = state.selected
-                        pts, classes = beam_fit(state.prepared, state.used_scans, state.candidates[k].pose,
-                                                self._settings(), T_base_lidar=state.mount)
+                        at = state.candidates[state.selected].pose
+                        pts, classes = beam_fit(state.prepared, scans, at, self._settings(),
+                                                T_base_lidar=state.mount, base_poses=poses)
                         colours, counts = verdicts.fit_colours(classes), verdicts.beam_counts(classes)
                     else:
                         cx, cy = self.host.layout.centre
+                        at = (cx, cy, 0.0)
                         caption = ((cx, cy - 0.5 * self.host.layout.marker),
                                    "scan preview at the map centre: run the search to place it")
-                        pts = scan_endpoints_in_map(state.used_scans, (cx, cy, 0.0), state.mount)
+                        pts = scan_endpoints_in_map(scans, at, state.mount, poses)
+                    if poses is not None:  # a drive: the path that led to the pose
+                        path = transform_points(at, np.array([p[:2] for p in poses]))
                 except LocalizerError:
                     pts = None
             draw.draw_scan(self.host.scene, pts, state.grid.resolution, caption, colours)
-            self.html_legend.content = legend.candidates_legend(state.selected, counts)
+            draw.draw_drive_path(self.host.scene, path, self.host.layout.marker)
+            self.html_legend.content = legend.candidates_legend(state.selected, counts, drive=path is not None)
 
     def _update_table(self) -> None:
         state = self.host.state
@@ -218,8 +224,11 @@ class CandidatesPanel:
         state = self.host.state
         try:
             job = state.search_job()  # the map, scans, mount and settings of one moment
-            cand = refine_pose(job.prepared, job.scans, guess, job.settings, T_base_lidar=job.T_base_lidar)
-            _, classes = beam_fit(job.prepared, job.scans, cand.pose, job.settings, T_base_lidar=job.T_base_lidar)
+            scans, poses = state.overlay()  # a drive: its scans where the search placed them
+            cand = refine_pose(job.prepared, scans, guess, job.settings, T_base_lidar=job.T_base_lidar,
+                               base_poses=poses)
+            _, classes = beam_fit(job.prepared, scans, cand.pose, job.settings, T_base_lidar=job.T_base_lidar,
+                                  base_poses=poses)
             cand = dataclasses.replace(cand, beams=verdicts.beam_counts(classes))  # its fit, as a search's
         except LocalizerError as err:
             self.host.tell(client, from_error("Pose not refined", err))

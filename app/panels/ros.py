@@ -19,6 +19,7 @@ import numpy as np
 import viser
 
 from localizer import ExportError, LocalizerError, OccupancyMap
+from localizer.drive import odometry_distance, shows_motion
 from localizer.ros import RosLink, RosStatus
 
 from .. import guard
@@ -73,10 +74,15 @@ class RosPanel:
             self.num_take = gui.add_number("Scans to take", link.config.keep, min=1, max=link.config.keep, step=1,
                                            hint="the last N scans, taken as one stationary set")
             self.btn_take = gui.add_button("Use last scans", hint="the robot must stand still while they were taken")
+            self.num_seconds = gui.add_number("Drive seconds", 10.0, min=1.0, max=600.0, step=1.0,
+                                              hint=f"the last N seconds of scans, placed by {link.config.odom_topic}")
+            self.btn_drive = gui.add_button("Use the last N seconds",
+                                            hint="a short drive: tells apart places one scan cannot (a corridor)")
             self.btn_send = gui.add_button("Send to robot", color="green",
                                            hint=f"publish the selected candidate once on {link.config.pose_topic}")
             self.md_sent = gui.add_markdown("")
         self.btn_take.on_click(host.guard(self._on_take))
+        self.btn_drive.on_click(host.guard(self._on_drive))
         self.btn_send.on_click(host.guard(self._on_send))
         self._thread = threading.Thread(target=self._watch, name="globloc-ros-panel", daemon=True)
         self._thread.start()
@@ -128,6 +134,33 @@ class RosPanel:
             self.on_scans()
         set_value(self.num_take, len(scans))
         self.host.notify(client, "Scans taken", f"{len(scans)} scan(s) from the robot; now Run search.", "green")
+
+    def _on_drive(self, ev: viser.GuiEvent[Any]) -> None:
+        self.take_drive(guard.bounded(self.num_seconds.value, 1.0, 600.0, 10.0), ev.client)
+
+    def take_drive(self, seconds: float, client: viser.ClientHandle | None) -> None:
+        """Use the robot's scans of the last ``seconds``, all of them: a drive when its odometry
+        shows motion (else a stationary set, checked as one).
+        """
+        scans = self.link.scans_since(seconds)
+        if not scans:
+            self.host.tell(client, Message("No scans yet", f"Nothing arrived on {self.link.status().scan_topic} "
+                                                           "yet: see the hints in the Robot folder."))
+            return
+        state = self.host.state
+        with state.lock:
+            state.set_scans(scans, f"{len(scans)} live scan(s) over {seconds:g} s from {scans[0].source}")
+            state.set_scan_range(0, len(scans) - 1)
+            self.on_scans()
+        if shows_motion(scans):
+            text = (f"{len(scans)} scans over {odometry_distance(scans):.1f} m, odometry from "
+                    f"{scans[-1].odom_source}; now Run search.")
+        elif any(s.odom_pose is None for s in scans):
+            text = (f"{len(scans)} scans, but no odometry on {self.link.config.odom_topic} for them: they are "
+                    "searched as taken standing still.")
+        else:
+            text = f"{len(scans)} scans; the odometry shows no motion: they are searched as one stationary set."
+        self.host.notify(client, "Scans taken", text, "green")
 
     def _on_send(self, ev: viser.GuiEvent[Any]) -> None:
         self.send(ev.client)

@@ -15,6 +15,7 @@ import viser
 
 from localizer import LocalizerError
 from localizer._validate import check_lidar_pose
+from localizer.drive import odometry_distance, shows_motion
 from localizer.scans import ScanRead, Upload, list_scan_topics, read_scans
 
 from .. import guard
@@ -99,9 +100,14 @@ class ScansPanel:
             if n == 0:
                 self.md_scans.content = "No scans: upload a scan file."
             else:
-                beams = sum(int(s.valid.sum()) for s in state.used_scans)
+                used = state.used_scans
+                beams = sum(int(s.valid.sum()) for s in used)
+                drive = ""
+                if shows_motion(used):
+                    drive = (f" Their odometry ({guard.md(used[-1].odom_source)}) shows a drive of "
+                             f"{odometry_distance(used):.1f} m: they are searched as one, for the pose at scan {hi}.")
                 self.md_scans.content = (f"**{guard.md(state.scan_name)}**: {n} scan(s); "
-                                         f"using {lo}..{hi} ({beams} valid beams).")
+                                         f"using {lo}..{hi} ({beams} valid beams).{drive}")
             if redraw:
                 self.host.redraw_scan()
 

@@ -25,10 +25,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..errors import ConfigError, LocalizerError, RosError, format_error
+from ..geometry import Pose
 from ..hypotheses import Candidate
 from ..maps import OccupancyMap
 from ..scans.cloudbag import lidar_height
 from ..scans.laserscan import LaserScan
+from ..scans.odom import odometry_pose as odom_from_message
+from ..scans.odom import odometry_track
 from ..scans.pointcloud import CloudConfig, cloud_to_scan, pointcloud2_xyz
 from ..scans.tf import _add_transforms, _lidar_mount, _StaticTf
 from .convert import fill_message, grid_from_message, pose_message_values, scan_from_message, stamp_seconds
@@ -37,6 +40,8 @@ from .status import PublishResult, RosStatus, hints
 INSTALL = "pip install 'globloc[ros]'"
 _TOPIC = re.compile(r"/?[A-Za-z_~][A-Za-z0-9_/~{}]*")
 _MAX_DOMAIN = 232
+#: Odometry messages kept (at 50 Hz, over three minutes).
+ODOM_KEEP = 10_000
 
 
 def require_rclpy() -> Any:
@@ -61,6 +66,9 @@ class RosConfig:
     cloud_topic : a ``sensor_msgs/PointCloud2`` topic of a 3-D lidar, cut to planar scans by
         ``cloud``; ``None`` reads only ``scan_topic``.
     keep : scans kept (the last ones); the stationary set the search takes.
+    odom_topic : the robot's ``nav_msgs/Odometry``; scans taken while it shows motion are
+        searched as a drive (`scans_since`, `localizer.drive`).
+    drive_keep : scans kept for a drive (the last ones; at 10 Hz, a minute).
     domain_id : the ROS domain; ``None`` takes ``ROS_DOMAIN_ID`` (0 when unset).
     cloud : the height band of the cloud topic.
     """
@@ -70,16 +78,20 @@ class RosConfig:
     pose_topic: str = "/initialpose"
     cloud_topic: str | None = None
     keep: int = 10
+    odom_topic: str = "/odom"
+    drive_keep: int = 600
     domain_id: int | None = None
     cloud: CloudConfig = field(default_factory=CloudConfig)
 
     def __post_init__(self) -> None:
-        for name in ("map_topic", "scan_topic", "pose_topic", "cloud_topic"):
+        for name in ("map_topic", "scan_topic", "pose_topic", "cloud_topic", "odom_topic"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, str) or not _TOPIC.fullmatch(value) or len(value) > 256):
                 raise ConfigError(f"{name} must be a ROS topic name like /scan, got {value!r}")
-        if isinstance(self.keep, bool) or not isinstance(self.keep, int) or not 1 <= self.keep <= 1000:
-            raise ConfigError(f"keep must be an integer in 1..1000, got {self.keep!r}")
+        for name, top in (("keep", 1000), ("drive_keep", 10000)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
+                raise ConfigError(f"{name} must be an integer in 1..{top}, got {value!r}")
         if self.domain_id is not None and not 0 <= self.domain_id <= _MAX_DOMAIN:
             raise ConfigError(f"ROS domain id must lie in 0..{_MAX_DOMAIN}, got {self.domain_id}")
 
@@ -108,7 +120,7 @@ class RosLink:
         self.domain_id = config.resolved_domain()
         rclpy = require_rclpy()
         from geometry_msgs.msg import PoseWithCovarianceStamped
-        from nav_msgs.msg import OccupancyGrid
+        from nav_msgs.msg import OccupancyGrid, Odometry
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
         from rclpy.signals import SignalHandlerOptions
@@ -120,7 +132,9 @@ class RosLink:
         self._map_error = ""
         self._map_time: float | None = None
         self.map_generation = 0
-        self._scans: collections.deque[LaserScan] = collections.deque(maxlen=config.keep)
+        self._scans: collections.deque[LaserScan] = collections.deque(maxlen=max(config.keep, config.drive_keep))
+        self._odom: collections.deque[tuple[float, Pose]] = collections.deque(maxlen=ODOM_KEEP)
+        self._odom_error = ""
         self._times: collections.deque[float] = collections.deque(maxlen=50)
         self._scan_error = ""
         self.first_scan_time: float | None = None
@@ -138,6 +152,7 @@ class RosLink:
             self._node.create_subscription(LaserScanMsg, config.scan_topic, self._on_scan, qos_profile_sensor_data)
             if config.cloud_topic is not None:
                 self._node.create_subscription(PointCloud2, config.cloud_topic, self._on_cloud, qos_profile_sensor_data)
+            self._node.create_subscription(Odometry, config.odom_topic, self._on_odom, qos_profile_sensor_data)
             self._subscribe_tf(QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
                                           reliability=ReliabilityPolicy.RELIABLE,
                                           durability=DurabilityPolicy.TRANSIENT_LOCAL))
@@ -215,6 +230,19 @@ class RosLink:
             with self._lock:
                 self._scan_error = format_error(err)
 
+    def _on_odom(self, msg: Any) -> None:
+        where = self.config.odom_topic
+        try:
+            pose = odom_from_message(msg, where)
+            stamp = stamp_seconds(msg, where)
+        except LocalizerError as err:
+            with self._lock:
+                self._odom_error = format_error(err)
+            return
+        with self._lock:
+            self._odom.append((stamp, pose))
+            self._odom_error = ""
+
     def _on_tf(self, msg: Any) -> None:
         try:
             with self._lock:
@@ -231,15 +259,38 @@ class RosLink:
             return self._map
 
     def scans(self, n: int | None = None) -> list[LaserScan]:
-        """The last ``n`` scans (all kept when ``None``), with ``T_base_lidar`` from ``/tf_static``."""
+        """The last ``n`` scans (``keep`` when ``None``), with ``T_base_lidar`` from ``/tf_static``
+        and ``odom_pose`` from the odometry topic (when it covers them).
+        """
         with self._lock:
-            kept = list(self._scans)[-(n or len(self._scans)) :] if self._scans else []
-            if not self._static_tf.parent:
-                return kept
+            kept = list(self._scans)[-(n or self.config.keep):] if self._scans else []
+        return self._completed(kept)
+
+    def scans_since(self, seconds: float) -> list[LaserScan]:
+        """The scans of the last ``seconds`` (by their stamps, up to ``drive_keep``), completed
+        as `scans` does: a drive when their odometry shows motion.
+        """
+        with self._lock:
+            kept = list(self._scans)
+        if kept:
+            end = kept[-1].stamp
+            kept = [s for s in kept if end - seconds <= s.stamp <= end]
+        return self._completed(kept)
+
+    def _completed(self, kept: list[LaserScan]) -> list[LaserScan]:
+        with self._lock:
+            odom = list(self._odom)
             warnings: list[str] = []
-            mounts = {s.frame_id: _lidar_mount(self._static_tf, s.frame_id, "/tf_static", warnings) for s in kept}
-        return [s if mounts[s.frame_id] is None else dataclasses.replace(s, T_base_lidar=mounts[s.frame_id])
-                for s in kept]
+            mounts = ({s.frame_id: _lidar_mount(self._static_tf, s.frame_id, "/tf_static", warnings) for s in kept}
+                      if self._static_tf.parent else {})
+        track = odometry_track(odom, f"{self.config.odom_topic} (nav_msgs/Odometry)")
+        out = []
+        for s in kept:
+            mount = mounts.get(s.frame_id)
+            pose = track.at(s.stamp) if track is not None else None
+            out.append(dataclasses.replace(s, T_base_lidar=mount if mount is not None else s.T_base_lidar,
+                                           odom_pose=pose, odom_source=track.source if pose and track else ""))
+        return out
 
     def wait(self, scans: int = 1, need_map: bool = True, timeout: float = 30.0) -> bool:
         """Block until a map (if ``need_map``) and ``scans`` scans arrived; ``False`` on timeout."""
@@ -278,7 +329,7 @@ class RosLink:
                 scan_age_s=now - times[-1] if times else None,
                 scan_rate_hz=(len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 and times[-1] > times[0]
                 else None,
-                scan_error=self._scan_error,
+                scan_error=self._scan_error or self._odom_error,
                 tf_static=self._tf_note,
                 waited_s=now - self._started,
                 publishers=pubs,

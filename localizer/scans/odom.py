@@ -92,8 +92,7 @@ def read_odometry(
     odom_topics = sorted(name for name, info in topics.items() if info.msgtype == ODOMETRY_TYPE)
     if odom_topics:
         name = "/odom" if "/odom" in odom_topics else odom_topics[0]
-        return _track(_odometry_messages(reader, topics[name], name, label, bag), f"{name} (nav_msgs/Odometry)",
-                      f"{label}: {name}")
+        return odometry_track(_odometry_messages(reader, topics[name], name, label, bag), f"{name} (nav_msgs/Odometry)")
     info = topics.get("/tf")
     if info is None or info.msgtype not in _TF_TYPES:
         return None
@@ -102,7 +101,7 @@ def read_odometry(
     for child in bases:
         samples = found.get(("odom", child))
         if samples:
-            return _track(samples, f"/tf odom -> {child}", f"{label}: /tf")
+            return odometry_track(samples, f"/tf odom -> {child}")
     return None
 
 
@@ -117,10 +116,14 @@ def _odometry_messages(reader: AnyReader, info: Any, name: str, label: str, bag:
             raise ScanError(f"{label}: more than {_budget()} {name} messages, {limits.over('scans')}")
         msg = _call(label, bag, reader.deserialize, raw, connection.msgtype)
         where = f"{label}: {name} message {len(samples) + 1}"
-        pose = _field(_field(msg, "pose", where), "pose", where)
-        samples.append((_stamp(_field(msg, "header", where), t_ns, where),
-                        _planar(_field(pose, "position", where), _field(pose, "orientation", where), where)))
+        samples.append((_stamp(_field(msg, "header", where), t_ns, where), odometry_pose(msg, where)))
     return samples
+
+
+def odometry_pose(msg: object, where: str) -> Pose:
+    """The planar base pose of a ``nav_msgs/Odometry`` (from a bag, or live), checked."""
+    pose = _field(_field(msg, "pose", where), "pose", where)
+    return _planar(_field(pose, "position", where), _field(pose, "orientation", where), where)
 
 
 _Samples = list[tuple[float, Pose]]
@@ -173,7 +176,7 @@ def _planar(position: object, orientation: object, where: str) -> Pose:
     return pose
 
 
-def _track(samples: list[tuple[float, Pose]], source: str, where: str) -> OdometryTrack | None:
+def odometry_track(samples: Sequence[tuple[float, Pose]], source: str) -> OdometryTrack | None:
     """The samples sorted by stamp (ties: the last kept), yaw unwrapped."""
     if not samples:
         return None
@@ -187,4 +190,4 @@ def _track(samples: list[tuple[float, Pose]], source: str, where: str) -> Odomet
     return OdometryTrack(stamps, poses, source)
 
 
-__all__ = ["MAX_GAP_S", "OdometryTrack", "attach_odometry", "read_odometry"]
+__all__ = ["MAX_GAP_S", "OdometryTrack", "attach_odometry", "odometry_pose", "odometry_track", "read_odometry"]
