@@ -38,7 +38,7 @@ from ._validate import check_positive, check_range
 from .errors import LocalizerError
 from .field import DistanceField, build_field
 from .geometry import Pose, compose, invert, transform_points, wrap_angle
-from .model import ModelConfig, inlier_fraction, scan_points
+from .model import ModelConfig, costs, inlier_fraction, scan_points
 from .scans import LaserScan
 from .search.common import local_refine
 from .search.config import GridConfig
@@ -47,8 +47,8 @@ from .stack import STACK_BORDER_M, STACK_POINTS, endpoint_map
 #: Odometry's pose is kept when its overlap is within this of the registered pose's.
 AS_GOOD = 0.1
 #: A drive whose scans the map moves by more than this (metres or radians) is searched again.
-RESEARCH_M = 0.05
-RESEARCH_YAW = math.radians(1.0)
+RESEARCH_M = 0.1
+RESEARCH_YAW = math.radians(1.5)
 #: Scans after a scan that make the local map it registers against.
 REGISTER_WINDOW = 3
 #: Cell size [m] and reach from the last base [m] of the local map scans register against.
@@ -288,19 +288,27 @@ def _register(
     return poses, registered
 
 
-def _check_correction(scan: LaserScan, k: int, pose: Pose, guess: Pose, to_go: float, config: DriveConfig) -> None:
-    """Raise `DriveError` when a registered scan sits farther from odometry than allowed."""
+def _beyond(scan: LaserScan, k: int, pose: Pose, guess: Pose, to_go: float, config: DriveConfig) -> str:
+    """Why a registered scan sits farther from odometry than allowed ("" when it does not)."""
     shift = math.hypot(pose[0] - guess[0], pose[1] - guess[1])
     swing = abs(wrap_angle(pose[2] - guess[2]))
     bound_m = config.correction_m + config.correction_per_m * to_go
     bound_yaw = config.correction_yaw + config.correction_yaw_per_m * to_go
-    if shift > bound_m or swing > bound_yaw:
-        raise DriveError(
-            f"odometry disagrees with the scans: scan {scan.source or k + 1} registers "
-            f"{shift:.2f} m and {math.degrees(swing):.1f}° from where odometry puts it, more than the "
-            f"{bound_m:.2f} m and {math.degrees(bound_yaw):.1f}° allowed {to_go:.1f} m before the end; "
-            "the odometry drifted (or slipped): pick a shorter span, or --stationary for the last scan alone"
-        )
+    if shift <= bound_m and swing <= bound_yaw:
+        return ""
+    return (
+        f"odometry disagrees with the scans: scan {scan.source or k + 1} registers "
+        f"{shift:.2f} m and {math.degrees(swing):.1f}° from where odometry puts it, more than the "
+        f"{bound_m:.2f} m and {math.degrees(bound_yaw):.1f}° allowed {to_go:.1f} m before the end; "
+        "the odometry drifted (or slipped): pick a shorter span, or --stationary for the last scan alone"
+    )
+
+
+def _check_correction(scan: LaserScan, k: int, pose: Pose, guess: Pose, to_go: float, config: DriveConfig) -> None:
+    """Raise `DriveError` when a registered scan sits farther from odometry than allowed."""
+    why = _beyond(scan, k, pose, guess, to_go, config)
+    if why:
+        raise DriveError(why)
 
 
 def check_at(
@@ -309,11 +317,12 @@ def check_at(
 ) -> Drive:
     """The drive checked against the map at ``pose`` (its last scan's base in the map).
 
-    Each earlier scan is registered on its own in the map, from where the drive puts it;
-    one that fits the map there but sits farther from its odometry pose than the
-    correction bound means the odometry drifted beyond what can be trusted (or ``pose`` is
-    wrong): `DriveError`. Otherwise the drive comes back with those scans' poses taken from
-    the map (a scan-to-map correction of odometry, within the same bound).
+    Each earlier scan is registered on its own in the map, from where the drive puts it.
+    One that the map clearly puts farther from its odometry pose than the correction bound
+    (its overlap higher by `AS_GOOD` there) means the odometry drifted beyond what can be
+    trusted (or ``pose`` is wrong): `DriveError`. A registration within the bound that
+    lowers the scan's cost is kept: the drive comes back with those scans placed by the
+    map (a scan-to-map correction of odometry).
     """
     config = config or DriveConfig()
     distance, _ = _path([p for p in drive.odometry])
@@ -321,20 +330,28 @@ def check_at(
     poses = list(drive.poses)
     registered = list(drive.registered)
     grid = GridConfig(xy_step=0.1, yaw_step=math.radians(2.0), levels=4)
+    # the last scan on its own first: the others are placed relative to where the map puts it
+    last = scan_points([drive.scans[-1]], model, T_base_lidar).decimate(STACK_POINTS)
+    found, cost = local_refine(field, last, model, pose, grid)
+    if cost < float(costs(field, last, model, np.array([pose]))[0]):
+        pose = (float(found[0]), float(found[1]), wrap_angle(float(found[2])))
     for k, scan in enumerate(drive.scans[:-1]):
         if not scan.valid.any():
             continue
         pts = scan_points([scan], model, T_base_lidar).decimate(STACK_POINTS)
         start = compose(pose, drive.poses[k])
-        found, _ = local_refine(field, pts, model, start, grid)
+        found, cost = local_refine(field, pts, model, start, grid)
         in_map: Pose = (float(found[0]), float(found[1]), wrap_angle(float(found[2])))
         overlap = inlier_fraction(field, pts, model, in_map)
-        if overlap < config.min_overlap or inlier_fraction(field, pts, model, start) >= overlap - AS_GOOD:
+        if overlap < config.min_overlap or cost >= float(costs(field, pts, model, np.array([start]))[0]):
             continue
         relative = _relative(pose, in_map)
-        _check_correction(scan, k, relative, drive.odometry[k], float(to_go[k]), config)
-        poses[k] = relative
-        registered[k] = True
+        why = _beyond(scan, k, relative, drive.odometry[k], float(to_go[k]), config)
+        if why and overlap >= inlier_fraction(field, pts, model, start) + AS_GOOD:
+            raise DriveError(why)  # the map clearly puts the scan elsewhere than odometry may
+        if not why:
+            poses[k] = relative  # within the bound: the map's place (a slide beyond it is ignored)
+            registered[k] = True
     return dataclasses.replace(drive, poses=tuple(poses), registered=tuple(registered))
 
 
