@@ -244,7 +244,7 @@ def draw_drive_path(scene: viser.SceneApi, path_xy: np.ndarray | None, marker: f
     pts = np.column_stack([path_xy, np.full(len(path_xy), 0.04)])
     scene.add_line_segments("/drive/path", np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32), PATH_RGB,
                             thickness=3.0, thickness_units="screen")
-    scene.add_point_cloud("/drive/stops", pts.astype(np.float32), PATH_RGB, point_size=0.3 * marker,
+    scene.add_point_cloud("/drive/stops", pts.astype(np.float32), PATH_RGB, point_size=0.1 * marker,
                           point_shape="circle", precision="float32")
 
 
