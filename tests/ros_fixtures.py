@@ -155,6 +155,10 @@ class FakeRobot:
         self.map_pub = self.node.create_publisher(OccupancyGrid, "/map", latched)
         self.scan_pub = self.node.create_publisher(LaserScanMsg, scan_topic, qos_profile_sensor_data)
         self.cloud_pub = self.node.create_publisher(PointCloud2, "/points", qos_profile_sensor_data)
+        from nav_msgs.msg import Odometry
+
+        self.odom_pub = self.node.create_publisher(Odometry, "/odom", qos_profile_sensor_data)
+        self._odom_type = Odometry
         self.received: list[Any] = []
         self._types = (OccupancyGrid, LaserScanMsg, PointCloud2)
         self.node.create_subscription(PoseWithCovarianceStamped, "/initialpose", self.received.append, 10)
@@ -176,6 +180,19 @@ class FakeRobot:
     def publish_scan(self, scan: LaserScan, frame_id: str = "laser") -> None:
         now = self.node.get_clock().now().to_msg()
         self.scan_pub.publish(fill_scan(self._types[1](), scan, frame_id, (now.sec, now.nanosec)))
+
+    def publish_odom(self, pose: tuple[float, float, float]) -> None:
+        """The base's odometry pose now, as a wheel-odometry driver publishes it."""
+        from localizer.geometry import yaw_to_quaternion
+
+        msg = self._odom_type()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.header.frame_id, msg.child_frame_id = "odom", "base_link"
+        msg.pose.pose.position.x, msg.pose.pose.position.y = float(pose[0]), float(pose[1])
+        qx, qy, qz, qw = yaw_to_quaternion(pose[2])
+        o = msg.pose.pose.orientation
+        o.x, o.y, o.z, o.w = qx, qy, qz, qw
+        self.odom_pub.publish(msg)
 
     def publish_cloud(self, xyz: np.ndarray, frame_id: str = "velodyne") -> None:
         from sensor_msgs.msg import PointField

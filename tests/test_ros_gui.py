@@ -150,3 +150,16 @@ def test_live_scans_search_and_send_to_robot(hub: GloblocApp, page, robot, capsy
     page.get_by_role("button", name="Copy ros2 topic pub command").click()
     page.locator("button", has_text="Copied ✓").wait_for(timeout=5000)
     assert page.evaluate("navigator.clipboard.readText()") == ros2_pub_command(text)
+
+
+def test_use_the_last_seconds_takes_a_span_and_says_what_it_is(hub: GloblocApp, page, robot) -> None:
+    """The fake robot publishes no /odom: the span is taken whole and said to be stationary."""
+    app = _tab(hub)
+    seconds = page.get_by_label("Drive seconds")
+    seconds.fill("3")
+    seconds.press("Tab")
+    page.get_by_role("button", name="Use the last N seconds").click()
+    page.get_by_text("searched as taken standing still").first.wait_for(timeout=10000)
+    n = len(app.state.scans)
+    assert n >= 2 and (app.state.first, app.state.last) == (0, n - 1)
+    assert all(s.odom_pose is None for s in app.state.scans)

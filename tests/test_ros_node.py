@@ -175,3 +175,35 @@ def test_live_pointcloud2_localizes(robot) -> None:
         assert scans and live is not None and link.status().scan_topic == "/points"
     hyps = localize(prepare(live), scans, Settings())
     _near(hyps.best.pose, pose, 0.1, 2.0)
+
+
+def test_a_live_drive_with_odom_resolves_the_corridor(robot) -> None:
+    """The robot drives 10 m along the door corridor publishing /odom and /scan; the last
+    seconds are a drive, searched as one: right, where the last scan alone is ambiguous."""
+    from tests.test_drive import close, door_corridor, drive_scans
+
+    domain, fake = robot
+    grid = door_corridor()
+    scans = drive_scans(grid, 2.0, 10.0)
+    with RosLink(RosConfig(domain_id=domain)) as link:
+        for _ in range(200):  # until discovery is done: the first scan and its odometry arrive
+            fake.publish_odom(scans[0].odom_pose)
+            _publish_scans(fake, scans[0], link, 1)
+            if link.scans() and link.scans()[-1].odom_pose is not None:
+                break
+        for scan in scans[1:]:
+            for _ in range(3):  # odometry around the scan, as a 50 Hz driver brackets it
+                fake.publish_odom(scan.odom_pose)
+                time.sleep(0.02)
+            fake.publish_scan(scan)
+            time.sleep(0.02)
+            fake.publish_odom(scan.odom_pose)
+            time.sleep(0.05)
+        wait_until(lambda: len(link.scans_since(60.0)) >= len(scans) - 2, timeout=20, what="the scans")
+        taken = link.scans_since(60.0)
+    assert sum(s.odom_pose is not None for s in taken) >= len(scans) - 2, [s.odom_pose for s in taken]
+    assert taken[-1].odom_source == "/odom (nav_msgs/Odometry)"
+    taken = [s for s in taken if s.odom_pose is not None]
+    hyps = localize(prepare(grid), taken)
+    assert hyps.motion is not None and hyps.motion.distance_m > 8.0
+    assert close(hyps.best.pose, scans[-1].reference_pose) and hyps.trusted
