@@ -220,3 +220,30 @@ def test_cli_searches_a_log_with_odometry_as_a_drive(corridor, tmp_path, capsys)
         assert main(["localize", "--map", str(map_path), "--scan", str(log), "--no-cache", *bad]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and words in err, err
+
+
+def test_perturb_odometry_scales_steps_and_drifts_the_heading() -> None:
+    from localizer.drive import odometry_distance
+
+    straight = [LaserScan(np.ones(4), 0.0, 0.1, 0.1, 10.0, stamp=float(k), odom_pose=(float(k), 0.0, 0.0))
+                for k in range(6)]
+    scaled = perturb_odometry(straight, 0.1, 0.0)
+    assert odometry_distance(scaled) == pytest.approx(5.5)
+    drifted = perturb_odometry(straight, 0.0, math.radians(1.0))
+    assert drifted[-1].odom_pose[2] == pytest.approx(math.radians(5.0))
+    assert odometry_distance(drifted) == pytest.approx(5.0)
+
+
+def test_the_drive_bench_row_and_table() -> None:
+    from localizer.bench.drives import SpanResult, drive_row, format_drive_table
+
+    ways = ("first", "single", "drive", "noisy", "drift")
+    first = dict(zip(ways, ("wrong-flagged", "right", "right", "right", "refused"), strict=True))
+    second = dict(zip(ways, ("right", "right-flagged", "right", "wrong", "wrong"), strict=True))
+    spans = [SpanResult(1, 3, 3.0, first, dict.fromkeys(ways, 0.5), dict.fromkeys(ways, 0.6)),
+             SpanResult(3, 4, 4.0, second, dict.fromkeys(ways, 0.5) | {"drive": 0.75}, dict.fromkeys(ways, 0.6))]
+    row = drive_row("test", spans)
+    assert row["drive_top1"] == 1.0 and row["noisy_top1"] == 0.5 and row["first_hard"] == 1 and row["hard_fixed"] == 1
+    assert row["drift_refused"] == 1 and row["drift_confidently_wrong"] == 1
+    assert row["ratio"] == pytest.approx(0.625 / 0.5)
+    assert "| test | 2 | 100.0% | 100.0% | 50.0% | 1 → 1 |" in format_drive_table([row])
