@@ -154,3 +154,14 @@ def test_carmen_bad_odometry_field_is_one_line(tmp_path: Path, bad: str) -> None
         read_scans(path)
     text = format_error(info.value)
     assert "\n" not in text and "line" in text
+
+
+def test_too_many_odometry_messages_are_refused_before_they_pile_up(tmp_path: Path) -> None:
+    from localizer import limits
+
+    ts = ros2_store()
+    odom = [odom_msg(ts, 5.0 + 0.04 * i, 0.0, 0.0, 0.0) for i in range(25)]  # 5.0 .. 5.96 s
+    path = write_drive_bag(tmp_path / "run", "db3", odom=odom, scan_secs=(5,))
+    with limits.override(scans=1), pytest.raises(ScanError, match="more than 20 /odom messages"):
+        read_scans(path)
+    assert read_scans(path)[0].odom_pose is not None  # within the default limits
