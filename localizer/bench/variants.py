@@ -13,7 +13,8 @@ a seeded sample of odd scans is taken. Every picked scan is localized:
 - ``stationary``: three copies with fresh range noise (1 cm) and dropouts (3 %), as a
   robot standing still takes them; expected: not ``moved``, and right;
 - ``moving``: three consecutive scans of the log over which the logged pose moved more
-  than 0.3 m or 5°; expected: ``moved``;
+  than 0.3 m or 5°, their odometry removed (with it they are a drive, `globloc bench
+  --drives`); expected: ``moved``;
 - ``cross``: a scan from another building's log; expected: ``consistent: false``.
 
 A case is *right* when its top-1 lies within 0.25 m and 3° of the truth, *flagged* when
@@ -288,7 +289,8 @@ def run_variants(
         if "moving" in variants:
             starts = moving_windows(site.scans)
             for s in rng.choice(starts, size=min(n_cases, len(starts)), replace=False):
-                stack = site.scans[int(s) : int(s) + STACK]
+                # without their odometry (with it they would be a drive, `localizer.drive`)
+                stack = [replace(x, odom_pose=None, odom_source="") for x in site.scans[int(s) : int(s) + STACK]]
                 first = stack[0].reference_pose
                 assert first is not None
                 run(site, "moving", int(s), "moved", first, False, stack, stack[0].T_base_lidar)
