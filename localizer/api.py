@@ -22,7 +22,7 @@ from . import frames, verdicts
 from ._types import FloatArray, IntArray
 from .cache import MapCache
 from .covariance import pose_covariance
-from .drive import check_at, moved_much, plan_drive
+from .drive import DriveError, check_at, moved_much, plan_drive
 from .geometry import Pose, transform_points
 from .hypotheses import Candidate, Hypotheses, probabilities
 from .maps import OccupancyMap
@@ -136,6 +136,13 @@ def localize(
             result = _search(prepared, points, settings, progress)
             result.timing.update({f"first_{k}": v for k, v in first.items()})
             result.timing["search_s"] += first["search_s"]  # the user waits for both
+            p1 = result.poses[0]
+            again = check_at(prepared.field, checked, (float(p1[0]), float(p1[1]), float(p1[2])), settings.model,
+                             T_base_lidar, settings.drive)
+            if moved_much(checked, again):
+                raise DriveError("the drive's scans do not settle in the map: placed where the map put them, "
+                                 "the answer moved and the map moves them again (odometry far off, or a map "
+                                 "that does not fit): pick a shorter span, or --stationary for the last scan alone")
         drive = checked
     t2 = time.perf_counter()
     fine = result.points

@@ -71,7 +71,8 @@ class DriveConfig:
     min_motion_m, min_motion_yaw : odometry that moves less than this over the span is
         a robot standing still [m, rad].
     max_distance_m, max_turn, max_duration_s : the drift limits: a span whose path,
-        summed turn or time is longer is refused [m, rad, s].
+        summed turn or time is longer is refused [m, rad, s]; time only when the stamps
+        increase from scan to scan (quantised stamps say nothing of it).
     max_scans : scans used, spread evenly along the path (the last always).
     correction_m, correction_per_m : a registered scan may sit at most
         ``correction_m + correction_per_m · d`` from its odometry pose, d [m] the path
@@ -195,7 +196,9 @@ def plan_drive(
         return None
     odom: list[Pose] = [s.odom_pose for s in scans]  # type: ignore[misc]
     distance, turn = _path(odom)
-    duration = abs(scans[-1].stamp - scans[0].stamp)
+    stamps = np.array([s.stamp for s in scans])
+    # stamps that do not increase say nothing of time (a log written with 6 digits): no time limit
+    duration = float(stamps[-1] - stamps[0]) if np.all(np.diff(stamps) > 0.0) else 0.0
     _check_limits(float(distance[-1]), float(turn[-1]), duration, config)
     keep = _keep(distance, config.max_scans)
     used = [scans[k] for k in keep]
