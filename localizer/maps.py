@@ -71,6 +71,15 @@ class OccupancyMap:
     frame_id: str = "map"
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
+    def __post_init__(self) -> None:
+        # a map built in code meets the same bounds as one read from a YAML (1e300 m cells
+        # would only overflow the search's arithmetic later)
+        where = f"{self.source}: "
+        check_resolution("resolution", float(self.resolution), where=where, error=MapError)
+        check_coordinate("origin x", float(self.origin[0]), where=where, error=MapError)
+        check_coordinate("origin y", float(self.origin[1]), where=where, error=MapError)
+        check_yaw("origin yaw", float(self.origin[2]), where=where, error=MapError)
+
     @property
     def shape(self) -> tuple[int, int]:
         """``(rows, cols)``."""

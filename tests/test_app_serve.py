@@ -78,11 +78,12 @@ def _grid(resolution: float, origin: tuple[float, float, float] = (0.0, 0.0, 0.0
     return OccupancyMap(data, resolution, origin, source="bad.yaml")
 
 
-@pytest.mark.parametrize("grid", [_grid(1e300), _grid(math.inf), _grid(0.05, (1e308, 0.0, 0.0)),
-                                  _grid(0.05, (math.nan, 0.0, 0.0)), _grid(1e6)])
-def test_a_map_the_page_cannot_draw_is_refused(grid: OccupancyMap) -> None:
-    with pytest.raises(MapError, match="bad.yaml: "):
-        guard.check_map(grid)
+@pytest.mark.parametrize(("resolution", "origin"), [(1e300, (0.0, 0.0, 0.0)), (math.inf, (0.0, 0.0, 0.0)),
+                                                    (0.05, (1e308, 0.0, 0.0)), (0.05, (math.nan, 0.0, 0.0)),
+                                                    (1e6, (0.0, 0.0, 0.0))])
+def test_a_map_the_page_cannot_draw_is_refused(resolution: float, origin: tuple[float, float, float]) -> None:
+    with pytest.raises(MapError, match="bad.yaml: "):  # the map itself refuses it now; the page's guard too
+        guard.check_map(_grid(resolution, origin))
 
 
 def test_the_demo_map_can_be_drawn() -> None:

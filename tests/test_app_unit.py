@@ -567,10 +567,10 @@ def test_a_lidar_mount_out_of_range_is_refused_and_the_old_one_kept(
 
 def test_a_map_the_page_cannot_draw_keeps_the_old_one(app: Session) -> None:
     before = app.state.prepared
-    data = np.zeros((10, 10), np.int8)
+    data = np.zeros((2, 100_010), np.int8)  # 100 m cells (the largest a map may have): 10 000 km wide
     data[0, :] = 100
     with pytest.raises(MapError, match="beyond the 1e\\+07 m that can be drawn"):
-        app.set_map(OccupancyMap(data, 1e300, (0.0, 0.0, 0.0), source="huge.yaml"))
+        app.set_map(OccupancyMap(data, 100.0, (0.0, 0.0, 0.0), source="huge.yaml"))
     assert app.state.prepared is before
 
 

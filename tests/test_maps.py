@@ -769,3 +769,16 @@ def test_special_and_long_paths(tmp_path: Path) -> None:
     long = tmp_path / ("x" * 300 + ".yaml")
     with pytest.raises(MapError, match="cannot read map YAML"):
         load_map(long)
+
+
+@pytest.mark.parametrize(("resolution", "origin", "words"), [
+    (1e300, (0.0, 0.0, 0.0), "resolution must lie in"),
+    (math.nan, (0.0, 0.0, 0.0), "resolution must be finite"),
+    (0.05, (1e300, 0.0, 0.0), "origin x must lie in"),
+    (0.05, (0.0, math.inf, 0.0), "origin y must be finite"),
+    (0.05, (0.0, 0.0, 90.0), "origin yaw"),
+])
+def test_a_map_built_in_code_meets_the_yaml_bounds(resolution: float, origin: tuple[float, float, float],
+                                                   words: str) -> None:
+    with pytest.raises(MapError, match=words):
+        OccupancyMap(np.zeros((3, 3), np.int8), resolution, origin)
