@@ -17,8 +17,10 @@ from .errors import ConfigError, ExportError, LocalizerError, MapError, OutputEr
 #: Where each lazily loaded name lives.
 _LAZY = {
     "._types": ("Region",),
+    "._validate": ("check_lidar_pose",),
     ".api": ("localize", "refine_pose", "scan_endpoints_in_map", "warm_up"),
     ".covariance": ("CovarianceConfig",),
+    ".drive": ("Drive", "DriveConfig", "DriveError"),
     ".field": ("DistanceField", "build_field"),
     ".frames": ("GridFrame",),
     ".geometry": ("Pose",),
@@ -36,8 +38,10 @@ __getattr__, __dir__ = lazy_names(__name__, globals(), _LAZY)
 
 if TYPE_CHECKING:
     from ._types import Region
+    from ._validate import check_lidar_pose
     from .api import localize, refine_pose, scan_endpoints_in_map, warm_up
     from .covariance import CovarianceConfig
+    from .drive import Drive, DriveConfig, DriveError
     from .field import DistanceField, build_field
     from .frames import GridFrame
     from .geometry import Pose
@@ -66,6 +70,9 @@ __all__ = [
     "ConfigError",
     "CovarianceConfig",
     "DistanceField",
+    "Drive",
+    "DriveConfig",
+    "DriveError",
     "ExportError",
     "GridConfig",
     "GridFrame",
@@ -88,6 +95,7 @@ __all__ = [
     "Settings",
     "build_field",
     "cell_to_world",
+    "check_lidar_pose",
     "decode_image",
     "format_error",
     "limits",

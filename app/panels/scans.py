@@ -13,8 +13,7 @@ from typing import Any
 
 import viser
 
-from localizer import LocalizerError
-from localizer._validate import check_lidar_pose
+from localizer import LocalizerError, check_lidar_pose
 from localizer.drive import odometry_distance, shows_motion
 from localizer.scans import ScanRead, Upload, list_scan_topics, read_scans
 
