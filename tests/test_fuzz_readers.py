@@ -61,6 +61,24 @@ def _bag(kind: str) -> bytes:
         return path.read_bytes()
 
 
+def _odom_bag() -> bytes:
+    """A ROS 2 bag (.db3) of scans with ``nav_msgs/Odometry``: the odometry reader's seed."""
+    from tests.test_scans_bag import ros2_store
+    from tests.test_scans_odom import odom_msg, write_drive_bag
+
+    with tempfile.TemporaryDirectory() as tmp:
+        odom = [odom_msg(ros2_store(), 5.0 + 0.25 * i, 0.1 * i, 0.0, 0.05 * i) for i in range(12)]
+        path = write_drive_bag(Path(tmp) / "b", "db3", odom=odom)
+        (path,) = [f for f in path.iterdir() if f.suffix == ".db3"]
+        return path.read_bytes()
+
+
+def _pcd() -> bytes:
+    from tests.ros_fixtures import pcd_bytes
+
+    return pcd_bytes(np.array([[1.0, 0.0, 0.5], [0.0, 2.0, 0.5], [-3.0, 0.0, 0.5], [0.5, -0.5, 0.4]]), "binary")
+
+
 def _pgm() -> bytes:
     img = np.full((12, 16), 254, np.uint8)
     img[0, :] = img[-1, :] = img[:, 0] = img[:, -1] = 0
@@ -84,6 +102,8 @@ SEEDS: dict[str, tuple[str, Callable[[], bytes]]] = {
     "bag1": ("run.bag", lambda: _bag("bag1")),
     "db3": ("run.db3", lambda: _bag("db3")),
     "mcap": ("run.mcap", lambda: _bag("mcap")),
+    "odom_db3": ("odom.db3", _odom_bag),
+    "pcd": ("cloud.pcd", _pcd),
     "map_yaml": ("m.yaml", lambda: _MAP_TEXT.encode()),
     "map_pgm": ("m.pgm", _pgm),
     "map_png": ("m.png", _png),
@@ -188,7 +208,7 @@ def _check_result(result: ScanRead | OccupancyMap) -> None:
         assert np.isfinite([scan.angle_min, scan.angle_increment, scan.stamp]).all()
         points = scan.points()
         assert np.isfinite(points).all() and (np.abs(points) <= limits.RANGE_M).all()
-        for pose in (scan.T_base_lidar, scan.reference_pose):
+        for pose in (scan.T_base_lidar, scan.reference_pose, scan.odom_pose):
             assert pose is None or all(np.isfinite(pose))
 
 
