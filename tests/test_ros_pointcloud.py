@@ -179,6 +179,8 @@ GOOD = pcd_bytes(np.array([[1.0, 0.0, 0.5], [0.0, 2.0, 0.5], [-3.0, 0.0, 0.5]]),
     (GOOD.replace(b"VIEWPOINT 0 0 0 1 0 0 0", b"VIEWPOINT nan 0 0 1 0 0 0"), "VIEWPOINT"),
     (pcd_bytes(np.ones((5, 3)), "binary")[:-7], "truncated"),
     (GOOD.replace(b"VERSION 0.7", b"VERSION 0.7\nBOGUS 1"), "unknown PCD header line"),
+    (GOOD.replace(b"POINTS 3", b"POINTS "), "POINTS has no value"),  # found by scripts/fuzz.py
+    (GOOD.replace(b"HEIGHT 1", b"HEIGHT"), "HEIGHT has no value"),
 ])
 def test_pcd_refuses_bad_files(tmp_path: Path, content: bytes, match: str) -> None:
     path = tmp_path / "bad.pcd"

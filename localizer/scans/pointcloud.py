@@ -256,6 +256,9 @@ def _parse_pcd_header(head: bytes, where: str) -> _PcdHeader:
     for key in ("FIELDS", "SIZE", "TYPE", "WIDTH", "DATA"):
         if key not in entries or not entries[key]:
             raise ScanError(f"{where}: PCD header has no {key} line")
+    for key in ("COUNT", "HEIGHT", "POINTS", "VIEWPOINT"):
+        if key in entries and not entries[key]:
+            raise ScanError(f"{where}: PCD header line {key} has no value")
     fields = tuple(entries["FIELDS"])
     size = _header_ints(entries["SIZE"], "SIZE", where)
     kinds = tuple(entries["TYPE"])
