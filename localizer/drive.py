@@ -13,11 +13,13 @@ odometry (``LaserScan.odom_pose``) and, when it shows motion:
    after it, placed already (a chain back from the last scan: the grid descent of the
    stack check, started at odometry's step from the next scan; `_register`), and bounds the
    correction by ``correction_m + correction_per_m · d`` (and likewise in yaw), d the
-   path length from that scan to the last: a scan that registers well but farther than
-   that from its odometry means the odometry drifted beyond what the search can trust,
-   and the drive is refused (`DriveError`). A scan that sees too little of the
-   local map, or whose odometry pose fits the last scan's endpoints about as well as
-   the registered one (within `AS_GOOD` of its overlap), keeps its odometry pose.
+   path length from that scan to the last. A scan that sees too little of the local map,
+   whose odometry pose fits it about as well as the registered one (within `AS_GOOD` of
+   its overlap), or that registers beyond the bound keeps odometry's pose: a local map of
+   a few scans is no proof against odometry;
+4. once the search has answered, `check_at` registers each scan on its own in the map at
+   the answer: a scan the map clearly puts beyond the bound refuses the drive
+   (`DriveError`: the odometry drifted beyond what the search can trust).
 
 The search then runs on all the scans' endpoints together (`localizer.model.scan_points`
 with ``base_poses``); the heading step shrinks with the wider footprint by itself, since
@@ -89,9 +91,9 @@ class DriveConfig:
     max_turn: float = math.radians(540.0)
     max_duration_s: float = 600.0
     max_scans: int = 12
-    correction_m: float = 0.15
+    correction_m: float = 0.25
     correction_per_m: float = 0.08
-    correction_yaw: float = math.radians(1.5)
+    correction_yaw: float = math.radians(3.0)
     correction_yaw_per_m: float = math.radians(2.0)
     min_overlap: float = 0.65
 
@@ -284,10 +286,10 @@ def _register(
         found, _ = local_refine(field, pts, model, start, grid)
         pose: Pose = (float(found[0]), float(found[1]), wrap_angle(float(found[2])))
         overlap = inlier_fraction(field, pts, model, pose)
-        if overlap >= config.min_overlap and inlier_fraction(field, pts, model, start) < overlap - AS_GOOD:
-            poses[k] = pose
-            registered[k] = True
-        _check_correction(scans[k], k, poses[k], odometry[k], to_go[k], config)
+        if (overlap >= config.min_overlap and inlier_fraction(field, pts, model, start) < overlap - AS_GOOD
+                and not _beyond(scans[k], k, pose, odometry[k], to_go[k], config)):
+            poses[k] = pose  # a correction within the bound (beyond it, the few scans of a local map
+            registered[k] = True  # are no evidence against odometry: the map check at the answer decides)
     return poses, registered
 
 
@@ -305,13 +307,6 @@ def _beyond(scan: LaserScan, k: int, pose: Pose, guess: Pose, to_go: float, conf
         f"{bound_m:.2f} m and {math.degrees(bound_yaw):.1f}° allowed {to_go:.1f} m before the end; "
         "the odometry drifted (or slipped): pick a shorter span, or --stationary for the last scan alone"
     )
-
-
-def _check_correction(scan: LaserScan, k: int, pose: Pose, guess: Pose, to_go: float, config: DriveConfig) -> None:
-    """Raise `DriveError` when a registered scan sits farther from odometry than allowed."""
-    why = _beyond(scan, k, pose, guess, to_go, config)
-    if why:
-        raise DriveError(why)
 
 
 def check_at(
