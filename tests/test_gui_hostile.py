@@ -235,7 +235,9 @@ def test_the_1e300_map_breaks_nothing_on_this_page_or_a_new_one(hub: GloblocApp,
     fresh = context.new_page()
     try:
         fresh.goto(f"http://127.0.0.1:{hub.server.get_port()}")
-        fresh.get_by_role("button", name="Run search").click(timeout=30000)
+        # a new page's session is built while the first one's search may still be drawing: on a
+        # busy machine the button takes a while to become enabled (30 s did not always do)
+        fresh.get_by_role("button", name="Run search").click(timeout=90000)
         fresh.get_by_text("▶#1").wait_for(timeout=60000)
         assert not [t for t in _notices(fresh) if "rror" in t]
     finally:
