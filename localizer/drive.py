@@ -56,6 +56,8 @@ REGISTER_WINDOW = 3
 #: Cell size [m] and reach from the last base [m] of the local map scans register against.
 REGISTER_RESOLUTION = 0.1
 REGISTER_RANGE_M = 25.0
+#: The grid descent that registers one scan, against the local map or the map.
+REGISTER_GRID = GridConfig(xy_step=0.1, yaw_step=math.radians(2.0), levels=4)
 
 
 class DriveError(LocalizerError):
@@ -271,7 +273,6 @@ def _register(
               for s in scans]
     poses: list[Pose] = list(odometry)
     registered = [False] * n
-    grid = GridConfig(xy_step=0.1, yaw_step=math.radians(2.0), levels=4)
     for k in range(n - 2, -1, -1):
         start = compose(poses[k + 1], _relative(odometry[k + 1], odometry[k]))
         poses[k] = start
@@ -283,7 +284,7 @@ def _register(
                                 for j in range(k + 1, min(n, k + 1 + REGISTER_WINDOW)) if points[j] is not None])
         field = build_field(endpoint_map(cloud, REGISTER_RESOLUTION, REGISTER_RANGE_M, "<drive>"),
                             pad_m=STACK_BORDER_M)
-        found, _ = local_refine(field, pts, model, start, grid)
+        found, _ = local_refine(field, pts, model, start, REGISTER_GRID)
         pose: Pose = (float(found[0]), float(found[1]), wrap_angle(float(found[2])))
         overlap = inlier_fraction(field, pts, model, pose)
         if (overlap >= config.min_overlap and inlier_fraction(field, pts, model, start) < overlap - AS_GOOD
@@ -327,10 +328,9 @@ def check_at(
     to_go = distance[-1] - distance
     poses = list(drive.poses)
     registered = list(drive.registered)
-    grid = GridConfig(xy_step=0.1, yaw_step=math.radians(2.0), levels=4)
     # the last scan on its own first: the others are placed relative to where the map puts it
     last = scan_points([drive.scans[-1]], model, T_base_lidar).decimate(STACK_POINTS)
-    found, cost = local_refine(field, last, model, pose, grid)
+    found, cost = local_refine(field, last, model, pose, REGISTER_GRID)
     if cost < float(costs(field, last, model, np.array([pose]))[0]):
         pose = (float(found[0]), float(found[1]), wrap_angle(float(found[2])))
     for k, scan in enumerate(drive.scans[:-1]):
@@ -338,7 +338,7 @@ def check_at(
             continue
         pts = scan_points([scan], model, T_base_lidar).decimate(STACK_POINTS)
         start = compose(pose, drive.poses[k])
-        found, cost = local_refine(field, pts, model, start, grid)
+        found, cost = local_refine(field, pts, model, start, REGISTER_GRID)
         in_map: Pose = (float(found[0]), float(found[1]), wrap_angle(float(found[2])))
         overlap = inlier_fraction(field, pts, model, in_map)
         if overlap < config.min_overlap or cost >= float(costs(field, pts, model, np.array([start]))[0]):

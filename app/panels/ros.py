@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from localizer import ExportError, LocalizerError, OccupancyMap
+from localizer import ExportError, LaserScan, LocalizerError, OccupancyMap
 from localizer.drive import odometry_distance, shows_motion
 from localizer.ros import RosLink, RosStatus
 
@@ -124,14 +124,8 @@ class RosPanel:
     def take_scans(self, n: int, client: viser.ClientHandle | None) -> None:
         """Use the robot's last ``n`` scans (with the mount ``/tf_static`` gives)."""
         scans = self.link.scans(max(n, 1))
-        if not scans:
-            self.host.tell(client, Message("No scans yet", f"Nothing arrived on {self.link.status().scan_topic} "
-                                                           "yet: see the hints in the Robot folder."))
+        if not self._use(scans, f"{len(scans)} live scan(s) from {scans[0].source if scans else ''}", client):
             return
-        state = self.host.state
-        with state.lock:
-            state.set_scans(scans, f"{len(scans)} live scan(s) from {scans[0].source}")
-            self.on_scans()
         set_value(self.num_take, len(scans))
         self.host.notify(client, "Scans taken", f"{len(scans)} scan(s) from the robot; now Run search.", "green")
 
@@ -143,15 +137,9 @@ class RosPanel:
         shows motion (else a stationary set, checked as one).
         """
         scans = self.link.scans_since(seconds)
-        if not scans:
-            self.host.tell(client, Message("No scans yet", f"Nothing arrived on {self.link.status().scan_topic} "
-                                                           "yet: see the hints in the Robot folder."))
+        name = f"{len(scans)} live scan(s) over {seconds:g} s from {scans[0].source if scans else ''}"
+        if not self._use(scans, name, client, whole=True):
             return
-        state = self.host.state
-        with state.lock:
-            state.set_scans(scans, f"{len(scans)} live scan(s) over {seconds:g} s from {scans[0].source}")
-            state.set_scan_range(0, len(scans) - 1)
-            self.on_scans()
         if shows_motion(scans):
             text = (f"{len(scans)} scans over {odometry_distance(scans):.1f} m, odometry from "
                     f"{scans[-1].odom_source}; now Run search.")
@@ -161,6 +149,20 @@ class RosPanel:
         else:
             text = f"{len(scans)} scans; the odometry shows no motion: they are searched as one stationary set."
         self.host.notify(client, "Scans taken", text, "green")
+
+    def _use(self, scans: list[LaserScan], name: str, client: viser.ClientHandle | None, whole: bool = False) -> bool:
+        """Show ``scans`` as the page's scans (all of them used with ``whole``); say so when none came."""
+        if not scans:
+            self.host.tell(client, Message("No scans yet", f"Nothing arrived on {self.link.status().scan_topic} "
+                                                           "yet: see the hints in the Robot folder."))
+            return False
+        state = self.host.state
+        with state.lock:
+            state.set_scans(scans, name)
+            if whole:
+                state.set_scan_range(0, len(scans) - 1)
+            self.on_scans()
+        return True
 
     def _on_send(self, ev: viser.GuiEvent[Any]) -> None:
         self.send(ev.client)

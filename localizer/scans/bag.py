@@ -18,11 +18,10 @@ import numpy as np
 import yaml
 
 from .. import limits
-from .._validate import check_stamp
 from .._yaml import Refused, TooManyNodes, load_document
 from ..errors import ScanError, shown
 from ..geometry import Pose
-from .bagio import _call, _field, _guarded, _open_bag
+from .bagio import _call, _field, _guarded, _number, _open_bag, header_stamp
 from .cloudbag import _read_clouds
 from .common import ScanRead, _count_mismatch, _make_scan
 from .laserscan import LaserScan
@@ -224,9 +223,7 @@ def _read_bag_at(
             msg = _call(label, bag, reader.deserialize, raw, connection.msgtype)
             where = f"{label}: {name} message {len(scans) + 1}"
             header = _field(msg, "header", where)
-            stamp_msg = _field(header, "stamp", where)
-            stamp = _number(stamp_msg, "sec", where) + 1e-9 * _number(stamp_msg, "nanosec", where)
-            check_stamp("header.stamp", stamp, where=f"{where}: ", error=ScanError)
+            stamp = header_stamp(header, t_ns, where)
             frame = str(_field(header, "frame_id", where))
             ranges = _ranges(_field(msg, "ranges", where), where)
             budget.add(ranges.size, where)
@@ -248,7 +245,7 @@ def _read_bag_at(
                     _number(msg, "range_max", where),
                     where,
                     frame_id=frame,
-                    stamp=stamp if stamp > 0.0 else 1e-9 * t_ns,
+                    stamp=stamp,
                     source=f"{label}:{name}#{len(scans) + 1}",
                     T_base_lidar=T_cache[frame],
                 )
@@ -293,15 +290,6 @@ def _check_metadata(path: Path, label: str) -> None:
         raise ScanError(f"{label}: metadata.yaml is not valid YAML ({first})") from err
     except (Refused, TooManyNodes) as err:
         raise ScanError(f"{label}: metadata.yaml is not a plain bag description ({err})") from err
-
-
-def _number(obj: object, name: str, where: str) -> float:
-    """A numeric message field as a float, as a `ScanError` when it is not one."""
-    value = _field(obj, name, where)
-    try:
-        return float(value)
-    except (TypeError, ValueError, OverflowError):
-        raise ScanError(f"{where}: field {name} is not a number: {shown(value)}") from None
 
 
 def _ranges(value: object, where: str) -> np.ndarray:

@@ -14,7 +14,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from ..errors import ScanError, summarize
+from .._validate import check_stamp
+from ..errors import ScanError, shown, summarize
 from .bagcheck import check_chunks
 
 if TYPE_CHECKING:
@@ -97,3 +98,19 @@ def _field(obj: object, name: str, where: str) -> Any:
     except AttributeError:
         raise ScanError(f"{where}: message has no field {name}") from None
 
+
+def _number(obj: object, name: str, where: str) -> float:
+    """A numeric message field as a float, as a `ScanError` when it is not one."""
+    value = _field(obj, name, where)
+    try:
+        return float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise ScanError(f"{where}: field {name} is not a number: {shown(value)}") from None
+
+
+def header_stamp(header: object, t_ns: int, where: str) -> float:
+    """``header.stamp`` in seconds, checked; the record time ``t_ns`` when the stamp is zero."""
+    stamp_msg = _field(header, "stamp", where)
+    stamp = _number(stamp_msg, "sec", where) + 1e-9 * _number(stamp_msg, "nanosec", where)
+    check_stamp("header.stamp", stamp, where=f"{where}: ", error=ScanError)
+    return stamp if stamp > 0.0 else 1e-9 * t_ns

@@ -19,10 +19,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import limits
-from .._validate import check_pose, check_stamp
+from .._validate import check_pose
 from ..errors import ScanError, shown
 from ..geometry import Pose, quaternion_to_yaw, wrap_angle
-from .bagio import _call, _field, _guarded
+from .bagio import _call, _field, _guarded, header_stamp
 from .laserscan import LaserScan
 from .tf import _BASE_FRAMES, _TF_TYPES, _frame
 
@@ -116,7 +116,7 @@ def _odometry_messages(reader: AnyReader, info: Any, name: str, label: str, bag:
             raise ScanError(f"{label}: more than {_budget()} {name} messages, {limits.over('scans')}")
         msg = _call(label, bag, reader.deserialize, raw, connection.msgtype)
         where = f"{label}: {name} message {len(samples) + 1}"
-        samples.append((_stamp(_field(msg, "header", where), t_ns, where), odometry_pose(msg, where)))
+        samples.append((header_stamp(_field(msg, "header", where), t_ns, where), odometry_pose(msg, where)))
     return samples
 
 
@@ -147,18 +147,8 @@ def _tf_messages(reader: AnyReader, info: Any, label: str, bag: Path) -> dict[tu
             transform = _field(tf, "transform", where)
             pose = _planar(_field(transform, "translation", where), _field(transform, "rotation", where),
                            f"{where}: odom -> {shown(key[1])}")
-            found.setdefault(key, []).append((_stamp(header, t_ns, where), pose))
+            found.setdefault(key, []).append((header_stamp(header, t_ns, where), pose))
     return found
-
-
-def _stamp(header: object, t_ns: int, where: str) -> float:
-    stamp_msg = _field(header, "stamp", where)
-    try:
-        stamp = float(_field(stamp_msg, "sec", where)) + 1e-9 * float(_field(stamp_msg, "nanosec", where))
-    except (TypeError, ValueError):
-        raise ScanError(f"{where}: header.stamp is not a number") from None
-    check_stamp("header.stamp", stamp, where=f"{where}: ", error=ScanError)
-    return stamp if stamp > 0.0 else 1e-9 * t_ns
 
 
 def _planar(position: object, orientation: object, where: str) -> Pose:
