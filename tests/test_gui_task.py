@@ -233,11 +233,12 @@ def _camera_pose(app: Session, page) -> np.ndarray:
     return np.concatenate([np.asarray(cam.position, float), np.asarray(cam.look_at, float)])
 
 
-def _label_blobs(app: Session, page, tries: int = 4) -> list[tuple[int, int, int, int]]:
+def _label_blobs(app: Session, page, tries: int = 6) -> list[tuple[int, int, int, int]]:
     """Bounding boxes of the labels on screen: the difference made by showing them.
 
-    Measured again while the camera moved (a reload's late refit, seen on a busy machine)
-    or the page would not keep still between the two shots.
+    Only differences near a label's anchor count (a busy CI machine showed stray pixels at
+    the panel's edge and over the map), and the pair is measured again while the camera
+    moved (a reload's late refit) or the page would not keep still between the two shots.
     """
     labels = [h for name, h in app.scene._handle_from_node_name.items() if name.startswith("/cands/labels/")]
     blobs: list[tuple[int, int, int, int]] = []
@@ -250,12 +251,19 @@ def _label_blobs(app: Session, page, tries: int = 4) -> list[tuple[int, int, int
         for h in labels:
             h.visible = True
         with_, still_with = _still(page)
+        anchors = project_many(page, _client(app, page), np.array([h.position for h in labels], float))
         diff = (np.abs(with_ - without).max(axis=2) > 30).astype(np.uint8)
-        diff[:, int(panel_left(page)):] = 0
+        diff[:, int(panel_left(page)) - 10:] = 0
         diff = cv2.dilate(diff, np.ones((3, 3), np.uint8), iterations=2)
         n, _, stats, _ = cv2.connectedComponentsWithStats(diff)
-        blobs = [tuple(int(v) for v in stats[i, :4]) for i in range(1, n) if stats[i, 4] > 15]
-        if still_without and still_with and np.allclose(before, _camera_pose(app, page), atol=1e-6):
+        blobs = []
+        for x, y, w, h, area in stats[1:]:
+            gap = np.hypot(np.clip(anchors[:, 0], x, x + w) - anchors[:, 0],
+                           np.clip(anchors[:, 1], y, y + h) - anchors[:, 1])
+            if area > 15 and gap.min() < 40 and w < 300 and h < 120:
+                blobs.append((int(x), int(y), int(w), int(h)))
+        moved = not np.allclose(before, _camera_pose(app, page), atol=1e-6)
+        if still_without and still_with and not moved and len(blobs) == len(labels):
             break
     return blobs
 
