@@ -1,5 +1,8 @@
 """Fixtures shared by several test modules."""
 
+from collections.abc import Iterator
+from typing import Any
+
 import pytest
 from rosbags.typesys.store import Typestore
 
@@ -37,3 +40,38 @@ def _kernels_loaded() -> None:
     import localizer
 
     assert localizer.warm_up()
+
+
+# ---------------------------------------------------------------- browser tests (tests/gui_harness.py)
+@pytest.fixture(scope="module")
+def hub() -> Iterator[Any]:
+    """The browser tool serving the bundled demo."""
+    from tests.gui_harness import demo_present, serving
+
+    if not demo_present():
+        pytest.skip("the bundled demo is missing")
+    with serving() as application:
+        yield application
+
+
+@pytest.fixture(scope="module")
+def context(request: pytest.FixtureRequest) -> Iterator[Any]:
+    """A headless Chromium window of the module's ``VIEWPORT`` (1366 x 768 by default)."""
+    from tests.gui_harness import VIEWPORT, browser_window
+
+    with browser_window(getattr(request.module, "VIEWPORT", VIEWPORT)) as ctx:
+        yield ctx
+
+
+@pytest.fixture(scope="module")
+def page(hub: Any, context: Any) -> Any:
+    """A tab on ``hub``, once its **Run search** is up."""
+    from tests.gui_harness import open_page
+
+    return open_page(hub, context)
+
+
+@pytest.fixture(scope="module")
+def app(hub: Any, page: Any) -> Any:
+    """The page's tab: its session (state, panels, scene)."""
+    return hub.newest()

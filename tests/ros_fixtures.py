@@ -14,8 +14,6 @@ import fcntl
 import math
 import os
 import threading
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -47,14 +45,6 @@ def claim_domain() -> int:
         _LOCKS.append(handle)
         return domain
     raise RuntimeError("no free ROS domain id")
-
-
-def wait_until(predicate: Callable[[], bool], timeout: float = 20.0, what: str = "condition") -> None:
-    t0 = time.monotonic()
-    while not predicate():
-        if time.monotonic() - t0 > timeout:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.02)
 
 
 def fill_grid(msg: Any, grid: OccupancyMap) -> Any:

@@ -14,27 +14,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.test_gui_e2e import (
-    ARGS,
-    CHROMIUM,
+from app import scene
+from app.server import GloblocApp
+from app.session import Session
+from localizer.geometry import transform_points
+from localizer.maps import save_map
+from tests.gui_harness import (
     colour_mask,
+    open_page,
     panel_left,
     project_many,
     screenshot_rgb,
+    serving,
     settle,
-    stop,
-    wait_until,
 )
+from tests.test_drive import close, door_corridor, drive_scans, robotlaser_log
+from tests.wait import wait_until
 
-sync_api = pytest.importorskip("playwright.sync_api")
-
-from app import scene  # noqa: E402
-from app.server import GloblocApp, start  # noqa: E402
-from app.session import Session  # noqa: E402
-from localizer.geometry import transform_points  # noqa: E402
-from localizer.maps import save_map  # noqa: E402
-from tests.test_drive import close, door_corridor, drive_scans, robotlaser_log  # noqa: E402
-
+pytestmark = pytest.mark.e2e
 SHOTS = Path(__file__).resolve().parent.parent / "docs" / "shots"
 
 
@@ -51,26 +48,13 @@ def drive(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, list]:
 @pytest.fixture(scope="module")
 def hub(drive) -> Iterator[GloblocApp]:
     map_path, log, _ = drive
-    application = start(map_path, [log], port=0)
-    yield application
-    stop(application)
+    with serving(map_path, [log]) as application:
+        yield application
 
 
 @pytest.fixture(scope="module")
-def page(hub: GloblocApp) -> Iterator[object]:
-    with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        context = browser.new_context(viewport={"width": 1366, "height": 768})
-        pg = context.new_page()
-        pg.goto(f"http://127.0.0.1:{hub.server.get_port()}")
-        yield pg
-        context.close()
-        browser.close()
-
-
-@pytest.fixture(scope="module")
-def app(hub: GloblocApp, page) -> Session:
-    return hub.newest()
+def page(hub: GloblocApp, context) -> object:
+    return open_page(hub, context, ready=False)
 
 
 def test_the_span_is_picked_and_the_page_says_it_is_a_drive(app: Session, page, drive) -> None:

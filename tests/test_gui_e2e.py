@@ -9,8 +9,6 @@ the machine.
 from __future__ import annotations
 
 import math
-import re
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import urlparse
@@ -19,40 +17,38 @@ import numpy as np
 import pytest
 import yaml
 
+from tests.gui_harness import (
+    browser_window,
+    demo_present,
+    dismiss_webgl_notice,
+    open_folder,
+    page_client,
+    project_many,
+    serving,
+    settle,
+)
+from tests.wait import wait_until
+
 pytestmark = pytest.mark.e2e
 
-CHROMIUM = Path("/usr/bin/chromium")
-if not CHROMIUM.is_file():
-    pytest.skip("Debian chromium is not installed at /usr/bin/chromium", allow_module_level=True)
-sync_api = pytest.importorskip("playwright.sync_api")
-
 from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
-from app.server import GloblocApp, start  # noqa: E402
+from app.server import GloblocApp  # noqa: E402
 from app.session import Session  # noqa: E402
 from tests.test_app_unit import synthetic_inputs  # noqa: E402
 
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 LOCAL_HOSTS = {"127.0.0.1", "localhost"}
-
-
-def stop(hub: GloblocApp) -> None:
-    """Cancel every tab's search and stop the server."""
-    for session in list(hub.sessions.values()):
-        session.worker.cancel()
-    hub.server.stop()
+VIEWPORT = (1000, 700)
 
 
 @pytest.fixture(scope="module")
 def hub(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GloblocApp]:
     folder = tmp_path_factory.mktemp("e2e")
-    if DEMO_MAP.is_file() and DEMO_SCAN.is_file():
+    if demo_present():
         map_path, scan_path = DEMO_MAP, DEMO_SCAN
     else:
         map_path, scan_path = synthetic_inputs(folder)  # before the demo existed
-    application = start(map_path, [scan_path], port=0, out=folder / "saved_pose.yaml")
-    yield application
-    stop(application)
+    with serving(map_path, [scan_path], out=folder / "saved_pose.yaml") as application:
+        yield application
 
 
 @pytest.fixture(scope="module")
@@ -62,133 +58,12 @@ def requests_seen() -> list[str]:
 
 @pytest.fixture(scope="module")
 def page(hub: GloblocApp, requests_seen: list[str]) -> Iterator[object]:
-    with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        context = browser.new_context(viewport={"width": 1000, "height": 700},
-                                      accept_downloads=True)
+    with browser_window(VIEWPORT) as context:
         pg = context.new_page()
         pg.on("request", lambda r: requests_seen.append(r.url))
         pg.on("websocket", lambda ws: requests_seen.append(ws.url))
         pg.goto(f"http://127.0.0.1:{hub.server.get_port()}")
         yield pg
-        browser.close()
-
-
-@pytest.fixture(scope="module")
-def app(hub: GloblocApp, page) -> Session:
-    """The page's tab: its session (state, panels, scene)."""
-    return hub.newest()
-
-
-def _wait(predicate, timeout: float = 20.0, what: str = "condition") -> None:
-    t0 = time.monotonic()
-    while not predicate():
-        if time.monotonic() - t0 > timeout:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.05)
-
-
-def _settle(page, frames: int = 3) -> None:
-    """Wait until the canvas has drawn ``frames`` more frames (the latest scene changes).
-
-    Software WebGL on a busy machine draws a frame in 50-500 ms, so this waits for frames
-    rather than for a frame rate.
-    """
-    page.evaluate("""n => new Promise(done => { let k = 0;
-        const f = () => (++k >= n) ? done(k) : requestAnimationFrame(f); requestAnimationFrame(f); })""", frames)
-    page.wait_for_timeout(100)
-
-
-def open_folder(page, title: str, exact: bool = False) -> None:
-    """Open the folder whose title starts with (or, ``exact``, is) ``title``, if it is closed."""
-    headers = page.locator("xpath=//div[contains(@class,'mantine-Paper-root')][*[local-name()='svg']]")
-    pattern = re.compile("^" + re.escape(title) + ("$" if exact else ""))
-    header = headers.filter(has_text=pattern).first
-    header.wait_for(timeout=10000)
-    if header.locator("svg.tabler-icon-chevron-down").count():
-        header.click()
-        header.locator("svg.tabler-icon-chevron-up").wait_for(timeout=5000)
-
-
-def _client(app: Session):
-    _wait(lambda: len(app.server.get_clients()) == 1, what="one connected client")
-    return next(iter(app.server.get_clients().values()))
-
-
-def _project(page, client, xyz: np.ndarray) -> tuple[float, float]:
-    """Page pixel of a world point, through the camera the server reports for the client."""
-    from viser import transforms as tf
-
-    cam = client.camera
-    R_world_camera = tf.SO3(np.asarray(cam.wxyz)).as_matrix()
-    p = R_world_camera.T @ (np.asarray(xyz, dtype=float) - np.asarray(cam.position))
-    box = page.locator("canvas").first.bounding_box()
-    fy = 0.5 * box["height"] / math.tan(cam.fov / 2.0)
-    return box["x"] + box["width"] / 2 + fy * p[0] / p[2], box["y"] + box["height"] / 2 + fy * p[1] / p[2]
-
-
-def project_many(page, client, xyz: np.ndarray) -> np.ndarray:
-    """Page pixels ``(n, 2)`` of world points ``(n, 3)``, through the client's camera."""
-    from viser import transforms as tf
-
-    cam = client.camera
-    R_world_camera = tf.SO3(np.asarray(cam.wxyz)).as_matrix()
-    p = (np.asarray(xyz, dtype=float).reshape(-1, 3) - np.asarray(cam.position)) @ R_world_camera
-    box = page.locator("canvas").first.bounding_box()  # one round trip for all the points
-    fy = 0.5 * box["height"] / math.tan(cam.fov / 2.0)
-    return np.column_stack([box["x"] + box["width"] / 2 + fy * p[:, 0] / p[:, 2],
-                            box["y"] + box["height"] / 2 + fy * p[:, 1] / p[:, 2]])
-
-
-def screenshot_rgb(page) -> np.ndarray:
-    """The page as an RGB array (what the user sees)."""
-    import cv2
-
-    png = page.screenshot()
-    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1].copy()
-
-
-def colour_mask(rgb: np.ndarray, colour: tuple[int, int, int], tol: int = 40) -> np.ndarray:
-    """Pixels within ``tol`` of ``colour`` in every channel."""
-    return np.all(np.abs(rgb.astype(int) - np.array(colour)) <= tol, axis=2)
-
-
-def panel_left(page) -> float:
-    """The x of the control panel's left edge (the scene is drawn left of it)."""
-    return float(page.get_by_role("button", name="Run search").bounding_box()["x"]) - 20.0
-
-
-def in_view(page, locator) -> bool:
-    """Whether the element is inside the window and inside the panel's visible scroll area."""
-    return bool(locator.evaluate("""e => { const r = e.getBoundingClientRect();
-        if (r.width === 0 || r.top < 0 || r.bottom > innerHeight || r.left < 0 || r.right > innerWidth) return false;
-        for (let n = e.parentElement; n; n = n.parentElement) {
-            const s = getComputedStyle(n);
-            if (/(auto|scroll|hidden)/.test(s.overflowY) && n.clientHeight < n.scrollHeight) {
-                const b = n.getBoundingClientRect();
-                if (r.top < b.top || r.bottom > b.bottom) return false;
-            }
-        }
-        return true; }"""))
-
-
-def panel_scrolled(page) -> float:
-    """How far the control panel's scroll area is scrolled (0: not at all)."""
-    return float(page.evaluate("""() => Math.max(0, ...[...document.querySelectorAll(
-        '.mantine-ScrollArea-viewport')].map(n => n.scrollTop), window.scrollY)"""))
-
-
-def dismiss_webgl_notice(page, timeout_ms: float = 3000) -> None:
-    """Close the "Software WebGL rendering detected" notification, if it comes."""
-    notice = page.locator(".mantine-Notification-root", has_text="Software WebGL")
-    try:
-        notice.wait_for(timeout=timeout_ms)
-        notice.locator("button").first.click()
-    except sync_api.TimeoutError:
-        pass  # a hardware-accelerated browser shows no such notification
-
-
-wait_until, settle, project, client_of = _wait, _settle, _project, _client
 
 
 def test_demo_page_opens(app: Session, page) -> None:
@@ -196,13 +71,7 @@ def test_demo_page_opens(app: Session, page) -> None:
     assert page.get_by_text("Map · intel.yaml", exact=False).is_visible()  # set: a closed folder
     assert not page.get_by_text("Show distance field").is_visible()
     assert page.get_by_role("button", name="Export pose").is_visible()
-    webgl = page.get_by_text("Software WebGL rendering detected")
-    try:
-        webgl.wait_for(timeout=3000)
-        page.locator(".mantine-Notification-root", has_text="Software WebGL").locator(
-            "button").first.click()
-    except sync_api.TimeoutError:
-        pass  # a hardware-accelerated browser shows no such notification
+    dismiss_webgl_notice(page)
     assert page.get_by_role("button", name="Share").count() == 0
 
 
@@ -214,7 +83,7 @@ def test_search_shows_progress_and_candidates(app: Session, page) -> None:
     run = page.get_by_role("button", name="Run search")
     run.click()
     run.click(force=True)  # a second click while running must not start a second search
-    _wait(lambda: bool(app.state.candidates), timeout=40, what="search result")
+    wait_until(lambda: bool(app.state.candidates), timeout=40, what="search result")
     page.get_by_text("▶#1").wait_for(timeout=10000)
     assert len(app.state.candidates) >= 2
     # The bar's last step may reach the page after the candidates' list (a busy machine).
@@ -228,17 +97,17 @@ def test_search_shows_progress_and_candidates(app: Session, page) -> None:
 
 
 def test_click_candidate_two_in_scene(app: Session, page) -> None:
-    client = _client(app)
+    client = page_client(app)
     x, y, _ = app.state.candidates[1].pose
     others = [np.hypot(c.pose[0] - x, c.pose[1] - y) for c in app.state.candidates if c is not app.state.candidates[1]]
     height = max(4.0, 3.0 * min(others))
     client.camera.position = (x, y - 0.01, height)
     client.camera.look_at = (x, y, 0.0)
-    _wait(lambda: np.allclose(client.camera.look_at, (x, y, 0.0), atol=1e-3), what="camera")
-    _settle(page)
-    u, v = _project(page, client, np.array([x, y, 0.0]))
+    wait_until(lambda: np.allclose(client.camera.look_at, (x, y, 0.0), atol=1e-3), what="camera")
+    settle(page)
+    u, v = project_many(page, client, np.array([x, y, 0.0]))[0]
     page.mouse.click(u, v)
-    _wait(lambda: app.state.selected == 1, timeout=10, what="candidate #2 selected")
+    wait_until(lambda: app.state.selected == 1, timeout=10, what="candidate #2 selected")
     page.get_by_text("▶#2").wait_for(timeout=5000)
     assert app.state.last_click is not None
     assert math.hypot(app.state.last_click[0] - x, app.state.last_click[1] - y) < 0.1
@@ -274,7 +143,7 @@ def test_malformed_map_upload_is_reported(app: Session, page) -> None:
     # The page keeps working with what it had: choose candidate #1 in the list.
     page.get_by_role("combobox", name="Candidate").click()
     page.get_by_role("option", name="#1", exact=True).click()
-    _wait(lambda: app.state.selected == 0, timeout=10, what="candidate #1 selected from the list")
+    wait_until(lambda: app.state.selected == 0, timeout=10, what="candidate #1 selected from the list")
     page.get_by_text("▶#1").wait_for(timeout=5000)
 
 

@@ -11,92 +11,46 @@ from __future__ import annotations
 import math
 import re
 import threading
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-pytestmark = pytest.mark.e2e
-
-CHROMIUM = Path("/usr/bin/chromium")
-if not CHROMIUM.is_file():
-    pytest.skip("Debian chromium is not installed at /usr/bin/chromium", allow_module_level=True)
-sync_api = pytest.importorskip("playwright.sync_api")
-cv2 = pytest.importorskip("cv2")
-
-from app import scene, warmup  # noqa: E402
-from app.camera import is_level  # noqa: E402
-from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
-from app.server import GloblocApp, start  # noqa: E402
-from app.session import Session  # noqa: E402
-from app.state import PROMPTS  # noqa: E402
-from localizer import Candidate, Hypotheses, save_map, scan_endpoints_in_map  # noqa: E402
-from tests.test_app_unit import room  # noqa: E402
-from tests.test_gui_e2e import (  # noqa: E402
-    ARGS,
+from tests.gui_harness import (
+    close_notices,
     colour_mask,
+    demo_present,
     in_view,
     open_folder,
+    page_client,
     panel_left,
     project_many,
     screenshot_rgb,
     settle,
-    stop,
-    wait_until,
 )
-from tests.test_gui_task import close_notices  # noqa: E402
+from tests.wait import wait_until
+
+pytestmark = pytest.mark.e2e
+cv2 = pytest.importorskip("cv2")
+
+from app import scene, warmup  # noqa: E402
+from app.camera import is_level  # noqa: E402
+from app.session import Session  # noqa: E402
+from app.state import PROMPTS  # noqa: E402
+from localizer import Candidate, Hypotheses, save_map, scan_endpoints_in_map  # noqa: E402
+from tests.test_app_unit import room  # noqa: E402
 from tests.test_scans_carmen import HEADER, robotlaser1  # noqa: E402
 
 #: Small enough to render fast in software WebGL; the layout at 1366 x 768 is test_gui_task's.
-W, H = 1100, 720
+VIEWPORT = W, H = 1100, 720
 
-if not (DEMO_MAP.is_file() and DEMO_SCAN.is_file()):
+if not demo_present():
     pytest.skip("the bundled demo is missing", allow_module_level=True)
 
 
-@pytest.fixture(scope="module")
-def hub() -> Iterator[GloblocApp]:
-    application = start(DEMO_MAP, [DEMO_SCAN], port=0)
-    yield application
-    stop(application)
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[object]:
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture(scope="module")
-def context(browser) -> Iterator[object]:
-    ctx = browser.new_context(viewport={"width": W, "height": H}, accept_downloads=True)
-    yield ctx
-    ctx.close()
-
-
-@pytest.fixture(scope="module")
-def page(hub: GloblocApp, context) -> Iterator[object]:
-    pg = context.new_page()
-    pg.goto(f"http://127.0.0.1:{hub.server.get_port()}")
-    pg.get_by_role("button", name="Run search").wait_for(timeout=30000)
-    yield pg
-
-
-@pytest.fixture(scope="module")
-def app(hub: GloblocApp, page) -> Session:
-    """The page's tab: its session (state, panels, scene)."""
-    return hub.newest()
-
-
 def _client(app: Session):
-    wait_until(lambda: bool(app.server.get_clients()), what="a connected client")
-    client = min(app.server.get_clients().values(), key=lambda c: c.client_id)
-    wait_until(lambda: client.camera.update_timestamp > 0, what="the page's camera")
-    return client
+    return page_client(app, first=True)  # the module's page, not the later one
 
 
 def _px(page, app: Session, x: float, y: float) -> tuple[float, float]:

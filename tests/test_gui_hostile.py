@@ -19,22 +19,19 @@ from pathlib import Path
 import pytest
 import yaml
 
+from tests.gui_harness import close_notices, demo_present, open_folder, open_tab
+from tests.wait import wait_until
+
 pytestmark = pytest.mark.e2e
 
-CHROMIUM = Path("/usr/bin/chromium")
-if not CHROMIUM.is_file():
-    pytest.skip("Debian chromium is not installed at /usr/bin/chromium", allow_module_level=True)
-sync_api = pytest.importorskip("playwright.sync_api")
-
-from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
-from app.server import GloblocApp, start  # noqa: E402
+from app.cli import DEMO_SCAN  # noqa: E402
+from app.server import GloblocApp  # noqa: E402
 from app.session import Session  # noqa: E402
-from tests.test_gui_e2e import ARGS, open_folder, stop, wait_until  # noqa: E402
-from tests.test_gui_tabs import open_tab  # noqa: E402
-from tests.test_gui_task import close_notices  # noqa: E402
 from tests.test_hostile_files import CASES, MAP_YAML, Case  # noqa: E402
 
-if not (DEMO_MAP.is_file() and DEMO_SCAN.is_file()):
+VIEWPORT = (1100, 720)
+
+if not demo_present():
     pytest.skip("the bundled demo is missing", allow_module_level=True)
 
 #: Cases that are command-line flags or output paths, not files a page can upload.
@@ -42,35 +39,6 @@ NOT_UPLOADS = ("sigma", "lidar", "region", "grid", "top_k", "out_", "control_byt
 UPLOADS = [c for c in CASES if not c.name.startswith(NOT_UPLOADS)]
 #: Where each case's time and peak RSS go (for the closing note).
 MEASURED = Path(os.environ.get("GLOBLOC_GUI_HOSTILE_JSON", "/tmp/globloc_gui_hostile.json"))
-
-
-@pytest.fixture(scope="module")
-def hub() -> Iterator[GloblocApp]:
-    application = start(DEMO_MAP, [DEMO_SCAN], port=0)
-    yield application
-    stop(application)
-
-
-@pytest.fixture(scope="module")
-def context(hub: GloblocApp) -> Iterator[object]:
-    with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        ctx = browser.new_context(viewport={"width": 1100, "height": 720})
-        yield ctx
-        browser.close()
-
-
-@pytest.fixture(scope="module")
-def page(hub: GloblocApp, context) -> Iterator[object]:
-    pg = context.new_page()
-    pg.goto(f"http://127.0.0.1:{hub.server.get_port()}")
-    pg.get_by_role("button", name="Run search").wait_for(timeout=30000)
-    yield pg
-
-
-@pytest.fixture(scope="module")
-def app(hub: GloblocApp, page) -> Session:
-    return hub.newest()
 
 
 @pytest.fixture(scope="module")

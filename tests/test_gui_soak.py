@@ -24,12 +24,7 @@ import pytest
 
 pytestmark = pytest.mark.e2e
 
-CHROMIUM = Path("/usr/bin/chromium")
-if not CHROMIUM.is_file():
-    pytest.skip("Debian chromium is not installed at /usr/bin/chromium", allow_module_level=True)
-sync_api = pytest.importorskip("playwright.sync_api")
-
-from tests.test_gui_e2e import ARGS  # noqa: E402
+from tests.gui_harness import ARGS, CHROMIUM, sync_api  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SEARCHES = int(os.environ.get("GLOBLOC_SOAK_SEARCHES", "10"))

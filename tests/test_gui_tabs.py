@@ -8,57 +8,26 @@ other tab's search; a reload brings back the tab's own state, not the other's.
 from __future__ import annotations
 
 import threading
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import yaml
 
+from tests.gui_harness import close_notices, demo_present, open_folder, open_tab
+from tests.wait import wait_until
+
 pytestmark = pytest.mark.e2e
 
-CHROMIUM = Path("/usr/bin/chromium")
-if not CHROMIUM.is_file():
-    pytest.skip("Debian chromium is not installed at /usr/bin/chromium", allow_module_level=True)
-sync_api = pytest.importorskip("playwright.sync_api")
-
 from app import warmup  # noqa: E402
-from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
-from app.server import GloblocApp, start  # noqa: E402
+from app.server import GloblocApp  # noqa: E402
 from app.session import Session  # noqa: E402
 from localizer import save_map  # noqa: E402
 from tests.test_app_unit import room  # noqa: E402
-from tests.test_gui_e2e import ARGS, open_folder, stop, wait_until  # noqa: E402
-from tests.test_gui_task import close_notices  # noqa: E402
 
-if not (DEMO_MAP.is_file() and DEMO_SCAN.is_file()):
+VIEWPORT = (1100, 720)
+
+if not demo_present():
     pytest.skip("the bundled demo is missing", allow_module_level=True)
-
-
-@pytest.fixture(scope="module")
-def hub() -> Iterator[GloblocApp]:
-    application = start(DEMO_MAP, [DEMO_SCAN], port=0)
-    yield application
-    stop(application)
-
-
-@pytest.fixture(scope="module")
-def context(hub: GloblocApp) -> Iterator[object]:
-    with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        ctx = browser.new_context(viewport={"width": 1100, "height": 720})
-        yield ctx
-        browser.close()
-
-
-def open_tab(hub: GloblocApp, context) -> tuple[object, Session]:
-    """A new tab on the tool, and its session once the page is up."""
-    before = set(hub.sessions)
-    page = context.new_page()
-    page.goto(f"http://127.0.0.1:{hub.server.get_port()}")
-    page.get_by_role("button", name="Run search").wait_for(timeout=30000)
-    wait_until(lambda: set(hub.sessions) - before, what="the new tab's session")
-    (tab,) = set(hub.sessions) - before
-    return page, hub.sessions[tab]
 
 
 def set_top_k(page, k: int) -> None:

@@ -8,6 +8,7 @@ pixels of the canvas, elements in the viewport, the downloaded file.
 from __future__ import annotations
 
 import math
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -15,82 +16,46 @@ import numpy as np
 import pytest
 import yaml
 
-pytestmark = pytest.mark.e2e
-
-CHROMIUM = Path("/usr/bin/chromium")
-if not CHROMIUM.is_file():
-    pytest.skip("Debian chromium is not installed at /usr/bin/chromium", allow_module_level=True)
-sync_api = pytest.importorskip("playwright.sync_api")
-cv2 = pytest.importorskip("cv2")
-
-from app import scene, verdicts  # noqa: E402
-from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
-from app.layout import MIN_ELLIPSE_PX  # noqa: E402
-from app.server import GloblocApp, start  # noqa: E402
-from app.session import Session  # noqa: E402
-from localizer import scan_endpoints_in_map  # noqa: E402
-from localizer.api import beam_fit  # noqa: E402
-from tests.test_gui_e2e import (  # noqa: E402
-    ARGS,
+from tests.gui_harness import (
+    close_notices,
     colour_mask,
+    demo_present,
+    fit_colour_near,
     in_view,
+    open_page,
+    page_client,
     panel_left,
     panel_scrolled,
     project_many,
     screenshot_rgb,
+    serving,
     settle,
-    stop,
-    wait_until,
 )
+from tests.wait import wait_until
 
-if not (DEMO_MAP.is_file() and DEMO_SCAN.is_file()):
+pytestmark = pytest.mark.e2e
+cv2 = pytest.importorskip("cv2")
+
+from app import scene  # noqa: E402
+from app.layout import MIN_ELLIPSE_PX  # noqa: E402
+from app.server import GloblocApp  # noqa: E402
+from app.session import Session  # noqa: E402
+from localizer import scan_endpoints_in_map  # noqa: E402
+from localizer.api import beam_fit  # noqa: E402
+
+if not demo_present():
     pytest.skip("the bundled demo is missing", allow_module_level=True)
 
 
 @pytest.fixture(scope="module")
 def hub(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GloblocApp]:
-    application = start(DEMO_MAP, [DEMO_SCAN], port=0, out=tmp_path_factory.mktemp("task") / "pose.yaml")
-    yield application
-    stop(application)
+    with serving(out=tmp_path_factory.mktemp("task") / "pose.yaml") as application:
+        yield application
 
 
 @pytest.fixture(scope="module")
-def browser() -> Iterator[object]:  # one browser, one page (the 1920 check resizes it)
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture(scope="module")
-def page(hub: GloblocApp, browser) -> Iterator[object]:
-    context = browser.new_context(viewport={"width": 1366, "height": 768}, accept_downloads=True)
-    pg = context.new_page()
-    pg.goto(f"http://127.0.0.1:{hub.server.get_port()}")
-    yield pg
-    context.close()
-
-
-@pytest.fixture(scope="module")
-def app(hub: GloblocApp, page) -> Session:
-    """The page's tab: its session (state, panels, scene)."""
-    return hub.newest()
-
-
-def _client(app: Session, page):
-    """The viser client of ``page`` (the newest one)."""
-    wait_until(lambda: len(app.server.get_clients()) >= 1, what="a connected client")
-    return max(app.server.get_clients().values(), key=lambda c: c.client_id)
-
-
-def close_notices(page) -> None:
-    """Close every notification on the page (they sit over the scene's top-left)."""
-    buttons = page.locator(".mantine-Notification-root button")
-    for _ in range(buttons.count()):
-        try:
-            buttons.first.click(timeout=2000)
-        except sync_api.Error:
-            break
+def page(hub: GloblocApp, context) -> object:  # one page (the 1920 check resizes it)
+    return open_page(hub, context, ready=False)
 
 
 def _blue_near(rgb: np.ndarray, uv: np.ndarray, radius: int = 3) -> float:
@@ -103,20 +68,9 @@ def _blue_near(rgb: np.ndarray, uv: np.ndarray, radius: int = 3) -> float:
     return hits / max(len(uv), 1)
 
 
-def fit_colour_near(rgb: np.ndarray, uv: np.ndarray, classes: np.ndarray, radius: int = 3) -> float:
-    """Share of the projected points ``uv`` drawn in the colour of their fit class nearby."""
-    hits = 0
-    colours = verdicts.fit_colours(classes)
-    masks = {tuple(c): colour_mask(rgb, tuple(int(v) for v in c)) for c in np.unique(colours, axis=0)}
-    for (u, v), c in zip(np.round(uv).astype(int), colours, strict=True):
-        window = masks[tuple(c)][max(v - radius, 0): v + radius + 1, max(u - radius, 0): u + radius + 1]
-        hits += bool(window.any())
-    return hits / max(len(uv), 1)
-
-
 def test_the_scan_is_previewed_before_the_search(app: Session, page) -> None:
     page.get_by_role("button", name="Run search").wait_for(timeout=30000)
-    client = _client(app, page)
+    client = page_client(app)
     wait_until(lambda: client.camera.update_timestamp > 0, what="the page's camera")
     settle(page)
     assert not app.state.candidates
@@ -189,7 +143,7 @@ def _ellipse_widths(app: Session, page) -> list[float]:
     handle = app.scene._handle_from_node_name["/cands/uncertainty"]
     segs = np.asarray(handle.points)
     per = 48 + 14  # each candidate: the ellipse loop, then the yaw wedge
-    client = _client(app, page)
+    client = page_client(app)
     return [_min_width_px(project_many(page, client, segs[i * per: i * per + 48, 0]))
             for i in range(len(segs) // per)]
 
@@ -229,7 +183,7 @@ def _still(page, tries: int = 20) -> tuple[np.ndarray, bool]:
 
 
 def _camera_pose(app: Session, page) -> np.ndarray:
-    cam = _client(app, page).camera
+    cam = page_client(app).camera
     return np.concatenate([np.asarray(cam.position, float), np.asarray(cam.look_at, float)])
 
 
@@ -251,7 +205,7 @@ def _label_blobs(app: Session, page, tries: int = 6) -> list[tuple[int, int, int
         for h in labels:
             h.visible = True
         with_, still_with = _still(page)
-        anchors = project_many(page, _client(app, page), np.array([h.position for h in labels], float))
+        anchors = project_many(page, page_client(app), np.array([h.position for h in labels], float))
         diff = (np.abs(with_ - without).max(axis=2) > 30).astype(np.uint8)
         diff[:, int(panel_left(page)) - 10:] = 0
         diff = cv2.dilate(diff, np.ones((3, 3), np.uint8), iterations=2)
@@ -264,7 +218,12 @@ def _label_blobs(app: Session, page, tries: int = 6) -> list[tuple[int, int, int
                 blobs.append((int(x), int(y), int(w), int(h)))
         moved = not np.allclose(before, _camera_pose(app, page), atol=1e-6)
         if still_without and still_with and not moved and len(blobs) == len(labels):
-            break
+            return blobs
+    debug = Path(tempfile.gettempdir()) / "globloc_label_blobs"  # what the last try saw, to look at
+    debug.mkdir(exist_ok=True)
+    for name, rgb in (("without", without), ("with", with_)):
+        cv2.imwrite(str(debug / f"{name}.png"), rgb[:, :, ::-1].astype(np.uint8))
+    print(f"label blobs: stills {still_without}/{still_with}, camera moved {moved}, anchors {anchors.round()}")
     return blobs
 
 
@@ -275,7 +234,7 @@ def test_labels_never_overlap_each_other_or_the_selection_ring(app: Session, pag
     for i, (x0, y0, w0, h0) in enumerate(blobs):
         for x1, y1, w1, h1 in blobs[i + 1:]:
             assert x0 + w0 <= x1 or x1 + w1 <= x0 or y0 + h0 <= y1 or y1 + h1 <= y0
-    client = _client(app, page)
+    client = page_client(app)
     k = app.state.selected
     x, y, _ = app.state.candidates[k].pose
     centre = project_many(page, client, np.array([x, y, 0.0]))[0]
@@ -288,7 +247,7 @@ def test_labels_never_overlap_each_other_or_the_selection_ring(app: Session, pag
 
 def test_a_manual_pose_on_a_candidate_merges_into_it(app: Session, page) -> None:
     n = len(app.state.candidates)
-    client = _client(app, page)
+    client = page_client(app)
     x, y, yaw = app.state.candidates[0].pose
     page.get_by_role("button", name="Set pose (2 clicks)").click()
     settle(page)
@@ -319,7 +278,7 @@ def test_keys_select_export_and_leave_the_click_mode(app: Session, page) -> None
 
 
 def test_zoom_to_the_selected_candidate_and_back(app: Session, page) -> None:
-    client = _client(app, page)
+    client = page_client(app)
     whole = float(np.linalg.norm(np.asarray(client.camera.position) - np.asarray(client.camera.look_at)))
     page.get_by_role("button", name="Zoom to selected").click()
     wait_until(lambda: np.linalg.norm(np.asarray(client.camera.position) - np.asarray(client.camera.look_at))
@@ -337,7 +296,7 @@ def test_a_reload_shows_everything_again(app: Session, page) -> None:
     page.reload()
     page.get_by_text("▶#2").wait_for(timeout=30000)
     assert page.get_by_role("combobox", name="Candidate").input_value() == "#2"
-    client = _client(app, page)
+    client = page_client(app)
     wait_until(lambda: client.camera.update_timestamp > 0, what="the page's camera")
     settle(page)
     pts, classes = beam_fit(app.state.prepared, app.state.used_scans, app.state.candidates[1].pose,
@@ -345,4 +304,5 @@ def test_a_reload_shows_everything_again(app: Session, page) -> None:
     uv = project_many(page, client, np.column_stack([pts, np.full(len(pts), 0.03)]))
     keep = (uv[:, 0] > 320) & (uv[:, 0] < panel_left(page)) & (uv[:, 1] > 160) & (uv[:, 1] < 768)
     assert keep.sum() > 20 and fit_colour_near(screenshot_rgb(page), uv[keep], classes[keep]) > 0.6
-    assert len(_label_blobs(app, page)) == len(app.state.candidates)
+    blobs = _label_blobs(app, page)
+    assert len(blobs) == len(app.state.candidates), blobs

@@ -8,74 +8,36 @@ button searches the first one alone.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.gui_harness import (
+    close_notices,
+    demo_present,
+    fit_colour_near,
+    in_view,
+    open_folder,
+    page_client,
+    panel_left,
+    project_many,
+    screenshot_rgb,
+    settle,
+)
+
 pytestmark = pytest.mark.e2e
 
-CHROMIUM = Path("/usr/bin/chromium")
-if not CHROMIUM.is_file():
-    pytest.skip("Debian chromium is not installed at /usr/bin/chromium", allow_module_level=True)
-sync_api = pytest.importorskip("playwright.sync_api")
-
-from app.cli import DEMO_MAP, DEMO_SCAN  # noqa: E402
-from app.server import GloblocApp, start  # noqa: E402
+from app.cli import DEMO_MAP  # noqa: E402
 from app.session import Session  # noqa: E402
 from localizer import load_map  # noqa: E402
 from localizer.api import beam_fit  # noqa: E402
 from localizer.rank import BEAM_THROUGH  # noqa: E402
 from localizer.scans import to_echo_yaml  # noqa: E402
 from tests.synth import raycast  # noqa: E402
-from tests.test_gui_e2e import (  # noqa: E402
-    ARGS,
-    in_view,
-    open_folder,
-    panel_left,
-    project_many,
-    screenshot_rgb,
-    settle,
-    stop,
-    wait_until,
-)
-from tests.test_gui_task import close_notices, fit_colour_near  # noqa: E402
 
-if not (DEMO_MAP.is_file() and DEMO_SCAN.is_file()):
+if not demo_present():
     pytest.skip("the bundled demo is missing", allow_module_level=True)
-
-
-@pytest.fixture(scope="module")
-def hub() -> Iterator[GloblocApp]:
-    application = start(DEMO_MAP, [DEMO_SCAN], port=0)
-    yield application
-    stop(application)
-
-
-@pytest.fixture(scope="module")
-def page(hub: GloblocApp) -> Iterator[object]:
-    with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        context = browser.new_context(viewport={"width": 1366, "height": 768})
-        pg = context.new_page()
-        pg.goto(f"http://127.0.0.1:{hub.server.get_port()}")
-        pg.get_by_role("button", name="Run search").wait_for(timeout=30000)
-        yield pg
-        browser.close()
-
-
-@pytest.fixture(scope="module")
-def app(hub: GloblocApp, page) -> Session:
-    """The page's tab: its session (state, panels, scene)."""
-    return hub.newest()
-
-
-def _client(app: Session):
-    wait_until(lambda: bool(app.server.get_clients()), what="a connected client")
-    client = max(app.server.get_clients().values(), key=lambda c: c.client_id)
-    wait_until(lambda: client.camera.update_timestamp > 0, what="the page's camera")
-    return client
 
 
 def _row(page, k: int) -> str:
@@ -108,7 +70,7 @@ def test_the_selected_scan_is_coloured_by_fit_with_a_legend(app: Session, page) 
     legend = page.get_by_text("Scan at #2, ", exact=False)
     legend.wait_for(timeout=10000)
     assert f"{n_through} through a wall" in legend.inner_text()
-    client = _client(app)
+    client = page_client(app)
     settle(page)
     uv = project_many(page, client, np.column_stack([pts, np.full(len(pts), 0.03)]))
     keep = (uv[:, 0] > 320) & (uv[:, 0] < panel_left(page)) & (uv[:, 1] > 160) & (uv[:, 1] < 768)

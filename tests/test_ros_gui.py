@@ -32,8 +32,9 @@ from localizer.export import covariance_6x6, ros2_pub_command  # noqa: E402
 from localizer.geometry import quaternion_to_yaw, wrap_angle  # noqa: E402
 from localizer.ros import RosConfig, RosLink  # noqa: E402
 from localizer.scans import read_scans  # noqa: E402
-from tests.ros_fixtures import INTEL_LOG, FakeRobot, claim_domain, wait_until  # noqa: E402
-from tests.test_gui_e2e import ARGS, CHROMIUM, dismiss_webgl_notice, open_folder, sync_api  # noqa: E402
+from tests.gui_harness import ARGS, CHROMIUM, dismiss_webgl_notice, open_folder, sync_api  # noqa: E402
+from tests.ros_fixtures import INTEL_LOG, FakeRobot, claim_domain  # noqa: E402
+from tests.wait import wait_until  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -30,7 +30,8 @@ from localizer.ros import RosConfig, RosLink  # noqa: E402
 from localizer.scans import read_scans  # noqa: E402
 from localizer.scans.pointcloud import CloudConfig  # noqa: E402
 from localizer.simulate import random_free_poses  # noqa: E402
-from tests.ros_fixtures import DEPOT, INTEL_LOG, FakeRobot, claim_domain, lidar_16, wait_until  # noqa: E402
+from tests.ros_fixtures import DEPOT, INTEL_LOG, FakeRobot, claim_domain, lidar_16  # noqa: E402
+from tests.wait import wait_until  # noqa: E402
 
 SCAN_INDEX = 15  # odd: not used to build the demo map
 
