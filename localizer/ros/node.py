@@ -30,8 +30,8 @@ from ..hypotheses import Candidate
 from ..maps import OccupancyMap
 from ..scans.cloudbag import lidar_height
 from ..scans.laserscan import LaserScan
+from ..scans.odom import attach_odometry, odometry_track
 from ..scans.odom import odometry_pose as odom_from_message
-from ..scans.odom import odometry_track
 from ..scans.pointcloud import CloudConfig, cloud_to_scan, pointcloud2_xyz
 from ..scans.tf import _add_transforms, _lidar_mount, _StaticTf
 from .convert import fill_message, grid_from_message, pose_message_values, scan_from_message, stamp_seconds
@@ -278,19 +278,16 @@ class RosLink:
         return self._completed(kept)
 
     def _completed(self, kept: list[LaserScan]) -> list[LaserScan]:
+        """``kept`` with the mount ``/tf_static`` gives and the odometry topic's poses (as a bag's)."""
         with self._lock:
             odom = list(self._odom)
             warnings: list[str] = []
             mounts = ({s.frame_id: _lidar_mount(self._static_tf, s.frame_id, "/tf_static", warnings) for s in kept}
                       if self._static_tf.parent else {})
+        out = [s if mounts.get(s.frame_id) is None else dataclasses.replace(s, T_base_lidar=mounts[s.frame_id])
+               for s in kept]
         track = odometry_track(odom, f"{self.config.odom_topic} (nav_msgs/Odometry)")
-        out = []
-        for s in kept:
-            mount = mounts.get(s.frame_id)
-            pose = track.at(s.stamp) if track is not None else None
-            out.append(dataclasses.replace(s, T_base_lidar=mount if mount is not None else s.T_base_lidar,
-                                           odom_pose=pose, odom_source=track.source if pose and track else ""))
-        return out
+        return out if track is None else attach_odometry(out, track, self.config.odom_topic)[0]
 
     def wait(self, scans: int = 1, need_map: bool = True, timeout: float = 30.0) -> bool:
         """Block until a map (if ``need_map``) and ``scans`` scans arrived; ``False`` on timeout."""
