@@ -11,10 +11,13 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .cli import _OUT, _add_model_args, _settings, add_limit_args, apply_limit_args
 from .errors import ConfigError, LocalizerError
+
+if TYPE_CHECKING:
+    from .fileio import Target
 
 SHARED_LOGS = Path("../shared/data/logs")
 DEFAULT_BENCH_LOGS = [
@@ -35,7 +38,10 @@ def add_bench_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
     bench.add_argument("--log", type=Path, action="append", help="CARMEN log (repeat); default: the four shared logs")
     bench.add_argument("--cases", type=int, default=20, help="random odd scans per log (20)")
     bench.add_argument("--seed", type=int, default=0)
-    bench.add_argument("--out-dir", type=Path, default=Path("bench_out"), help="where maps are saved")
+    bench.add_argument("--out-dir", type=Path, default=Path("bench_out"),
+                       help="where the logs' maps are saved, as LOGNAME.yaml/.pgm (bench_out)")
+    bench.add_argument("--force", action="store_true",
+                       help="let --out-dir and --json replace files that globloc did not write (never an input)")
     bench.add_argument("--sim-map", type=Path, action="append", default=None,
                        help="map_server YAML to localize ray-cast scans in (repeat); "
                             "default with --compare: MIT Building 31 and the Nav2 depot")
@@ -61,7 +67,6 @@ def add_bench_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
 def cmd_bench(args: argparse.Namespace) -> int:
     """``globloc bench`` (the variants and drives benches are flags of it)."""
     from .bench import run_bench
-    from .fileio import check_target
 
     apply_limit_args(args)
     logs = [] if args.no_logs else (args.log or DEFAULT_BENCH_LOGS)
@@ -82,7 +87,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _bench_drives(args, logs)
     if args.before:
         raise ConfigError("--before goes with --variants")
-    target = check_target(args.json) if args.json else None  # fail before the bench, not after
+    check_out_dir(args.out_dir, logs, sim_maps, args.force)
+    target = _json_target(args, logs, sim_maps)  # fail before the bench, not after
     text, doc = run_bench(logs, args.out_dir, args.cases, args.seed, _settings(args),
                           sim_maps=sim_maps, compare=args.compare, exhaustive=args.exhaustive)
     _OUT.print(text)
@@ -90,6 +96,44 @@ def cmd_bench(args: argparse.Namespace) -> int:
         _write_json(args.json, {"command": sys.argv, **doc})
     _OUT.flush()
     return 0
+
+
+def _inputs(logs: Sequence[Path], sim_maps: Sequence[Path]) -> list[tuple[str, Path]]:
+    from .cli import input_files
+
+    return [("--log", Path(log)) for log in logs] + [i for m in sim_maps for i in input_files(Path(m), [])]
+
+
+def _json_target(args: argparse.Namespace, logs: Sequence[Path], sim_maps: Sequence[Path]) -> Target | None:
+    """``--json FILE`` checked: a bench JSON of globloc's, an empty or a new file (`localizer.fileio.Guard`)."""
+    from .fileio import Guard, check_target, is_bench_json
+
+    if not args.json:
+        return None
+    return check_target(args.json, guard=Guard(is_bench_json, "bench JSON", _inputs(logs, sim_maps), args.force))
+
+
+def check_out_dir(out_dir: Path, logs: Sequence[Path], sim_maps: Sequence[Path], force: bool) -> None:
+    """Raise `OutputError` when saving a log's map under ``out_dir`` would replace a user's file.
+
+    The YAML may be replaced when `localizer.maps.save_map` wrote it, the PGM when that
+    YAML names it (a PGM alone says nothing of who wrote it); see `localizer.fileio.Guard`.
+    """
+    from .bench import building_name
+    from .fileio import Guard, check_target, is_saved_map_yaml, open_regular
+
+    inputs = _inputs(logs, sim_maps)
+    for log in logs:
+        name = building_name(Path(log))
+        yaml_path, pgm_path = out_dir / f"{name}.yaml", out_dir / f"{name}.pgm"
+        check_target(yaml_path, guard=Guard(is_saved_map_yaml, "map YAML", inputs, force))
+        try:
+            with open_regular(yaml_path) as raw:
+                head = raw.read(4096)
+        except (OSError, ValueError):
+            head = b""
+        names_pgm = is_saved_map_yaml(head) and head.startswith(f"image: {pgm_path.name}\n".encode())
+        check_target(pgm_path, guard=Guard(lambda _, ok=names_pgm: ok, "map image", inputs, force))
 
 
 def _write_json(path: Path, doc: dict[str, Any]) -> None:
@@ -103,13 +147,12 @@ def _write_json(path: Path, doc: dict[str, Any]) -> None:
 def _bench_variants(args: argparse.Namespace, logs: Sequence[Path]) -> int:
     """``globloc bench --variants``: the variant table after (and before) issue 8's verdicts."""
     from .bench.variants import VARIANTS, echo_case, format_variants, run_variants, variant_rows
-    from .fileio import check_target
 
     names = list(VARIANTS) if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
     unknown = [v for v in names if v not in VARIANTS]
     if unknown or not names:
         raise ConfigError(f"--variants: unknown {', '.join(unknown) or 'empty list'}; pick from {', '.join(VARIANTS)}")
-    target = check_target(args.json) if args.json else None
+    target = _json_target(args, logs, [])
     after, before = run_variants(logs, args.cases, args.seed, _settings(args), names, args.before, echo_case)
     tables = {"after": variant_rows(after)} | ({"before": variant_rows(before)} if before else {})
     for name, rows in tables.items():
@@ -128,9 +171,9 @@ def _bench_variants(args: argparse.Namespace, logs: Sequence[Path]) -> int:
 def _bench_drives(args: argparse.Namespace, logs: Sequence[Path]) -> int:
     """``globloc bench --drives``: one scan against a short drive (`localizer.bench.drives`)."""
     from .bench.drives import run_drive_bench
-    from .fileio import check_target
 
-    target = check_target(args.json) if args.json else None
+    check_out_dir(args.out_dir, logs, [], args.force)
+    target = _json_target(args, logs, [])
     text, doc = run_drive_bench(logs, args.out_dir, args.cases, args.seed, _settings(args))
     _OUT.print(text)
     if target is not None:

@@ -27,6 +27,7 @@ from .choices import CALIBRATIONS, LOSSES, METHODS
 from .errors import ConfigError, LocalizerError, OutputError, format_error, one_line
 
 if TYPE_CHECKING:  # the rest loads when a command runs, so that a bad flag answers at once
+    from .fileio import Guard
     from .hypotheses import Hypotheses
     from .maps import OccupancyMap
     from .prepared import PreparedMap
@@ -137,6 +138,8 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     loc.add_argument("--out", type=Path,
                      help="write the best pose as PoseWithCovarianceStamped YAML (a regular file only: a "
                           "symlink is written through, a missing folder is created)")
+    loc.add_argument("--force", action="store_true",
+                     help="let --out replace an existing file that globloc did not write (never an input)")
     loc.add_argument("--no-cache", action="store_true",
                      help="neither read nor write the prepared-map cache (see globloc prepare)")
     _add_model_args(loc)
@@ -161,7 +164,12 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
 
 
 class _Stdout:
-    """Lines for stdout, dropped quietly once its reader has gone (a closed pipe)."""
+    """Lines for stdout, dropped quietly once its reader has gone (a closed pipe).
+
+    Any other write error (``> /dev/full``: no space left) is an `OutputError`, one line and
+    exit 2; stdout is then pointed at /dev/null, so that the interpreter's flush at exit
+    adds nothing.
+    """
 
     gone = False
 
@@ -172,6 +180,8 @@ class _Stdout:
             print(text)
         except BrokenPipeError:
             self.close()
+        except OSError as err:
+            self._failed(err)
 
     def flush(self) -> None:
         if not self.gone:
@@ -179,6 +189,19 @@ class _Stdout:
                 sys.stdout.flush()
             except BrokenPipeError:
                 self.close()
+            except OSError as err:
+                self._failed(err)
+
+    def _failed(self, err: OSError) -> None:
+        self.close()
+        raise OutputError(f"stdout: cannot write the output ({err.strerror or err})") from err
+
+    def settle(self) -> None:
+        """Flush what is left, silently (after an error has been reported)."""
+        with contextlib.suppress(OSError, ValueError):
+            sys.stdout.flush()
+            return
+        self.close()
 
     def close(self) -> None:
         """Point fd 1 at /dev/null, so that no later flush (the interpreter's at exit) fails."""
@@ -192,8 +215,14 @@ class _Stdout:
 _OUT = _Stdout()
 
 
+def _err(text: str) -> None:
+    """One line on stderr; a stderr that is closed or full is no reason to fail."""
+    with contextlib.suppress(OSError, ValueError):
+        print(text, file=sys.stderr, flush=True)
+
+
 def _warn(text: str) -> None:
-    print(f"globloc: warning: {one_line(text)}", file=sys.stderr)
+    _err(f"globloc: warning: {one_line(text)}")
 
 
 def _print_human(hyps: Hypotheses) -> None:
@@ -247,6 +276,41 @@ def _prepared_for(grid: OccupancyMap, settings: Settings) -> OccupancyMap | Prep
     return prepared
 
 
+def input_files(map_path: Path | None, scans: Sequence[Path] | None) -> list[tuple[str, Path]]:
+    """``(flag, path)`` of a command's input files: the map YAML, its image, and the scans.
+
+    For `localizer.fileio.Guard`: an output never replaces one of them. The image is named
+    as the map YAML names it; a YAML that does not parse adds nothing (loading it fails).
+    """
+    from .fileio import read_limited
+    from .maps import parse_map_yaml
+
+    found = [("--scan", Path(p)) for p in scans or ()]
+    if map_path is None:
+        return found
+    found.append(("--map", Path(map_path)))
+    with contextlib.suppress(LocalizerError, UnicodeDecodeError):
+        fields = parse_map_yaml(read_limited(Path(map_path), "map YAML", "record_bytes", ConfigError).decode(),
+                                str(map_path))
+        image = Path(fields["image"])
+        found.append(("--map's image", image if image.is_absolute() else Path(map_path).parent / image))
+    return found
+
+
+def pose_guard(args: argparse.Namespace) -> Guard:
+    """What ``--out`` may replace: a pose file of globloc's, not an input (`localizer.fileio.Guard`)."""
+    from .fileio import Guard, is_pose_yaml
+
+    return Guard(is_pose_yaml, "pose file", input_files(args.map, args.scan), bool(getattr(args, "force", False)))
+
+
+def _doubt(hyps: Hypotheses) -> str:
+    """Why the tool doubts its best pose, in a few words, or ``""`` when it does not."""
+    doubts = [*(["not consistent with this map"] if hyps.consistency_reasons else []),
+              *(["ambiguous"] if hyps.ambiguity_reasons else [])]
+    return " and ".join(doubts)
+
+
 def _cmd_localize(args: argparse.Namespace) -> int:
     from .api import localize
     from .export import candidate_pose_yaml, write_pose_yaml
@@ -257,7 +321,8 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     apply_limit_args(args)
     settings = _settings(args)
     lidar = check_lidar_pose("--lidar-pose", args.lidar_pose) if args.lidar_pose else None
-    target = check_target(args.out) if args.out else None  # fail before the search, not after
+    guard = pose_guard(args) if args.out else None
+    target = check_target(args.out, guard=guard) if args.out else None  # fail before the search, not after
     from .ros.cli import cloud_config, finish_ros, ros_inputs
 
     link = None
@@ -287,11 +352,14 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         _print_human(hyps)
     if args.out:
         text = candidate_pose_yaml(hyps.best, f"not writing {args.out}: candidate #1", grid.frame_id)
+        check_target(args.out, guard=guard)  # again: a file may have appeared there during the search
         write_pose_yaml(args.out, text)
         if target is not None and target.missing_folder is not None:
-            print(f"globloc: note: created folder {one_line(str(target.missing_folder))}", file=sys.stderr)
+            _err(f"globloc: note: created folder {one_line(str(target.missing_folder))}")
         if not args.json:
-            _OUT.print(f"wrote {args.out}; publish it with:")
+            doubt = _doubt(hyps)
+            warning = f"WARNING: the tool doubts this pose ({doubt}), check it before you " if doubt else ""
+            _OUT.print(f"wrote {args.out}; {warning}publish it with:")
             msg_type = "geometry_msgs/msg/PoseWithCovarianceStamped"
             _OUT.print(f'  ros2 topic pub --once /initialpose {msg_type} "$(cat {args.out})"')
     if link is not None:
@@ -353,7 +421,8 @@ def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCo
         try:
             return handlers[args.command](args)
         except LocalizerError as err:
-            print(f"globloc: error: {format_error(err)}", file=sys.stderr)
+            _OUT.settle()
+            _err(f"globloc: error: {format_error(err)}")
             return 2
         except BrokenPipeError:
             _OUT.close()
@@ -361,13 +430,13 @@ def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCo
         except KeyboardInterrupt:
             return 130
         except MemoryError:
-            print("globloc: error: out of memory (lower a --max-* limit, or free memory)", file=sys.stderr)
+            _err("globloc: error: out of memory (lower a --max-* limit, or free memory)")
             return 2
         except Exception as err:
             if os.environ.get("GLOBLOC_DEBUG"):
                 raise
-            print(f"globloc: error: {format_error(err)}; please report it (GLOBLOC_DEBUG=1 shows the traceback)",
-                  file=sys.stderr)
+            _OUT.settle()
+            _err(f"globloc: error: {format_error(err)}; please report it (GLOBLOC_DEBUG=1 shows the traceback)")
             return 1
         finally:
             limits.configure(previous)

@@ -21,17 +21,30 @@ What `atomic_write` does with the path it is given:
 * **stale temporary files**: temporaries are named ``.NAME.PID.RANDOM.globloc-tmp``; before
   writing, those of the same target left by a process that no longer runs (or older than
   `STALE_AFTER_S`) are removed.
+
+What a command may *replace* (`Guard`, the one rule for every file a user names: ``--out``,
+``serve --out``, ``bench --out-dir`` and ``--json``): never a file that is an input of the same
+command (the same file by device and inode, through any symlink or hard link, or a file
+inside an input folder), even with ``--force``; and an existing file only when globloc
+wrote it (its content says so: `is_pose_yaml`, `is_saved_map_yaml`, ...) or it is empty,
+unless ``--force`` is given. A typo of tab completion then costs an error line, not a map.
+
+Reading: `open_regular` opens a file only when it is a regular one (a FIFO would block
+``open`` forever, ``/dev/zero`` never ends), and `read_limited` reads one within a limit.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import stat
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 from . import limits
 from .errors import LocalizerError, OutputError
@@ -77,10 +90,33 @@ class Target:
     missing_folder: Path | None
 
 
-def check_target(path: str | os.PathLike[str], create_parents: bool = True) -> Target:
+OWN_PROBE_BYTES = 64 << 10
+"""How much of an existing file `Guard` reads to recognise it as globloc's (its own files are smaller)."""
+
+
+@dataclass(frozen=True)
+class Guard:
+    """What a writer must not replace (the rule in the module docstring).
+
+    Attributes
+    ----------
+    ours : recognises, from the first `OWN_PROBE_BYTES` of a file, one that this writer wrote.
+    what : what the writer writes, for the message ("pose file").
+    inputs : ``(flag, path)`` of the command's inputs, never replaced (``("--map", m.yaml)``).
+    force : replace an existing file that is not globloc's (``--force``); never an input.
+    """
+
+    ours: Callable[[bytes], bool]
+    what: str
+    inputs: Sequence[tuple[str, Path]] = ()
+    force: bool = False
+
+
+def check_target(path: str | os.PathLike[str], create_parents: bool = True, guard: Guard | None = None) -> Target:
     """Check that ``path`` may be written, without writing; raise `OutputError` if not.
 
-    Run it before long work, so that a bad ``--out`` fails at once.
+    Run it before long work, so that a bad ``--out`` fails at once; with ``guard``, an
+    existing file is replaced only as `Guard` allows.
     """
     given = Path(path)
     real = Path(os.path.realpath(given))
@@ -112,7 +148,76 @@ def check_target(path: str | os.PathLike[str], create_parents: bool = True) -> T
         missing = folder
     elif not folder.is_dir():
         raise OutputError(f"{given}: {folder} is not a folder")
+    if guard is not None:
+        _check_replace(given, real, st, guard)
     return Target(given, real, missing)
+
+
+def _check_replace(given: Path, real: Path, st: os.stat_result | None, guard: Guard) -> None:
+    """Raise `OutputError` when ``guard`` forbids replacing ``real`` (``st``: its stat, or ``None``)."""
+    for flag, source in guard.inputs:
+        if _same_or_inside(real, st, Path(source)):
+            raise OutputError(f"{given}: is an input of this command ({flag} {source}); "
+                              "not replacing it (pick another file)")
+    if st is None or st.st_size == 0 or guard.force:
+        return
+    why = None
+    if st.st_uid != os.geteuid():
+        why = f"owned by another user (uid {st.st_uid})"
+    elif not st.st_mode & 0o222:
+        why = "read-only"
+    elif not guard.ours(_probe(real)):
+        why = f"not a {guard.what} that globloc wrote"
+    if why is not None:
+        raise OutputError(f"{given}: exists and is {why}; not replacing it (--force replaces it)")
+
+
+def _same_or_inside(real: Path, st: os.stat_result | None, source: Path) -> bool:
+    """Whether the file ``real`` is the input ``source``, or lies inside the input folder ``source``."""
+    try:
+        src = os.stat(source)
+    except (OSError, ValueError):
+        return False
+    if stat.S_ISDIR(src.st_mode):
+        return Path(os.path.realpath(source)) in real.parents
+    return st is not None and (st.st_dev, st.st_ino) == (src.st_dev, src.st_ino)
+
+
+def _probe(real: Path) -> bytes:
+    """The head of an existing regular file, or ``b""`` when it cannot be read (then it is not ours)."""
+    try:
+        with open_regular(real) as raw:
+            return raw.read(OWN_PROBE_BYTES + 1)
+    except (OSError, ValueError):
+        return b""
+
+
+_N = r"[-+]?(?:[0-9][0-9.eE+-]*|\.inf|\.nan)"  # a YAML float or int
+_POSE_YAML = re.compile(
+    r"header:\n  stamp:\n    sec: [0-9]+\n    nanosec: [0-9]+\n  frame_id: \"[A-Za-z0-9_./-]*\"\n"
+    rf"pose:\n  pose:\n    position:\n(?:      [xyz]: {_N}\n){{3}}"
+    rf"    orientation:\n(?:      [xyzw]: {_N}\n){{4}}"
+    r"  covariance: \[[-+0-9.eEinfa,\s]*\]\n"
+)
+_MAP_YAML = re.compile(
+    rf"image: [^\n/]+\.pgm\nmode: trinary\nresolution: {_N}\norigin: \[{_N}, {_N}, {_N}\]\nnegate: 0\n"
+    r"occupied_thresh: 0\.65\nfree_thresh: 0\.196\n"
+)
+
+
+def is_pose_yaml(head: bytes) -> bool:
+    """Whether ``head`` is a whole pose file as globloc writes it (`localizer.export.pose_with_covariance_yaml`)."""
+    return _POSE_YAML.fullmatch(head.decode("ascii", "replace")) is not None
+
+
+def is_saved_map_yaml(head: bytes) -> bool:
+    """Whether ``head`` is a whole map YAML as `localizer.maps.save_map` writes it (``bench --out-dir``)."""
+    return _MAP_YAML.fullmatch(head.decode("ascii", "replace")) is not None
+
+
+def is_bench_json(head: bytes) -> bool:
+    """Whether ``head`` begins a ``globloc bench --json`` file (``{"command": [...``)."""
+    return head.startswith(b'{"command": [')
 
 
 def _in_kernel_tree(path: Path) -> bool:
@@ -133,14 +238,15 @@ def _links(path: Path) -> list[Path]:
     return hops
 
 
-def atomic_write(path: str | os.PathLike[str], content: bytes, *, create_parents: bool = True) -> Path:
+def atomic_write(path: str | os.PathLike[str], content: bytes, *, create_parents: bool = True,
+                 guard: Guard | None = None) -> Path:
     """Write ``content`` to ``path`` atomically, as a regular file (see the module docstring).
 
     Returns ``path`` (as a `Path`). Raises `OutputError` for a path that is not to be
-    written and `OSError` when writing fails (the old file is then untouched and no
-    temporary file is left).
+    written (or, with ``guard``, not to be replaced) and `OSError` when writing fails (the
+    old file is then untouched and no temporary file is left).
     """
-    target = check_target(path, create_parents)
+    target = check_target(path, create_parents, guard)
     real = target.real
     if target.missing_folder is not None:
         real.parent.mkdir(parents=True, exist_ok=True)
@@ -215,14 +321,37 @@ def is_file(path: Path, what: str, error: type[LocalizerError]) -> bool:
         raise error(f"{path}: cannot read {what} ({getattr(err, 'strerror', None) or err})") from err
 
 
+def open_regular(path: str | os.PathLike[str]) -> BinaryIO:
+    """``open(path, "rb")``, for a regular file only; else `ValueError` naming what it is.
+
+    Opened without blocking and checked on the open descriptor, so that a FIFO (whose
+    ``open`` would wait for a writer forever) or a device swapped in after a ``stat`` is
+    refused, never read.
+    """
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            kind = next((k for test, k in _KINDS if test(mode)), "a special file")
+            raise ValueError(f"not a regular file but {kind}")
+        os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
 def read_limited(path: Path, what: str, limit: str, error: type[LocalizerError]) -> bytes:
-    """The bytes of a file, refused (as ``error``) when over the limit named ``limit`` (`localizer.limits`)."""
+    """The bytes of a regular file, refused (as ``error``) when over the limit named ``limit`` (`localizer.limits`)."""
     most = getattr(limits.active(), limit)
     try:
-        size = path.stat().st_size
-        if size > most:
-            raise error(f"{path}: {what} file has {size} bytes, {limits.over(limit, 'bytes')}")
-        with path.open("rb") as raw:
-            return raw.read(most + 1)
-    except OSError as err:
-        raise error(f"{path}: cannot read {what} ({err.strerror or err})") from err
+        with open_regular(path) as raw:
+            size = os.fstat(raw.fileno()).st_size
+            if size > most:
+                raise error(f"{path}: {what} file has {size} bytes, {limits.over(limit, 'bytes')}")
+            data = raw.read(most + 1)
+    except (OSError, ValueError) as err:
+        raise error(f"{path}: cannot read {what} ({getattr(err, 'strerror', None) or err})") from err
+    if len(data) > most:  # grew while read
+        raise error(f"{path}: {what} file has over {most} bytes, {limits.over(limit, 'bytes')}")
+    return data
