@@ -65,7 +65,10 @@ def add_serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
     serve.add_argument("--topic", default=None, help="LaserScan topic in a bag")
     serve.add_argument("--host", default="127.0.0.1", help="address to bind (default: localhost only)")
     serve.add_argument("--port", type=int, default=8080, help="port (the next free one if taken)")
-    serve.add_argument("--out", type=Path, default=None, help="also save each export to this file")
+    serve.add_argument("--out", type=Path, default=None,
+                       help="also save each export to this file (a pose file of globloc's, an empty or a new file)")
+    serve.add_argument("--force", action="store_true",
+                       help="let --out replace an existing file that globloc did not write (never an input)")
     add_ros_args(serve, headless=False)
     add_cloud_args(serve)
     cli.add_limit_args(serve)
@@ -74,6 +77,10 @@ def add_serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
 def run_serve(args: argparse.Namespace) -> int:
     """Start the browser tool; with no ``--map``, on the bundled demo map and scan."""
     cli.apply_limit_args(args)
+    if args.out is not None:  # before the server starts, not at the first export
+        from localizer.fileio import check_target
+
+        check_target(args.out, guard=cli.pose_guard(args.map or DEMO_MAP, [*(args.scan or []), DEMO_SCAN], args.force))
     if not check_address(args.host, args.port):
         print(f"globloc: warning: --host {args.host} is not loopback: anyone who can reach this machine on "
               f"port {args.port} can use the page (load files, run searches, export poses)",

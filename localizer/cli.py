@@ -297,11 +297,11 @@ def input_files(map_path: Path | None, scans: Sequence[Path] | None) -> list[tup
     return found
 
 
-def pose_guard(args: argparse.Namespace) -> Guard:
+def pose_guard(map_path: Path | None, scans: Sequence[Path] | None, force: bool) -> Guard:
     """What ``--out`` may replace: a pose file of globloc's, not an input (`localizer.fileio.Guard`)."""
     from .fileio import Guard, is_pose_yaml
 
-    return Guard(is_pose_yaml, "pose file", input_files(args.map, args.scan), bool(getattr(args, "force", False)))
+    return Guard(is_pose_yaml, "pose file", input_files(map_path, scans), force)
 
 
 def _doubt(hyps: Hypotheses) -> str:
@@ -321,7 +321,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     apply_limit_args(args)
     settings = _settings(args)
     lidar = check_lidar_pose("--lidar-pose", args.lidar_pose) if args.lidar_pose else None
-    guard = pose_guard(args) if args.out else None
+    guard = pose_guard(args.map, args.scan, args.force) if args.out else None
     target = check_target(args.out, guard=guard) if args.out else None  # fail before the search, not after
     from .ros.cli import cloud_config, finish_ros, ros_inputs
 

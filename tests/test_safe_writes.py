@@ -147,3 +147,21 @@ def test_bench_out_dir_replaces_its_own_map(tmp_path):
     with pytest.raises(Exception, match="house"):
         check_out_dir(out_dir, [log], [], force=False)
     check_out_dir(out_dir, [log], [], force=True)
+
+
+def test_serve_out_is_checked_before_the_server_starts(files):
+    """``serve --out`` follows the same rule, at once (the page would write there on Export)."""
+    import subprocess
+    import sys
+
+    tmp, map_path, scan_path = files
+    foreign = tmp / "notes.txt"
+    foreign.write_text("mine\n")
+    root = Path(__file__).resolve().parent.parent
+    for out, expect in ((map_path, "is an input of this command"), (foreign, "not a pose file that globloc wrote")):
+        done = subprocess.run(
+            [sys.executable, "-c", "import sys; from app.cli import main; sys.exit(main())", "serve",
+             "--map", str(map_path), "--scan", str(scan_path), "--port", "0", "--out", str(out)],
+            capture_output=True, text=True, timeout=60, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+        assert done.returncode == 2 and expect in done.stderr and done.stderr.count("\n") == 1, done.stderr
+    assert foreign.read_text() == "mine\n"
