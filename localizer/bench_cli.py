@@ -133,7 +133,15 @@ def check_out_dir(out_dir: Path, logs: Sequence[Path], sim_maps: Sequence[Path],
         except (OSError, ValueError):
             head = b""
         names_pgm = is_saved_map_yaml(head) and head.startswith(f"image: {pgm_path.name}\n".encode())
-        check_target(pgm_path, guard=Guard(lambda _, ok=names_pgm: ok, "map image", inputs, force))
+        check_target(pgm_path, guard=Guard(_known if names_pgm else _unknown, "map image", inputs, force))
+
+
+def _known(head: bytes) -> bool:
+    return True
+
+
+def _unknown(head: bytes) -> bool:
+    return False
 
 
 def _write_json(path: Path, doc: dict[str, Any]) -> None:

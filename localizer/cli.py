@@ -27,6 +27,7 @@ from .choices import CALIBRATIONS, LOSSES, METHODS
 from .errors import ConfigError, LocalizerError, OutputError, format_error, one_line
 
 if TYPE_CHECKING:  # the rest loads when a command runs, so that a bad flag answers at once
+    from .cache import MapCache
     from .fileio import Guard
     from .hypotheses import Hypotheses
     from .maps import OccupancyMap
@@ -342,10 +343,8 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
         first, last = args.span or (None, None)
         scans = select_span(scans, first, last, args.last_seconds)
-    from .cache import MapCache
-
-    hyps = localize(_prepared_for(grid, settings), scans, settings, T_base_lidar=lidar,
-                    cache=None if args.no_cache else MapCache.default())
+    cache = None if args.no_cache else _quiet_cache()
+    hyps = localize(_prepared_for(grid, settings), scans, settings, T_base_lidar=lidar, cache=cache)
     if args.json:
         _OUT.print(json.dumps(hyps.to_dict(), allow_nan=False))
     else:
@@ -365,7 +364,19 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     if link is not None:
         finish_ros(link, hyps, grid, args.publish)
     _OUT.flush()
+    if cache is not None and cache.problem():  # after the work, so that it never comes before an error
+        _warn(f"the prepared-map cache is skipped: {cache.problem()}")
     return 0
+
+
+def _quiet_cache() -> MapCache | None:
+    """The user's cache (`MapCache.default`), logging nothing: the command says what went wrong, once."""
+    import dataclasses
+
+    from .cache import MapCache
+
+    cache = MapCache.default()
+    return None if cache is None else dataclasses.replace(cache, quiet=True)
 
 
 def _cmd_prepare(args: argparse.Namespace) -> int:
@@ -378,9 +389,10 @@ def _cmd_prepare(args: argparse.Namespace) -> int:
     from .search.config import BnbConfig
 
     apply_limit_args(args)
-    cache = MapCache.default()
-    if cache is None:
+    if MapCache.default() is None:
         raise ConfigError("the cache is turned off (GLOBLOC_NO_CACHE is set): nothing to prepare")
+    cache = _quiet_cache()
+    assert cache is not None
     start = time.perf_counter()
     prepared = prepare(load_map(args.map), cache=cache)
     depth = tree_depth(prepared, BnbConfig())
@@ -390,7 +402,7 @@ def _cmd_prepare(args: argparse.Namespace) -> int:
     missing = [item for item in stored if cache.load(prepared.key, item) is None]
     if missing:
         raise OutputError(f"{cache.folder(prepared.key)}: could not keep {', '.join(missing)} in the cache "
-                          "(is the folder writable? GLOBLOC_CACHE_DIR sets another)")
+                          f"({cache.problem() or 'is the folder writable?'}; GLOBLOC_CACHE_DIR sets another)")
     _OUT.print(f"prepared {args.map} in {time.perf_counter() - start:.2f} s: {cache.folder(prepared.key)}")
     _OUT.flush()
     return 0

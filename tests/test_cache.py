@@ -33,7 +33,7 @@ def test_a_cached_map_gives_the_same_field_pyramids_and_result(tmp_path):
     pyr, free = _fill(first)
     folder = cache.folder(first.key)
     assert sorted(p.name for p in folder.iterdir()) == ["field.npz", f"free-all-{pyr.depth}.npz",
-                                                         f"pyramid-{pyr.depth}.npz"]
+                                                         "globloc-entry", f"pyramid-{pyr.depth}.npz"]
     again = prepare(grid, cache=cache)
     np.testing.assert_array_equal(again.field.distance, first.field.distance)
     pyr2, free2 = _fill(again)
@@ -115,7 +115,7 @@ def test_globloc_prepare_then_localize_reads_the_cache(tmp_path):
     done = _globloc("prepare", "static_maps/intel.yaml", env=env)
     assert done.returncode == 0 and done.stdout.startswith("prepared static_maps/intel.yaml in ")
     entries = list((tmp_path / "cache").iterdir())
-    assert len(entries) == 1 and len(list(entries[0].iterdir())) == 3
+    assert len(entries) == 1 and len(list(entries[0].iterdir())) == 4  # three items and the marker
     on = _globloc("localize", *demo, env=env)
     assert on.returncode == 0
     import json
