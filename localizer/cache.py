@@ -45,7 +45,7 @@ import numpy as np
 
 from . import limits
 from .errors import OutputError, one_line
-from .fileio import TEMP_SUFFIX, atomic_write, open_regular
+from .fileio import TEMP_SUFFIX, atomic_write, open_regular, read_capped
 
 FORMAT = 1
 """Version of what is stored; entries of another version are ignored (and evicted by age)."""
@@ -130,7 +130,7 @@ def read_npz(path: Path, most: int) -> dict[str, np.ndarray]:
         size = os.fstat(raw.fileno()).st_size
         if size > most:
             raise ValueError(f"{size} bytes, over {most}")
-        data = raw.read(most + 1)
+        data = read_capped(raw, most)
     with zipfile.ZipFile(io.BytesIO(data)) as zf:
         members = zf.infolist()
         if len(members) > _MEMBERS or sum(m.file_size for m in members) > most:

@@ -341,6 +341,29 @@ def open_regular(path: str | os.PathLike[str]) -> BinaryIO:
         raise
 
 
+def read_capped(raw: BinaryIO, most: int) -> bytes:
+    """The bytes of an open file up to ``most + 1`` (one more tells the caller it is over).
+
+    Read in steps from the size the file says it has, so that no buffer of ``most`` bytes
+    is allocated for a small file, and a file of unknown size (``/proc``: size 0) is
+    read no further than the cap.
+    """
+    try:
+        size = os.fstat(raw.fileno()).st_size
+    except (OSError, ValueError, AttributeError):
+        size = 0
+    chunks: list[bytes] = []
+    got, step = 0, min(size, most) + 1 if size else 1 << 16
+    while got <= most:
+        chunk = raw.read(min(step, most + 1 - got))
+        if not chunk:
+            break
+        chunks.append(chunk)
+        got += len(chunk)
+        step = 1 << 20
+    return chunks[0] if len(chunks) == 1 else b"".join(chunks)
+
+
 def read_limited(path: Path, what: str, limit: str, error: type[LocalizerError]) -> bytes:
     """The bytes of a regular file, refused (as ``error``) when over the limit named ``limit`` (`localizer.limits`)."""
     most = getattr(limits.active(), limit)
@@ -349,7 +372,7 @@ def read_limited(path: Path, what: str, limit: str, error: type[LocalizerError])
             size = os.fstat(raw.fileno()).st_size
             if size > most:
                 raise error(f"{path}: {what} file has {size} bytes, {limits.over(limit, 'bytes')}")
-            data = raw.read(most + 1)
+            data = read_capped(raw, most)
     except (OSError, ValueError) as err:
         raise error(f"{path}: cannot read {what} ({getattr(err, 'strerror', None) or err})") from err
     if len(data) > most:  # grew while read
