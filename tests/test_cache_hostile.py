@@ -18,7 +18,7 @@ import pytest
 
 from localizer import limits
 from localizer.api import localize
-from localizer.cache import FORMAT, MARKER, MapCache, read_npz
+from localizer.cache import FORMAT, MapCache
 from localizer.prepared import prepare
 from localizer.search.bnb import tree_depth
 from localizer.search.config import BnbConfig
@@ -26,6 +26,7 @@ from localizer.search.config import BnbConfig
 from .synth import raycast, room_map
 
 ROOT = Path(__file__).resolve().parent.parent
+MARKER = "globloc-entry"  # localizer.cache.MARKER (spelled out: the test must fail on the code before it)
 
 
 def _depth(prepared):
@@ -136,6 +137,8 @@ def test_an_array_header_larger_than_its_member_is_refused(tmp_path):
     path = tmp_path / "x.npz"
     with zipfile.ZipFile(path, "w") as zf:
         zf.writestr("distance.npy", header.getvalue() + bytes(64))
+    from localizer.cache import read_npz
+
     with pytest.raises(ValueError, match="bytes in a member"):
         read_npz(path, 1 << 20)
 

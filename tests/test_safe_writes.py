@@ -10,11 +10,16 @@ from pathlib import Path
 import pytest
 
 from localizer.cli import main
-from localizer.fileio import Guard, check_target, is_pose_yaml, is_saved_map_yaml
 from localizer.maps import save_map
 from localizer.scans import to_echo_yaml
 
 from .synth import raycast, room_map
+
+
+def is_pose_yaml(head: bytes) -> bool:
+    from localizer.fileio import is_pose_yaml
+
+    return is_pose_yaml(head)
 
 
 @pytest.fixture
@@ -108,6 +113,8 @@ def test_pose_recogniser_wants_the_whole_file():
 
 
 def test_guard_refuses_a_file_of_another_owner(tmp_path, monkeypatch):
+    from localizer.fileio import Guard, check_target
+
     path = tmp_path / "pose.yaml"
     path.write_text("x\n")
     monkeypatch.setattr(os, "geteuid", lambda: os.stat(path).st_uid + 1)
@@ -139,6 +146,8 @@ def test_bench_out_dir_replaces_its_own_map(tmp_path):
     log = _bench_log(tmp_path)
     out_dir = tmp_path / "maps"
     save_map(room_map(), out_dir / "house.yaml")
+    from localizer.fileio import is_saved_map_yaml
+
     assert is_saved_map_yaml((out_dir / "house.yaml").read_bytes())
     from localizer.bench_cli import check_out_dir
 
