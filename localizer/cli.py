@@ -22,8 +22,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 from . import limits
-from ._validate import check_lidar_pose
-from .choices import CALIBRATIONS, LOSSES, METHODS
+from .cli_args import _add_model_args as _add_model_args  # (re-exported: bench_cli and app.cli use them)
+from .cli_args import _lidar_pose
+from .cli_args import _settings as _settings
+from .cli_args import add_limit_args as add_limit_args
+from .cli_args import apply_limit_args as apply_limit_args
+from .cli_output import _OUT as _OUT
+from .cli_output import _err, _print_human, _warn
 from .errors import ConfigError, LocalizerError, OutputError, format_error, one_line
 
 if TYPE_CHECKING:  # the rest loads when a command runs, so that a bad flag answers at once
@@ -45,79 +50,6 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"globloc: error: {one_line(message)}\n")
 
 
-def _count(text: str) -> int:
-    """A limit's value: a positive integer (``_`` allowed, as in ``20_000_000``)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def add_limit_args(p: argparse.ArgumentParser) -> None:
-    """The ``--max-*`` flags, one per limit of `localizer.limits` (``serve`` adds them too)."""
-    g = p.add_argument_group("limits (see localizer/limits.py)")
-    for name in limits.NAMES:
-        g.add_argument(limits.flag(name), dest=f"limit_{name}", type=_count, default=None, metavar="N",
-                       help=f"({getattr(limits.DEFAULTS, name)})")
-
-
-def apply_limit_args(args: argparse.Namespace) -> None:
-    """Put the ``--max-*`` flags of ``args`` in force (`localizer.limits.configure`)."""
-    changes = {name: getattr(args, f"limit_{name}", None) for name in limits.NAMES}
-    limits.configure(**{k: v for k, v in changes.items() if v is not None})
-
-
-def _add_model_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("observation model")
-    g.add_argument("--sigma-r", type=float, default=None, help="range noise [m] (0.03)")
-    g.add_argument("--sigma-theta", type=float, default=None, help="beam angle noise [rad] (0.005)")
-    g.add_argument("--sigma-map", type=float, default=None, help="map uncertainty [m] (0.05)")
-    g.add_argument("--loss", choices=tuple(LOSSES), default=None)
-    s = p.add_argument_group("search")
-    s.add_argument("--method", choices=METHODS, default=None,
-                   help="search method: bnb (exact branch and bound, default) or grid (coarse grid + refinement)")
-    s.add_argument("--region", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"))
-    s.add_argument("--top-k", type=int, default=None, help="hypotheses to return (5)")
-    s.add_argument("--levels", type=int, default=None, help="refinement levels (5)")
-    s.add_argument("--xy-step", type=float, default=None, help="coarse grid step [m] (0.25)")
-    s.add_argument("--yaw-step", type=float, default=None, help="coarse heading step [deg] (4)")
-    v = p.add_argument_group("ranking and verdicts")
-    v.add_argument("--rank-pool", type=int, default=None,
-                   help="distinct poses the ray model re-ranks (16); 0: J alone ranks")
-    v.add_argument("--calibration", choices=CALIBRATIONS, default=None,
-                   help="covariance: cells (kappa H^-1, default), neff, or none (H^-1)")
-    v.add_argument("--no-stack-check", action="store_true",
-                   help="stack several scans without checking that the robot stood still")
-    v.add_argument("--stationary", action="store_true",
-                   help="stack the scans as taken standing still even when their odometry shows a drive")
-
-
-def _settings(args: argparse.Namespace) -> Settings:
-    """The `Settings` of the model and search flags (unset flags keep the defaults)."""
-    from .settings import Settings
-
-    options = {
-        "sigma_r": args.sigma_r,
-        "sigma_theta": args.sigma_theta,
-        "sigma_map": args.sigma_map,
-        "loss": args.loss,
-        "method": args.method,
-        "region": tuple(args.region) if args.region else None,
-        "top_k": args.top_k,
-        "levels": args.levels,
-        "xy_step": args.xy_step,
-        "yaw_step": math.radians(args.yaw_step) if args.yaw_step is not None else None,
-        "rank_pool": args.rank_pool,
-        "calibration": args.calibration,
-        "stack_enabled": False if args.no_stack_check else None,
-        "drive_stationary": True if args.stationary else None,
-    }
-    return Settings.from_options(**{k: v for k, v in options.items() if v is not None})
-
-
 def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> argparse.ArgumentParser:
     """The argument parser of every subcommand, plus ``extra_commands`` (the GUI's ``serve``)."""
     extra_commands = extra_commands or {}
@@ -127,9 +59,10 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     loc = sub.add_parser("localize", help="find the robot's pose in a map from laser scans")
     loc.add_argument("--map", type=Path, default=None, help="map_server YAML (required unless --ros)")
     loc.add_argument("--scan", type=Path, action="append", help="scan file (repeat; required unless --ros)")
-    loc.add_argument("--topic", default=None, help="LaserScan topic in a bag")
-    loc.add_argument("--lidar-pose", type=float, nargs=3, metavar=("X", "Y", "YAW"),
-                     help="base→lidar static transform [m, m, rad]")
+    loc.add_argument("--topic", default=None, help="LaserScan topic in a bag (default: the only one)")
+    loc.add_argument("--lidar-pose", nargs=3, metavar=("X", "Y", "YAW"),
+                     help="base→lidar static transform [m, m, rad; or say the yaw in deg: 90deg] "
+                          "(default: the scan file's, else 0 0 0)")
     loc.add_argument("--span", type=int, nargs=2, metavar=("FIRST", "LAST"),
                      help="use scans FIRST..LAST (1-based, inclusive, over all --scan files): a drive when "
                           "their odometry shows motion")
@@ -162,93 +95,6 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     for add_parser, _ in extra_commands.values():
         add_parser(sub)
     return parser
-
-
-class _Stdout:
-    """Lines for stdout, dropped quietly once its reader has gone (a closed pipe).
-
-    Any other write error (``> /dev/full``: no space left) is an `OutputError`, one line and
-    exit 2; stdout is then pointed at /dev/null, so that the interpreter's flush at exit
-    adds nothing.
-    """
-
-    gone = False
-
-    def print(self, text: str) -> None:
-        if self.gone:
-            return
-        try:
-            print(text)
-        except BrokenPipeError:
-            self.close()
-        except OSError as err:
-            self._failed(err)
-
-    def flush(self) -> None:
-        if not self.gone:
-            try:
-                sys.stdout.flush()
-            except BrokenPipeError:
-                self.close()
-            except OSError as err:
-                self._failed(err)
-
-    def _failed(self, err: OSError) -> None:
-        self.close()
-        raise OutputError(f"stdout: cannot write the output ({err.strerror or err})") from err
-
-    def settle(self) -> None:
-        """Flush what is left, silently (after an error has been reported)."""
-        with contextlib.suppress(OSError, ValueError):
-            sys.stdout.flush()
-            return
-        self.close()
-
-    def close(self) -> None:
-        """Point fd 1 at /dev/null, so that no later flush (the interpreter's at exit) fails."""
-        self.gone = True
-        with contextlib.suppress(OSError, ValueError, AttributeError):
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())
-            os.close(devnull)
-
-
-_OUT = _Stdout()
-
-
-def _err(text: str) -> None:
-    """One line on stderr; a stderr that is closed or full is no reason to fail."""
-    with contextlib.suppress(OSError, ValueError):
-        print(text, file=sys.stderr, flush=True)
-
-
-def _warn(text: str) -> None:
-    _err(f"globloc: warning: {one_line(text)}")
-
-
-def _print_human(hyps: Hypotheses) -> None:
-    out = _OUT.print
-    out(f"{'#':>2} {'x':>9} {'y':>9} {'yaw°':>7} {'σx':>7} {'σy':>7} {'σyaw°':>6} {'prob':>6} {'inl':>5}")
-    for k, c in enumerate(hyps.candidates, 1):
-        sig = c.sigmas
-        sx, sy, st = (f"{sig[0]:.3f}", f"{sig[1]:.3f}", f"{math.degrees(sig[2]):.2f}") if sig else ("-",) * 3
-        out(
-            f"{k:>2} {c.pose[0]:9.3f} {c.pose[1]:9.3f} {math.degrees(c.pose[2]):7.2f} "
-            f"{sx:>7} {sy:>7} {st:>6} {c.probability:6.3f} {c.inlier_fraction:5.2f}"
-        )
-    for reason in hyps.ambiguity_reasons:
-        out(f"AMBIGUOUS ({reason.code}): {reason.text}")
-    for reason in hyps.consistency_reasons:
-        out(f"NOT CONSISTENT WITH THIS MAP ({reason.code}): {reason.text}")
-    if hyps.moved and hyps.stack is not None:
-        out(f"MOVED: {hyps.stack.note}")
-    if hyps.motion is not None:
-        out(f"drive: {hyps.motion.note}; the poses are the last scan's")
-    if hyps.trusted:
-        out("verdict: trusted (one clear pose that explains the scan)")
-    t = hyps.timing
-    out(f"time: total {t['total_s']:.3f} s (EDT {t['edt_s']:.3f}, search {t['search_s']:.3f}, "
-        f"covariance {t['covariance_s']:.3f})")
 
 
 def _prepared_for(grid: OccupancyMap, settings: Settings) -> OccupancyMap | PreparedMap:
@@ -321,7 +167,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
     apply_limit_args(args)
     settings = _settings(args)
-    lidar = check_lidar_pose("--lidar-pose", args.lidar_pose) if args.lidar_pose else None
+    lidar = _lidar_pose(args.lidar_pose) if args.lidar_pose else None
     guard = pose_guard(args.map, args.scan, args.force) if args.out else None
     target = check_target(args.out, guard=guard) if args.out else None  # fail before the search, not after
     from .ros.cli import cloud_config, finish_ros, ros_inputs
@@ -348,7 +194,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     if args.json:
         _OUT.print(json.dumps(hyps.to_dict(), allow_nan=False))
     else:
-        _print_human(hyps)
+        _print_human(hyps, settings.hypotheses)
     if args.out:
         text = candidate_pose_yaml(hyps.best, f"not writing {args.out}: candidate #1", grid.frame_id)
         check_target(args.out, guard=guard)  # again: a file may have appeared there during the search
