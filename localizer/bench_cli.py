@@ -37,7 +37,7 @@ def add_bench_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
     bench = sub.add_parser("bench", help="success rate and timing on logs with corrected poses")
     bench.add_argument("--log", type=Path, action="append", help="CARMEN log (repeat); default: the four shared logs")
     bench.add_argument("--cases", type=int, default=20, help="random odd scans per log (20)")
-    bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument("--seed", type=int, default=0, help="random seed that picks the cases (0)")
     bench.add_argument("--out-dir", type=Path, default=Path("bench_out"),
                        help="where the logs' maps are saved, as LOGNAME.yaml/.pgm (bench_out)")
     bench.add_argument("--force", action="store_true",

@@ -141,3 +141,95 @@ def test_the_choices_the_parser_offers_are_the_library_s():
         CovarianceConfig(calibration=calibration)
     assert localizer.frames.__name__ == "localizer.frames"  # submodules after a bare import
     assert "localize" in dir(localizer)
+
+
+# --- issue 20, items 4 and 12: a doubted pose is said so; the table and every flag explained ----
+
+
+def test_a_doubted_pose_is_written_with_a_warning_on_the_hint_line(tmp_path, capsys):
+    from .synth import corridor_map
+
+    map_path = save_map(room_map(), tmp_path / "room.yaml")
+    scan = tmp_path / "elsewhere.yaml"  # a scan of another building
+    scan.write_text(to_echo_yaml(raycast(corridor_map(12.0, 3.0), (5.0, 1.5, 0.3), n_beams=180, noise=0.01)))
+    out = tmp_path / "pose.yaml"
+    rc = main(["localize", "--map", str(map_path), "--scan", str(scan), "--out", str(out)])
+    assert rc == 0 and out.is_file()  # the exit code is unchanged
+    lines = capsys.readouterr().out.splitlines()
+    hint = next(line for line in lines if line.startswith(f"wrote {out}"))
+    assert "WARNING: the tool doubts this pose" in hint and "not consistent with this map" in hint
+    assert hint.endswith("publish it with:")
+
+
+def test_a_trusted_pose_is_written_without_a_warning(files, capsys):
+    tmp, map_path, scan_path = files
+    assert main(["localize", "--map", str(map_path), "--scan", str(scan_path), "--out", str(tmp / "ok.yaml")]) == 0
+    hint = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("wrote "))
+    assert "WARNING" not in hint
+
+
+def test_the_table_has_a_fit_column_and_a_legend(files, capsys):
+    _, map_path, scan_path = files
+    assert main(["localize", "--map", str(map_path), "--scan", str(scan_path), "--top-k", "2"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split()[-2:] == ["inl", "fit"]
+    assert lines[1].split()[-1] == "good"
+    legend = next(line for line in lines if line.startswith("inl: "))
+    assert "'-'" in legend and "fit: good" in legend
+
+
+def _help_lines(command):
+    from localizer.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command").choices[command]
+    return {a.option_strings[0]: a.help for a in sub._actions if a.option_strings and a.option_strings[0] != "-h"}
+
+
+@pytest.mark.parametrize("command", ["localize", "prepare", "bench"])
+def test_every_flag_has_a_line_of_help(command):
+    helps = _help_lines(command)
+    missing = [flag for flag, text in helps.items() if not text]
+    assert not missing, missing
+
+
+def test_flag_help_names_units_and_the_grid_only_flags():
+    helps = _help_lines("localize")
+    for flag in ("--levels", "--xy-step", "--yaw-step"):
+        assert "--method grid only" in helps[flag]
+    assert "[deg" in helps["--yaw-step"] and "rad" in helps["--yaw-step"]
+    assert "rad" in helps["--lidar-pose"] and "deg" in helps["--lidar-pose"]
+    assert "[m]" in helps["--region"] and helps["--loss"].startswith("how a point")
+    assert "--force" in helps
+
+
+@pytest.mark.parametrize(("text", "unit", "value"), [
+    ("4", "deg", 4.0), ("4deg", "deg", 4.0), ("4°", "deg", 4.0), (f"{math.pi}rad", "deg", 180.0),
+    ("1.5", "rad", 1.5), ("90deg", "rad", math.pi / 2), ("90 DEG", "rad", math.pi / 2), ("0.1rad", "rad", 0.1),
+])
+def test_angles_take_an_explicit_unit_and_keep_their_default(text, unit, value):
+    from localizer.cli_args import angle_in
+
+    assert angle_in(unit)(text) == pytest.approx(value)
+
+
+def test_a_lidar_yaw_in_degrees_is_the_same_mount(files, capsys):
+    _, map_path, scan_path = files
+    base = ["localize", "--map", str(map_path), "--scan", str(scan_path), "--json", "--top-k", "1"]
+    assert main([*base, "--lidar-pose", "0.1", "0", "0.5235987755982988"]) == 0
+    rad = json.loads(capsys.readouterr().out)["candidates"][0]
+    assert main([*base, "--lidar-pose", "0.1", "0", "30deg"]) == 0
+    deg = json.loads(capsys.readouterr().out)["candidates"][0]
+    assert (deg["x"], deg["y"], deg["yaw"]) == pytest.approx((rad["x"], rad["y"], rad["yaw"]))
+
+
+@pytest.mark.parametrize("argv", [["--yaw-step", "4furlongs"], ["--lidar-pose", "0", "0", "abc"],
+                                  ["--lidar-pose", "0deg", "0", "0"]])
+def test_a_bad_angle_is_one_line(files, capsys, argv):
+    _, map_path, scan_path = files
+    try:
+        rc = main(["localize", "--map", str(map_path), "--scan", str(scan_path), *argv])
+    except SystemExit as done:
+        rc = done.code
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and err.startswith("globloc: error: "), err

@@ -165,7 +165,7 @@ def test_json_into_a_closed_pipe_is_quiet(harness: _Harness, tmp_path: Path) -> 
 
 def test_out_symlink_is_written_through(harness: _Harness, tmp_path: Path) -> None:
     target = tmp_path / "real.yaml"
-    target.write_text("old\n")
+    target.write_text("")  # empty: globloc may replace it (a file of other content needs --force, issue 19)
     link = tmp_path / "link.yaml"
     link.symlink_to(target)
     argv = ["localize", "--map", str(valid_map(tmp_path)), "--scan", str(valid_scan(tmp_path)), "--out", str(link)]
