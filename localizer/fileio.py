@@ -194,10 +194,10 @@ def _probe(real: Path) -> bytes:
 
 _N = r"[-+]?(?:[0-9][0-9.eE+-]*|\.inf|\.nan)"  # a YAML float or int
 _POSE_YAML = re.compile(
-    r"header:\n  stamp:\n    sec: [0-9]+\n    nanosec: [0-9]+\n  frame_id: \"[A-Za-z0-9_./-]*\"\n"
+    r"(?:#[^\n]*\n)*header:\n  stamp:\n    sec: [0-9]+\n    nanosec: [0-9]+\n  frame_id: \"[A-Za-z0-9_./-]*\"\n"
     rf"pose:\n  pose:\n    position:\n(?:      [xyz]: {_N}\n){{3}}"
     rf"    orientation:\n(?:      [xyzw]: {_N}\n){{4}}"
-    r"  covariance: \[[-+0-9.eEinfa,\s]*\]\n"
+    r"  covariance: \[[-+0-9.eEinfa,\s]*\]\n(?:#[^\n]*\n)*"
 )
 _MAP_YAML = re.compile(
     rf"image: [^\n/]+\.pgm\nmode: trinary\nresolution: {_N}\norigin: \[{_N}, {_N}, {_N}\]\nnegate: 0\n"
