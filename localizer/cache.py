@@ -202,15 +202,16 @@ class MapCache:
     quiet: bool = False
 
     @classmethod
-    def default(cls) -> MapCache | None:
+    def default(cls, quiet: bool = False) -> MapCache | None:
         """The user's cache; ``None`` when ``GLOBLOC_NO_CACHE`` is 1/true/yes/on, or there is nowhere to keep it."""
         if os.environ.get("GLOBLOC_NO_CACHE", "").strip().lower() in _OFF:
             return None
         root = default_root()
         if root is None:
-            _log.warning("globloc cache: no home folder and no GLOBLOC_CACHE_DIR; not caching")
+            if not quiet:
+                _log.warning("globloc cache: no home folder and no GLOBLOC_CACHE_DIR; not caching")
             return None
-        return cls(root)
+        return cls(root, quiet=quiet)
 
     def folder(self, key: str) -> Path:
         """The folder of the entry of ``key``."""

@@ -217,28 +217,24 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
 def _quiet_cache() -> MapCache | None:
     """The user's cache (`MapCache.default`), logging nothing: the command says what went wrong, once."""
-    import dataclasses
-
     from .cache import MapCache
 
-    cache = MapCache.default()
-    return None if cache is None else dataclasses.replace(cache, quiet=True)
+    return MapCache.default(quiet=True)
 
 
 def _cmd_prepare(args: argparse.Namespace) -> int:
     import time
 
-    from .cache import MapCache
     from .maps import load_map
     from .prepared import prepare
     from .search.bnb import tree_depth
     from .search.config import BnbConfig
 
     apply_limit_args(args)
-    if MapCache.default() is None:
-        raise ConfigError("the cache is turned off (GLOBLOC_NO_CACHE is set): nothing to prepare")
     cache = _quiet_cache()
-    assert cache is not None
+    if cache is None:
+        why = "GLOBLOC_NO_CACHE is set" if os.environ.get("GLOBLOC_NO_CACHE") else "no home nor GLOBLOC_CACHE_DIR"
+        raise ConfigError(f"the cache is turned off ({why}): nothing to prepare")
     start = time.perf_counter()
     prepared = prepare(load_map(args.map), cache=cache)
     depth = tree_depth(prepared, BnbConfig())
