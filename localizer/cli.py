@@ -211,7 +211,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         finish_ros(link, hyps, grid, args.publish)
     _OUT.flush()
     if cache is not None and cache.problem():  # after the work, so that it never comes before an error
-        _warn(f"the prepared-map cache is skipped: {cache.problem()}")
+        _warn(f"prepared-map cache: {cache.problem()}")
     return 0
 
 
