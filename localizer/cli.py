@@ -67,11 +67,12 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
                      help="use scans FIRST..LAST (1-based, inclusive, over all --scan files): a drive when "
                           "their odometry shows motion")
     loc.add_argument("--last-seconds", type=float, default=None, metavar="S",
-                     help="use the scans of the last S seconds (of the span)")
+                     help="use the scans of the last S seconds [s] (of the span)")
     loc.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    loc.add_argument("--out", type=Path,
+    loc.add_argument("--out", type=Path, metavar="FILE",
                      help="write the best pose as PoseWithCovarianceStamped YAML (a regular file only: a "
-                          "symlink is written through, a missing folder is created)")
+                          "symlink is written through, a missing folder is created; never an input, and an "
+                          "existing file only when globloc wrote it or it is empty, unless --force)")
     loc.add_argument("--force", action="store_true",
                      help="let --out replace an existing file that globloc did not write (never an input)")
     loc.add_argument("--no-cache", action="store_true",

@@ -129,7 +129,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     s.add_argument("--yaw-step", type=angle_in("deg"), default=None, metavar="ANGLE",
                    help="coarse heading step [deg; or say 0.07rad], --method grid only (4)")
     v = p.add_argument_group("ranking and verdicts")
-    v.add_argument("--rank-pool", type=int, default=None,
+    v.add_argument("--rank-pool", type=int, default=None, metavar="N",
                    help="distinct poses the ray model re-ranks (16); 0: J alone ranks")
     v.add_argument("--calibration", choices=CALIBRATIONS, default=None,
                    help="covariance: cells (kappa H^-1, default), neff, or none (H^-1)")
