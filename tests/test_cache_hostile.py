@@ -257,3 +257,30 @@ def test_a_closed_stderr_is_no_crash(tmp_path):
     assert proc.stderr is not None
     proc.stderr.close()
     assert proc.wait(timeout=120) == 2
+
+
+def test_mutated_entries_are_a_miss_or_whole(tmp_path):
+    """A small fuzz of the cache loader: flipped, cut and spliced bytes of a real entry."""
+    from localizer.cache import check_item
+
+    cache = MapCache(tmp_path)
+    prepared = prepare(room_map(), cache=cache)
+    path = cache.folder(prepared.key) / "field.npz"
+    seed = path.read_bytes()
+    rng = np.random.default_rng(19)
+    for _ in range(300):
+        data = bytearray(seed)
+        kind = rng.integers(3)
+        if kind == 0:
+            for pos in rng.integers(0, len(data), rng.integers(1, 8)):
+                data[pos] ^= 1 << int(rng.integers(8))
+        elif kind == 1:
+            data = data[: int(rng.integers(0, len(data)))]
+        else:
+            at = int(rng.integers(0, len(data)))
+            data[at:at] = os.urandom(int(rng.integers(1, 64)))
+        path.write_bytes(bytes(data))
+        got = cache.load(prepared.key, "field")
+        if got is not None:
+            check_item("field", got)
+            assert got["distance"].shape == prepared.field.distance.shape
