@@ -15,6 +15,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -33,6 +34,10 @@ from .scans import LaserScan
 from .search import Progress, SearchResult, bnb_search, grid_search, local_refine
 from .settings import Settings
 from .stack import check_stack
+
+if TYPE_CHECKING:
+    from .calibrate import MapProfile
+    from .calibrate_io import Calibration
 
 _log = logging.getLogger(__name__)
 
@@ -85,6 +90,7 @@ def localize(
     T_base_lidar: Pose | None = None,
     progress: Progress | None = None,
     cache: MapCache | None = None,
+    profile: MapProfile | Literal["auto"] | None = "auto",
 ) -> Hypotheses:
     """Find the poses of the robot base that best explain ``scans`` in the map.
 
@@ -102,6 +108,10 @@ def localize(
         search with `SearchCancelled`.
     cache : where a bare ``map_`` finds (and leaves) its prepared field and pyramids
         (`localizer.cache.MapCache`); ``None``: built in memory only.
+    profile : the map's own yardstick for the verdicts, κ and the probabilities
+        (`localizer.calibrate.MapProfile`); ``"auto"``: found beside the map's YAML or in
+        the cache (`localizer.calibrate_io.find_profile`); ``None``: the global defaults.
+        ``Hypotheses.calibration`` says which.
 
     Returns
     -------
@@ -110,6 +120,9 @@ def localize(
     settings = settings or Settings()
     t0 = time.perf_counter()
     prepared = _prepared(map_, cache)
+    calibration = _calibration(prepared, cache, profile)
+    if calibration.profile is not None:
+        settings = settings.replace(kappa_scale=calibration.profile.kappa_scale)
     t_edt = time.perf_counter() - t0
     t1 = time.perf_counter()
     drive = plan_drive(scans, settings.model, T_base_lidar, settings.drive)
@@ -147,7 +160,8 @@ def localize(
     t2 = time.perf_counter()
     fine = result.points
     ranked = result.ranked_cost
-    probs = probabilities(ranked, len(fine), settings.hypotheses.effective_points)
+    tempered = calibration.profile.effective_points if calibration.profile else settings.hypotheses.effective_points
+    probs = probabilities(ranked, len(fine), tempered)
     beams = [None] * len(ranked) if result.beams is None else [tuple(int(v) for v in b) for b in result.beams]
     candidates = [
         _candidate(prepared, fine, settings, (float(p[0]), float(p[1]), float(p[2])), float(c), float(pr), "search",
@@ -156,8 +170,8 @@ def localize(
     ]
     t_cov = time.perf_counter() - t2
     h = settings.hypotheses
-    why = verdicts.ambiguity_reasons(candidates, probs, result.flat, h)
-    inconsistent = verdicts.consistency_reasons(candidates[0], h) if candidates else []
+    why = verdicts.ambiguity_reasons(candidates, probs, result.flat, h, calibration.profile)
+    inconsistent = verdicts.consistency_reasons(candidates[0], h, calibration.profile) if candidates else []
     timing = {"edt_s": t_edt, "stack_s": t_stack, **result.timing, "covariance_s": t_cov,
               "total_s": time.perf_counter() - t0}
     if progress is not None:
@@ -166,7 +180,45 @@ def localize(
         candidates, bool(why), " ".join(r.text for r in why), timing, result.stats, len(fine),
         ambiguity_reasons=tuple(why), consistent=not inconsistent, consistency_reasons=tuple(inconsistent),
         moved=stack is not None and stack.moved, stack=stack, certified=result.certified, motion=drive,
+        calibration=calibration,
     )
+
+
+def _calibration(
+    prepared: PreparedMap, cache: MapCache | None, profile: MapProfile | Literal["auto"] | None
+) -> Calibration:
+    """The profile `localize` uses: the one given, none, or the one found by the map."""
+    from .calibrate_io import Calibration, find_profile
+
+    source = prepared.grid.source
+    map_path = source if source.endswith((".yaml", ".yml")) else ""
+    if profile == "auto":
+        return find_profile(prepared, cache)
+    if profile is not None and profile.map_hash != prepared.content_hash:
+        return Calibration(None, note="the profile given was learned on another map", map_path=map_path)
+    return Calibration(profile, "given" if profile is not None else "", map_path=map_path)
+
+
+def measure_at(
+    map_: OccupancyMap | PreparedMap,
+    scans: Sequence[LaserScan],
+    guess: Pose,
+    settings: Settings | None = None,
+    *,
+    T_base_lidar: Pose | None = None,
+) -> Candidate:
+    """`refine_pose` with the ray model's beam classes: the measures the verdicts read, at ``guess``.
+
+    `localizer.calibrate` measures a map's own scans at their logged poses with it.
+    """
+    settings = settings or Settings()
+    prepared = _prepared(map_)
+    points = scan_points(scans, settings.model, T_base_lidar).decimate(settings.search.fine_points)
+    pose, cost = local_refine(prepared.field, points, settings.model, guess, settings.grid)
+    grid_pose = frames.poses_map_to_grid(prepared.frame, np.asarray(pose, dtype=np.float64)[None, :])
+    beams = tuple(int(v) for v in RayRanker(prepared, settings.model, settings.rank).counts(points, grid_pose)[0])
+    return _candidate(prepared, points, settings, (float(pose[0]), float(pose[1]), float(pose[2])), cost,
+                      math.nan, "manual", beams=beams)  # type: ignore[arg-type]
 
 
 def refine_pose(

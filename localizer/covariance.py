@@ -38,12 +38,15 @@ class CovarianceConfig:
     cell_m : for ``"cells"``, the size of the map blocks whose errors the points in them
         share [m].
     neff_points : for ``"neff"``, independent observations per scan.
+    kappa_scale : a factor on κ, from the map's own NEES (`localizer.calibrate.MapProfile`;
+        `localizer.api.localize` sets it from the map's profile); 1 uncalibrated.
     """
 
     fd_steps: tuple[float, float, float] | None = None
     calibration: str = "cells"
     cell_m: float = 0.5
     neff_points: float = 30.0
+    kappa_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.fd_steps is not None and (
@@ -53,6 +56,7 @@ class CovarianceConfig:
         check_choice("calibration", self.calibration, CALIBRATIONS)
         check_positive("cell_m", self.cell_m)
         check_positive("neff_points", self.neff_points)
+        check_positive("kappa_scale", self.kappa_scale)
 
     def steps(self, resolution: float) -> tuple[float, float, float]:
         """The steps on a map of ``resolution`` metres per cell."""
@@ -146,7 +150,7 @@ def pose_covariance(
     result = covariance_from_hessian(fd_hessian(field, points, model, pose, config.steps(field.resolution)))
     if result.covariance is None:
         return result
-    scale = calibration_scale(field, points, model, pose, config)
+    scale = calibration_scale(field, points, model, pose, config) * config.kappa_scale
     return CovarianceResult(result.hessian, scale * result.covariance, True, scale=scale)
 
 

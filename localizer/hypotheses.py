@@ -14,6 +14,7 @@ from .geometry import Pose, wrap_angles
 from .stats import SearchStats
 
 if TYPE_CHECKING:
+    from .calibrate_io import Calibration
     from .drive import Drive
     from .stack import StackCheck
 
@@ -216,6 +217,7 @@ class Hypotheses:
     stack: StackCheck | None = None
     certified: bool = False
     motion: Drive | None = None
+    calibration: Calibration | None = None
 
     @property
     def consistency_note(self) -> str:
@@ -249,6 +251,7 @@ class Hypotheses:
             "stack": None if self.stack is None else self.stack.to_dict(),
             "motion": None if self.motion is None else self.motion.to_dict(),
             "certified": self.certified,
+            "calibration": None if self.calibration is None else self.calibration.to_dict(),
         }
 
 

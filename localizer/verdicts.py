@@ -13,24 +13,50 @@ it can be trusted and why not:
   upside down;
 - **moved** (`localizer.stack`): stacked scans disagree with each other.
 
-The thresholds are `HypothesisConfig`'s.
+The thresholds are `HypothesisConfig`'s on a map that is not calibrated. A calibrated
+map (`localizer.calibrate.MapProfile`) brings its own: a result is not consistent when it
+fits worse than 99.5% of the map's own scans do, by a margin of the map's own spread
+(`MapProfile.upper`, `MapProfile.lower`), each measure on its own (misfit, inliers,
+see-through), so that each reason says which measure and by how much; a best pose is
+poorly constrained when its 1σ exceeds both the global bound and the map's own; and the
+result is ambiguous also when its calibrated p1 is below `localizer.calibrate.MIN_P1`.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ._types import FloatArray
 from .hypotheses import Candidate, HypothesisConfig, Reason
 
+if TYPE_CHECKING:
+    from .calibrate import MapProfile
+
+_OWN = "this map's own scans"
+
 
 def ambiguity_reasons(
-    candidates: list[Candidate], probs: FloatArray, flat: bool, config: HypothesisConfig
+    candidates: list[Candidate], probs: FloatArray, flat: bool, config: HypothesisConfig,
+    profile: MapProfile | None = None,
 ) -> list[Reason]:
-    """Why the result is ambiguous (empty: it is not)."""
+    """Why the result is ambiguous (empty: it is not); ``profile``: the map's own yardstick."""
     reasons: list[Reason] = []
+    max_xy, max_yaw = config.max_sigma_xy, config.max_sigma_yaw
+    if profile is not None:
+        from .calibrate import MIN_P1
+
+        max_xy = max(max_xy, profile.upper("sigma_xy"))
+        max_yaw = max(max_yaw, profile.upper("sigma_yaw"))
+        if len(probs) and float(probs[0]) < MIN_P1 and not (len(probs) >= 2 and
+                                                              probs[1] / probs[0] >= config.ambiguity_ratio):
+            reasons.append(Reason(
+                "low_probability",
+                f"candidate #1 has p {float(probs[0]):.2f} by this map's calibrated probabilities, below "
+                f"{MIN_P1:g}: check the candidates before you choose",
+            ))
     if len(probs) >= 2:
         second = float(probs[1] / probs[0])
         if second >= config.ambiguity_ratio:
@@ -51,7 +77,7 @@ def ambiguity_reasons(
             cov = np.asarray(best.covariance)
             sigma_xy = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0))
             sigma_yaw = math.sqrt(max(float(cov[2, 2]), 0.0))
-            if sigma_xy > config.max_sigma_xy or sigma_yaw > config.max_sigma_yaw:
+            if sigma_xy > max_xy or sigma_yaw > max_yaw:
                 reasons.append(Reason(
                     "poorly_constrained",
                     f"the best pose is loosely pinned down (1σ {sigma_xy:.2f} m, "
@@ -65,8 +91,12 @@ def ambiguity_reasons(
     return reasons
 
 
-def consistency_reasons(best: Candidate, config: HypothesisConfig) -> list[Reason]:
-    """Why even the best pose does not explain the scan (empty: it does)."""
+def consistency_reasons(
+    best: Candidate, config: HypothesisConfig, profile: MapProfile | None = None
+) -> list[Reason]:
+    """Why even the best pose does not explain the scan (empty: it does); ``profile``: the map's own."""
+    if profile is not None:
+        return _calibrated_consistency(best, profile)
     reasons: list[Reason] = []
     if best.inlier_fraction < config.min_inliers:
         reasons.append(Reason(
@@ -86,5 +116,36 @@ def consistency_reasons(best: Candidate, config: HypothesisConfig) -> list[Reaso
             "sees_through_walls",
             f"{through:.0%} of the beams at the best pose pass through walls of the map: "
             "is this the right map, and the lidar mounted as set?",
+        ))
+    return reasons
+
+
+def _calibrated_consistency(best: Candidate, profile: MapProfile) -> list[Reason]:
+    """`consistency_reasons` against the map's own scans' fit."""
+    reasons: list[Reason] = []
+    least = profile.lower("inliers")
+    if best.inlier_fraction < least:
+        share = profile.inliers.share_below(best.inlier_fraction)
+        reasons.append(Reason(
+            "few_inliers",
+            f"only {best.inlier_fraction:.0%} of the scan fits the map at the best pose, fewer than "
+            f"{1.0 - share:.1%} of {_OWN} (limit {least:.0%}): is this the right map (building, floor), "
+            "and the lidar mounted as set?",
+        ))
+    most = profile.upper("misfit")
+    if math.isfinite(best.misfit) and best.misfit > most and not reasons:
+        reasons.append(Reason(
+            "loose_fit",
+            f"the scan fits the map only loosely even at the best pose (misfit {best.misfit:.2f}): worse than "
+            f"{profile.misfit.share_below(best.misfit):.1%} of {_OWN} (limit {most:.2f}): is this the right "
+            "map, and the lidar mounted as set?",
+        ))
+    through, most = best.see_through, profile.upper("see_through")
+    if math.isfinite(through) and through > most:
+        reasons.append(Reason(
+            "sees_through_walls",
+            f"{through:.0%} of the beams at the best pose pass through walls of the map, more than in "
+            f"{profile.see_through.share_below(through):.1%} of {_OWN} (limit {most:.1%}): is this the right "
+            "map, and the lidar mounted as set?",
         ))
     return reasons

@@ -1,0 +1,344 @@
+"""A map's own yardstick (`MapProfile`): how real scans fit it at their true poses.
+
+The verdicts' global constants were chosen on four buildings; on a map with thick,
+noisy walls the right answers fit "loosely" by those constants, and on a clean map a
+scan from another building fits well enough to pass. Every map was built from a log of
+scans with the poses SLAM gave them, and that log shows how well *this* map's own scans
+fit it. `calibrate_map` measures, on a few hundred scans spread over the log:
+
+- the fit at the true pose (each scan settled from its logged pose by the same local
+  refinement a clicked guess gets): misfit, inlier share, see-through share, and the
+  1σ of the calibrated covariance, as quantiles (`Quantiles`);
+- the covariance scale: the NEES of the local refinement against the logged pose, and
+  the factor on κ that puts 95% of them inside the 95% ellipsoid, never below 1: the
+  scans that built a map fit it at their own poses better than any later scan will,
+  so their errors can only widen the ellipses, never narrow them;
+- the probability temper: a few scans localized globally; the number of independent
+  observations per scan that makes the probabilities of the right candidates most
+  likely (only ever lower than the default: tempering never makes p more confident).
+
+The verdicts then compare a result against these (`MapProfile.limits`, with the margins
+of `MARGIN` stated on the map's own spread). The profile is kept in the prepared-map
+cache under the map's key, and as a small YAML beside the map (`localizer.calibrate_io`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._types import FloatArray
+from .errors import LocalizerError
+from .geometry import Pose
+from .hypotheses import Hypotheses, angle_diff, probabilities
+from .prepared import PreparedMap
+from .scans import LaserScan
+from .settings import Settings
+
+#: Profile format version, bumped when its fields change meaning.
+PROFILE_VERSION = 1
+#: Scans measured at their true pose (spread evenly over the log).
+DEFAULT_SCANS = 200
+#: Scans of those localized globally, for the probability temper.
+DEFAULT_GLOBAL = 30
+#: A scan whose logged pose the local refinement moves further than this is label noise.
+SETTLE_M = 0.2
+SETTLE_YAW = math.radians(2.5)
+#: The SLAM poses' own error, added to Σ in the NEES (as `globloc bench --variants` does).
+LABEL_SIGMA = (0.02, 0.02, math.radians(0.2))
+CHI2_3_95 = 7.814727903251178
+#: Quantile levels kept of each measure.
+LEVELS = (0.005, 0.01, 0.05, 0.1, 0.5, 0.9, 0.95, 0.99, 0.995)
+#: The tail a verdict compares against: 99.5% of the map's own scans fit better.
+TAIL = 0.995
+#: The margin beyond the tail, in units of the map's own spread (tail minus median):
+#: a result is not consistent when its measure is beyond ``tail + MARGIN·spread``.
+#: One constant for every map; checked leave-one-building-out (`globloc bench --calibrated`).
+MARGIN = 1.0
+#: Least spreads, so that a map whose scans all fit alike still allows ordinary noise.
+MIN_SPREAD = {"misfit": 0.08, "inliers": 0.05, "see_through": 0.02, "sigma_xy": 0.02, "sigma_yaw": math.radians(0.3)}
+#: Ambiguous when the calibrated p1 is below this.
+MIN_P1 = 0.8
+#: A match of the global answer to the logged pose [m, rad] (the bench's rule).
+RIGHT_M = 0.25
+RIGHT_YAW = math.radians(3.0)
+
+
+@dataclass(frozen=True)
+class Quantiles:
+    """Some quantiles of one measure over the map's own scans (`LEVELS`)."""
+
+    levels: tuple[float, ...]
+    values: tuple[float, ...]
+
+    @classmethod
+    def of(cls, sample: Sequence[float]) -> Quantiles:
+        """The quantiles of the finite values of ``sample`` (NaN where there are none)."""
+        v = np.asarray([x for x in sample if math.isfinite(x)], dtype=np.float64)
+        if not len(v):
+            return cls(LEVELS, tuple(math.nan for _ in LEVELS))
+        return cls(LEVELS, tuple(float(q) for q in np.quantile(v, LEVELS)))
+
+    def at(self, level: float) -> float:
+        """The quantile at ``level`` (interpolated between the kept levels)."""
+        return float(np.interp(level, self.levels, self.values))
+
+    def share_below(self, value: float) -> float:
+        """About what share of the map's own scans measure below ``value``."""
+        return float(np.interp(value, self.values, self.levels, left=0.0, right=1.0))
+
+
+@dataclass(frozen=True)
+class MapProfile:
+    """What one map's own log says about how scans fit it.
+
+    Attributes
+    ----------
+    map_hash : the content hash of the map it was learned on (`prepared.map_content_hash`).
+    source : the log, and where its poses came from.
+    n_log, n_used, left_out : scans in the log, measured, and left out by reason.
+    misfit, inliers, see_through, sigma_xy, sigma_yaw : the fit at the true pose.
+    kappa_scale : the factor on the covariance's κ from the NEES (1: as today).
+    nees : the NEES quantiles after that scale; ``in95`` the share inside the 95% ellipsoid.
+    effective_points : the tempered independent observations per scan, for probabilities.
+    n_global, global_right : scans localized globally for the temper, and how many right.
+    """
+
+    map_hash: str
+    source: str
+    n_log: int
+    n_used: int
+    left_out: dict[str, int]
+    misfit: Quantiles
+    inliers: Quantiles
+    see_through: Quantiles
+    sigma_xy: Quantiles
+    sigma_yaw: Quantiles
+    kappa_scale: float
+    nees: Quantiles
+    in95: float
+    effective_points: float
+    n_global: int
+    global_right: int
+    margin: float = MARGIN
+    version: int = PROFILE_VERSION
+
+    def upper(self, name: str) -> float:
+        """The most of measure ``name`` a result may have: the tail plus the margin of the spread."""
+        q: Quantiles = getattr(self, name)
+        tail = q.at(TAIL)
+        return tail + self.margin * max(tail - q.at(0.5), MIN_SPREAD[name])
+
+    def lower(self, name: str) -> float:
+        """The least of measure ``name`` (the inlier share) a result may have."""
+        q: Quantiles = getattr(self, name)
+        tail = q.at(1.0 - TAIL)
+        return tail - self.margin * max(q.at(0.5) - tail, MIN_SPREAD[name])
+
+    def summary(self) -> str:
+        """What it learned, in words and numbers, for the CLI."""
+        m, i, t = self.misfit, self.inliers, self.see_through
+        left = ", ".join(f"{n} {why}" for why, n in self.left_out.items() if n) or "none"
+        return "\n".join([
+            f"calibrated from {self.source}: {self.n_used} of {self.n_log} scans measured (left out: {left})",
+            f"fit at the true pose: misfit median {m.at(0.5):.2f}, p99 {m.at(0.99):.2f}, p99.5 {m.at(0.995):.2f}; "
+            f"inliers median {i.at(0.5):.2f}, p1 {i.at(0.01):.2f}; see-through median {t.at(0.5):.1%}, "
+            f"p99 {t.at(0.99):.1%}",
+            f"not consistent beyond: misfit {self.upper('misfit'):.2f}, inliers below {self.lower('inliers'):.2f}, "
+            f"see-through {self.upper('see_through'):.1%} (99.5% tail + {self.margin:g}× the map's spread)",
+            f"covariance: κ × {self.kappa_scale:.2f} from the NEES against the log's poses "
+            f"(median NEES {self.nees.at(0.5):.2f}, {self.in95:.0%} inside the 95% ellipsoid)",
+            f"probabilities: tempered to {self.effective_points:.1f} independent points per scan "
+            f"({self.global_right} of {self.n_global} scans localized globally were right); "
+            f"ambiguous below p1 {MIN_P1:g}",
+        ])
+
+    def to_dict(self) -> dict[str, object]:
+        """As the YAML and the cache keep it."""
+        out: dict[str, object] = {}
+        for name in self.__dataclass_fields__:
+            value = getattr(self, name)
+            out[name] = {"levels": list(value.levels), "values": list(value.values)} if isinstance(
+                value, Quantiles) else value
+        return out
+
+
+@dataclass
+class _Measured:
+    """The per-scan measures of a calibration run."""
+
+    misfit: list[float] = field(default_factory=list)
+    inliers: list[float] = field(default_factory=list)
+    see_through: list[float] = field(default_factory=list)
+    sigma_xy: list[float] = field(default_factory=list)
+    sigma_yaw: list[float] = field(default_factory=list)
+    nees_parts: list[tuple[FloatArray, FloatArray]] = field(default_factory=list)  # (error, Σ)
+
+
+def spread_picks(n: int, count: int) -> list[int]:
+    """``count`` indices spread evenly over ``range(n)``."""
+    if n <= count:
+        return list(range(n))
+    return sorted({int(i) for i in np.linspace(0, n - 1, count).round()})
+
+
+def calibrate_map(
+    prepared: PreparedMap,
+    scans: Sequence[LaserScan],
+    settings: Settings | None = None,
+    *,
+    source: str = "<log>",
+    n_scans: int = DEFAULT_SCANS,
+    n_global: int = DEFAULT_GLOBAL,
+    progress: Callable[[float], object] | None = None,
+) -> MapProfile:
+    """Learn ``prepared``'s profile from ``scans`` with their logged poses (``reference_pose``)."""
+    from .api import localize, measure_at
+
+    settings = settings or Settings()
+    posed = [k for k, s in enumerate(scans) if s.reference_pose is not None]
+    if not posed:
+        raise LocalizerError(
+            f"{source}: no scan has a map pose; calibrate needs a log with the poses SLAM gave its scans "
+            "(a CARMEN log's corrected FLASER/ROBOTLASER1 poses; a bag's /tf map -> base is not read yet)")
+    left_out = {"without a pose": len(scans) - len(posed), "label noise (the map moves them)": 0,
+                "no fit": 0}
+    picks = [posed[i] for i in spread_picks(len(posed), n_scans)]
+    got = _Measured()
+    kept: list[int] = []
+    for n, k in enumerate(picks):
+        scan = scans[k]
+        truth: Pose = scan.reference_pose  # type: ignore[assignment]
+        at_truth = measure_at(prepared, [scan], truth, settings, T_base_lidar=scan.T_base_lidar)
+        settled = at_truth.pose
+        if not _close(settled, truth, SETTLE_M, SETTLE_YAW):
+            left_out["label noise (the map moves them)"] += 1
+            continue
+        if at_truth.covariance is None or not math.isfinite(at_truth.inlier_rms):
+            left_out["no fit"] += 1
+            continue
+        kept.append(k)
+        got.misfit.append(at_truth.misfit)
+        got.inliers.append(at_truth.inlier_fraction)
+        got.see_through.append(at_truth.see_through)
+        cov = np.asarray(at_truth.covariance)
+        got.sigma_xy.append(math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0)))
+        got.sigma_yaw.append(math.sqrt(max(float(cov[2, 2]), 0.0)))
+        # the NEES: the refinement from the logged pose against it, with the covariance it gets there
+        err = np.array([settled[0] - truth[0], settled[1] - truth[1], float(angle_diff(settled[2], truth[2]))])
+        got.nees_parts.append((err, cov))
+        if progress is not None:
+            progress(0.8 * (n + 1) / len(picks))
+    if len(kept) < 10:
+        raise LocalizerError(f"{source}: only {len(kept)} scans fit the map at their logged poses "
+                             "(is this the log that built this map, and the lidar mounted as set?)")
+    scale = kappa_scale(got.nees_parts)
+    nees = [float(e @ np.linalg.solve(scale * c + np.diag(np.square(LABEL_SIGMA)), e)) for e, c in got.nees_parts]
+    # the temper: a few of the kept scans localized globally
+    trials = [kept[i] for i in spread_picks(len(kept), n_global)]
+    outcomes: list[tuple[FloatArray, int, int]] = []  # (ranked costs, index of the right one or -1, points)
+    for n, k in enumerate(trials):
+        scan = scans[k]
+        hyps = localize(prepared, [scan], settings, T_base_lidar=scan.T_base_lidar, profile=None)
+        truth = scan.reference_pose  # type: ignore[assignment]
+        right = next((j for j, c in enumerate(hyps.candidates) if _close(c.pose, truth, RIGHT_M, RIGHT_YAW)), -1)
+        outcomes.append((np.array([c.ranked_cost for c in hyps.candidates]), right, hyps.n_points))
+        if progress is not None:
+            progress(0.8 + 0.2 * (n + 1) / len(trials))
+    neff = temper(outcomes, settings.hypotheses.effective_points)
+    return MapProfile(
+        map_hash=prepared.content_hash, source=source, n_log=len(scans), n_used=len(kept),
+        left_out={**left_out, "not sampled": len(posed) - len(picks)},
+        misfit=Quantiles.of(got.misfit), inliers=Quantiles.of(got.inliers), see_through=Quantiles.of(got.see_through),
+        sigma_xy=Quantiles.of([s * math.sqrt(scale) for s in got.sigma_xy]),
+        sigma_yaw=Quantiles.of([s * math.sqrt(scale) for s in got.sigma_yaw]),
+        kappa_scale=scale, nees=Quantiles.of(nees), in95=float(np.mean([v <= CHI2_3_95 for v in nees])) if nees
+        else math.nan, effective_points=neff, n_global=len(outcomes),
+        global_right=sum(r == 0 for _, r, _ in outcomes),
+    )
+
+
+def kappa_scale(parts: Sequence[tuple[FloatArray, FloatArray]], target: float = 0.95) -> float:
+    """The factor s on Σ that puts ``target`` of the NEES eᵀ(sΣ + Σ_label)⁻¹e inside the 95% ellipsoid.
+
+    Bisection on log s (the share inside grows with s); 1 without enough errors to tell.
+    """
+    if len(parts) < 10:
+        return 1.0
+    label = np.diag(np.square(LABEL_SIGMA))
+
+    def inside(s: float) -> float:
+        return float(np.mean([e @ np.linalg.solve(s * c + label, e) <= CHI2_3_95 for e, c in parts]))
+
+    lo, hi = 0.0, math.log(100.0)
+    if inside(math.exp(lo)) >= target:
+        return math.exp(lo)
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if inside(math.exp(mid)) >= target:
+            hi = mid
+        else:
+            lo = mid
+    return math.exp(hi)
+
+
+def temper(outcomes: Sequence[tuple[FloatArray, int, int]], default: float) -> float:
+    """The effective points per scan (at most ``default``) that make the right candidates most likely.
+
+    Each outcome is a global answer's ranked costs, the index of the right candidate (-1:
+    none was) and the points the costs are over. A miss counts as the probability left
+    to poses beyond the candidates (taken as that of the worst one).
+    """
+    cases = [(c, r, n) for c, r, n in outcomes if len(c)]
+    if not cases:
+        return default
+    grid = np.geomspace(default / 100.0, default, 80)
+
+    def loglik(neff: float) -> float:
+        total = 0.0
+        for cost, right, n in cases:
+            p = probabilities(cost, n, neff)
+            total += math.log(max(float(p[right] if right >= 0 else p[-1] * 0.5), 1e-300))
+        return total
+
+    scores = [loglik(float(g)) for g in grid]
+    return float(grid[int(np.argmax(scores))])
+
+
+def _close(a: Pose | FloatArray, b: Pose, tol_m: float, tol_yaw: float) -> bool:
+    return math.hypot(a[0] - b[0], a[1] - b[1]) <= tol_m and abs(float(angle_diff(a[2], b[2]))) <= tol_yaw
+
+
+def rescore(hyps: Hypotheses, profile: MapProfile | None, settings: Settings | None = None) -> Hypotheses:
+    """``hyps`` (found with no profile) as `localize` would have given them with ``profile``.
+
+    The search does not read the profile, so the candidates stay; their probabilities are
+    tempered, their covariances scaled and the verdicts taken again. The GUI re-judges a
+    result this way after calibrating, and ``globloc bench --calibrated`` scores one search
+    before and after.
+    """
+    from . import verdicts
+    from .calibrate_io import Calibration
+
+    if profile is None or not hyps.candidates:
+        return hyps
+    settings = settings or Settings()
+    ranked = np.array([c.ranked_cost for c in hyps.candidates])
+    probs = probabilities(ranked, hyps.n_points, profile.effective_points)
+    scale = profile.kappa_scale
+    candidates = [dataclasses.replace(c, probability=float(p), covariance=None if c.covariance is None
+                                      else scale * np.asarray(c.covariance)) for c, p in zip(hyps.candidates, probs,
+                                                                                             strict=True)]
+    flat = any(r.code == "flat" for r in hyps.ambiguity_reasons)
+    h = settings.hypotheses
+    why = verdicts.ambiguity_reasons(candidates, probs, flat, h, profile)
+    inconsistent = verdicts.consistency_reasons(candidates[0], h, profile)
+    return dataclasses.replace(
+        hyps, candidates=candidates, ambiguous=bool(why), ambiguity_note=" ".join(r.text for r in why),
+        ambiguity_reasons=tuple(why), consistent=not inconsistent, consistency_reasons=tuple(inconsistent),
+        calibration=Calibration(profile, "given"),
+    )
