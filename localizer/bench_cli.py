@@ -21,6 +21,7 @@ DEFAULT_BENCH_LOGS = [
     SHARED_LOGS / "radish_gmapping_corrected" / f"{name}-corrected.log.gz"
     for name in ("intel", "aces", "csail", "freiburg-079")
 ]
+CSAIL_ROBOTLASER = SHARED_LOGS / "csail_robotlaser1_robotmapping_course" / "csail.log"
 SHARED_MAPS = Path("../shared/data/maps")
 DEFAULT_SIM_MAPS = [
     SHARED_MAPS / "mit_building_31" / "building_31.yaml",
@@ -52,6 +53,9 @@ def add_bench_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
     bench.add_argument("--drives", action="store_true",
                        help="localize short drives (spans of 2-5 m with the log's odometry) against their "
                             "first and last scans alone, with clean and perturbed odometry; --cases spans per log")
+    bench.add_argument("--calibrated", action="store_true",
+                       help="calibrate each map from its even scans and score the verdicts on the odd ones, "
+                            "before and after (default logs: the four shared ones and CSAIL ROBOTLASER1)")
     bench.add_argument("--json", type=Path, default=None, metavar="FILE",
                        help="write every case and the summary rows to FILE as JSON, for scripts")
     _add_model_args(bench)
@@ -80,6 +84,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _bench_variants(args, logs)
     if args.drives:
         return _bench_drives(args, logs)
+    if args.calibrated:
+        return _bench_calibrated(args, logs if args.log or args.no_logs else [*logs, CSAIL_ROBOTLASER])
     if args.before:
         raise ConfigError("--before goes with --variants")
     target = check_target(args.json) if args.json else None  # fail before the bench, not after
@@ -132,6 +138,20 @@ def _bench_drives(args: argparse.Namespace, logs: Sequence[Path]) -> int:
 
     target = check_target(args.json) if args.json else None
     text, doc = run_drive_bench(logs, args.out_dir, args.cases, args.seed, _settings(args))
+    _OUT.print(text)
+    if target is not None:
+        _write_json(args.json, {"command": sys.argv, **doc})
+    _OUT.flush()
+    return 0
+
+
+def _bench_calibrated(args: argparse.Namespace, logs: Sequence[Path]) -> int:
+    """``globloc bench --calibrated``: the verdicts before and after each map's calibration."""
+    from .bench.calibrated import run_calibrated
+    from .fileio import check_target
+
+    target = check_target(args.json) if args.json else None
+    text, doc = run_calibrated(logs, args.cases, max(2, args.cases // 2), args.seed, _settings(args))
     _OUT.print(text)
     if target is not None:
         _write_json(args.json, {"command": sys.argv, **doc})

@@ -154,6 +154,9 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     from .bench_cli import add_bench_parser
 
     add_bench_parser(sub)
+    from .calibrate_cli import add_calibrate_parser
+
+    add_calibrate_parser(sub)
 
     for add_parser, _ in extra_commands.values():
         add_parser(sub)
@@ -216,6 +219,8 @@ def _print_human(hyps: Hypotheses) -> None:
         out(f"drive: {hyps.motion.note}; the poses are the last scan's")
     if hyps.trusted:
         out("verdict: trusted (one clear pose that explains the scan)")
+    if hyps.calibration is not None:
+        out(hyps.calibration.line())
     t = hyps.timing
     out(f"time: total {t['total_s']:.3f} s (EDT {t['edt_s']:.3f}, search {t['search_s']:.3f}, "
         f"covariance {t['covariance_s']:.3f})")
@@ -334,6 +339,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return cmd_bench(args)
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from .calibrate_cli import cmd_calibrate
+
+    return cmd_calibrate(args)
+
+
 def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCommand] | None = None) -> int:
     """Run ``globloc``; ``extra_commands`` maps a name to ``(add_parser, handler)``.
 
@@ -345,6 +356,7 @@ def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCo
         "localize": _cmd_localize,
         "bench": _cmd_bench,
         "prepare": _cmd_prepare,
+        "calibrate": _cmd_calibrate,
         **{name: handler for name, (_, handler) in extra_commands.items()},
     }
     previous = limits.active()

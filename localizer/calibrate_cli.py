@@ -1,0 +1,91 @@
+"""``globloc calibrate``: learn a map's profile from the log that built it (`localizer.calibrate`).
+
+Loaded when the parser is built; numpy and the search load only when the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import ConfigError, LocalizerError
+
+
+def add_calibrate_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """The ``calibrate`` subcommand's flags."""
+    from .cli import _add_model_args, add_limit_args
+
+    cal = sub.add_parser("calibrate", help="learn a map's own yardstick for the verdicts from the log that built it "
+                                           "(scans with the poses SLAM gave them)")
+    cal.add_argument("--map", type=Path, required=True, help="map_server YAML")
+    cal.add_argument("--log", type=Path, required=True,
+                     help="the mapping log: a CARMEN log with corrected poses (FLASER / ROBOTLASER1)")
+    cal.add_argument("--topic", default=None, help="LaserScan topic, for a bag")
+    cal.add_argument("--out", type=Path, default=None, metavar="PROFILE.yaml",
+                     help="also write the profile as YAML here, to commit with the map")
+    cal.add_argument("--beside", action="store_true",
+                     help="write the profile beside the map as MAP.globloc-profile.yaml (found by itself)")
+    cal.add_argument("--scans", type=int, default=None, metavar="N",
+                     help="scans measured at their logged poses, spread over the log (200)")
+    cal.add_argument("--global-scans", type=int, default=None, metavar="N",
+                     help="of those, scans localized globally for the probability temper (30)")
+    cal.add_argument("--json", action="store_true", help="print the profile as one JSON object")
+    cal.add_argument("--no-cache", action="store_true", help="do not keep the profile in the prepared-map cache")
+    _add_model_args(cal)
+    add_limit_args(cal)
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """``globloc calibrate``."""
+    from .cache import MapCache
+    from .calibrate import DEFAULT_GLOBAL, DEFAULT_SCANS, calibrate_map
+    from .calibrate_io import beside, save_to_cache, write_profile
+    from .cli import _OUT, _settings, _warn, apply_limit_args
+    from .fileio import check_target
+    from .hypotheses import json_safe
+    from .maps import load_map
+    from .prepared import prepare
+    from .scans import read_scans
+
+    apply_limit_args(args)
+    n_scans = DEFAULT_SCANS if args.scans is None else args.scans
+    n_global = DEFAULT_GLOBAL if args.global_scans is None else args.global_scans
+    if not 10 <= n_scans <= 5000 or not 0 <= n_global <= n_scans:
+        raise ConfigError(f"--scans must be 10..5000 and --global-scans 0..--scans, got {n_scans} and {n_global}")
+    settings = _settings(args)
+    targets = [t for t in (args.out, beside(args.map) if args.beside else None) if t is not None]
+    for target in targets:
+        check_target(target)  # fail before the work, not after
+    grid = load_map(args.map)
+    read = read_scans(args.log, topic=args.topic)
+    for warning in read.warnings:
+        _warn(warning)
+    scans = list(read)
+    if not any(s.reference_pose is not None for s in scans):
+        odometry = any(s.odom_pose is not None for s in scans)
+        raise LocalizerError(
+            f"{args.log}: its scans carry no map pose{' (only odometry)' if odometry else ''}; calibrate needs the "
+            "poses SLAM gave them: a CARMEN log with corrected poses (a bag's /tf map -> base and odometry-only "
+            "logs are not supported yet)")
+    cache = None if args.no_cache else MapCache.default()
+    prepared = prepare(grid, cache=cache)
+    profile = calibrate_map(prepared, scans, settings, source=args.log.name, n_scans=n_scans, n_global=n_global)
+    kept = []
+    if cache is not None and save_to_cache(cache, prepared, profile):
+        kept.append(f"the cache ({cache.folder(prepared.key)})")
+    for target in targets:
+        write_profile(target, profile)
+        kept.append(str(target))
+    if args.json:
+        _OUT.print(json.dumps(json_safe({**profile.to_dict(), "kept": kept}), allow_nan=False))
+    else:
+        _OUT.print(profile.summary())
+        _OUT.print(f"kept in: {', '.join(kept) or 'nowhere (--no-cache and no --out)'}")
+        if not args.beside:
+            _OUT.print(f"to commit it with the map: globloc calibrate ... --beside (writes {beside(args.map)})")
+    _OUT.flush()
+    if not kept:
+        print("globloc: warning: the profile was kept nowhere; localize will not find it", file=sys.stderr)
+    return 0
