@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -197,6 +197,32 @@ def _calibration(
     if profile is not None and profile.map_hash != prepared.content_hash:
         return Calibration(None, note="the profile given was learned on another map", map_path=map_path)
     return Calibration(profile, "given" if profile is not None else "", map_path=map_path)
+
+
+def calibrate(
+    map_: OccupancyMap | PreparedMap,
+    scans: Sequence[LaserScan],
+    settings: Settings | None = None,
+    *,
+    source: str = "<log>",
+    cache: MapCache | None = None,
+    progress: Callable[[float], object] | None = None,
+) -> MapProfile:
+    """Learn the map's profile from ``scans`` with their logged poses, and keep it in the cache.
+
+    The GUI's "calibrate from a log" and ``globloc calibrate`` call this; ``progress(fraction)``
+    is called as it goes. Later `localize` calls on the same map (by content) find the
+    profile by themselves; `localizer.calibrate_io.write_profile` also writes it beside the map.
+    """
+    from .calibrate import calibrate_map
+    from .calibrate_io import save_to_cache
+
+    prepared = _prepared(map_, cache)
+    profile = calibrate_map(prepared, scans, settings, source=source, progress=progress)
+    keep = cache if cache is not None else prepared.cache
+    if keep is not None:
+        save_to_cache(keep, prepared, profile)
+    return profile
 
 
 def measure_at(

@@ -56,6 +56,20 @@ class Query:
     label_noise: bool
     hyps: Hypotheses
 
+    def to_dict(self, before: Hypotheses, after: Hypotheses) -> dict[str, Any]:
+        """For ``--json``: what the query is, its best pose's measures, and both judgements."""
+        best = before.best
+        cov = after.best.covariance
+        return {
+            "building": self.building, "kind": self.kind, "index": self.index, "label_noise": self.label_noise,
+            "right": self.right(before), "misfit": best.misfit, "inliers": best.inlier_fraction,
+            "see_through": best.see_through, "p1_before": best.probability, "p1_after": after.best.probability,
+            "sigma_xy": None if cov is None else math.sqrt(float(np.linalg.eigvalsh(np.asarray(cov)[:2, :2])[-1])),
+            "nees_before": _nees(self, before), "nees_after": _nees(self, after),
+            "reasons_before": [r.code for r in (*before.ambiguity_reasons, *before.consistency_reasons)],
+            "reasons_after": [r.code for r in (*after.ambiguity_reasons, *after.consistency_reasons)],
+        }
+
     def right(self, h: Hypotheses) -> bool:
         """Whether ``h``'s best pose is this query's true pose (a cross pair never is)."""
         return self.kind == "own" and _close(h.best.pose, self.truth)
@@ -124,7 +138,7 @@ def run_calibrated(
 ) -> tuple[str, dict[str, Any]]:
     """The before/after tables of every log (see the module docstring)."""
     settings = settings or Settings()
-    sites = []
+    sites: list[Site] = []
     for log in logs:
         scans, grid = log_scans_and_map(Path(log))
         prepared = prepare(grid)
@@ -170,7 +184,8 @@ def run_calibrated(
     text = "\n\n".join([format_rows(rows), "reliability (p1 bins, own queries):\n" + format_reliability(tables),
                         "leave-one-building-out margin:\n" + format_lobo(lobo)])
     doc = {"rows": rows, "reliability": tables, "lobo": lobo,
-           "profiles": {s.name: s.profile.to_dict() for s in sites}}
+           "profiles": {s.name: s.profile.to_dict() for s in sites},
+           "queries": [q.to_dict(b, a) for q, b, a in zip(queries, before, after, strict=True)]}
     return text, doc
 
 
