@@ -17,8 +17,12 @@ fit it. `calibrate_map` measures, on a few hundred scans spread over the log:
   observations per scan that makes the probabilities of the right candidates most
   likely (only ever lower than the default: tempering never makes p more confident).
 
-The verdicts then compare a result against these (`MapProfile.limits`, with the margins
-of `MARGIN` stated on the map's own spread). The profile is kept in the prepared-map
+The verdicts then compare a result against these: `MapProfile.score` sums how far the
+best pose's misfit, see-through share and inlier share lie beyond the median of the
+map's own scans, each in units of that measure's own spread (median to 99th percentile);
+past `MARGIN` the scan is not consistent with the map. A sum, because a scan from another
+building is usually a little worse on all three, while a right answer on a hard spot is
+worse on one (measured: `globloc bench --calibrated`, docs/calibration.md). The profile is kept in the prepared-map
 cache under the map's key, and as a small YAML beside the map (`localizer.calibrate_io`).
 """
 
@@ -53,14 +57,19 @@ LABEL_SIGMA = (0.02, 0.02, math.radians(0.2))
 CHI2_3_95 = 7.814727903251178
 #: Quantile levels kept of each measure.
 LEVELS = (0.005, 0.01, 0.05, 0.1, 0.5, 0.9, 0.95, 0.99, 0.995)
-#: The tail a verdict compares against: 99.5% of the map's own scans fit better.
-TAIL = 0.995
-#: The margin beyond the tail, in units of the map's own spread (tail minus median):
-#: a result is not consistent when its measure is beyond ``tail + MARGIN·spread``.
-#: One constant for every map; checked leave-one-building-out (`globloc bench --calibrated`).
-MARGIN = 1.0
+#: The tail that sets each measure's spread (median to this quantile) and the ellipses' bound.
+TAIL = 0.99
+#: Not consistent when `MapProfile.score` exceeds this: the sum of the measures' excesses
+#: over the median, in spreads. One constant for every map, chosen on the shared logs and
+#: checked leave-one-building-out (`globloc bench --calibrated`).
+MARGIN = 2.4
+#: The measures the consistency score sums, and whether more is worse.
+SCORED = (("misfit", True), ("see_through", True), ("inliers", False))
 #: Least spreads, so that a map whose scans all fit alike still allows ordinary noise.
 MIN_SPREAD = {"misfit": 0.08, "inliers": 0.05, "see_through": 0.02, "sigma_xy": 0.02, "sigma_yaw": math.radians(0.3)}
+#: The most the probabilities are tempered (a share of the default effective points): a
+#: temper fitted on a few dozen global answers with one miss would otherwise flatten them.
+MIN_TEMPER = 0.2
 #: Ambiguous when the calibrated p1 is below this.
 MIN_P1 = 0.8
 #: A match of the global answer to the logged pose [m, rad] (the bench's rule).
@@ -127,17 +136,31 @@ class MapProfile:
     margin: float = MARGIN
     version: int = PROFILE_VERSION
 
-    def upper(self, name: str) -> float:
-        """The most of measure ``name`` a result may have: the tail plus the margin of the spread."""
+    def spread(self, name: str, worse_up: bool = True) -> float:
+        """Measure ``name``'s spread over the map's own scans: median to the `TAIL` quantile (at least `MIN_SPREAD`)."""
         q: Quantiles = getattr(self, name)
-        tail = q.at(TAIL)
-        return tail + self.margin * max(tail - q.at(0.5), MIN_SPREAD[name])
+        tail = q.at(TAIL if worse_up else 1.0 - TAIL)
+        return max(abs(tail - q.at(0.5)), MIN_SPREAD[name])
+
+    def excess(self, name: str, value: float, worse_up: bool = True) -> float:
+        """How far ``value`` lies beyond the map's own median, the worse way, in spreads (>= 0)."""
+        if not math.isfinite(value):
+            return 0.0
+        beyond = (value - self.__getattribute__(name).at(0.5)) * (1.0 if worse_up else -1.0)
+        return max(beyond, 0.0) / self.spread(name, worse_up)
+
+    def score(self, misfit: float, see_through: float, inliers: float) -> dict[str, float]:
+        """Each scored measure's excess (`excess`); their sum, against `margin`, is the verdict."""
+        values = {"misfit": misfit, "see_through": see_through, "inliers": inliers}
+        return {name: self.excess(name, values[name], up) for name, up in SCORED}
+
+    def upper(self, name: str) -> float:
+        """The most of measure ``name`` a result may have with the others at the median."""
+        return self.__getattribute__(name).at(0.5) + self.margin * self.spread(name)
 
     def lower(self, name: str) -> float:
-        """The least of measure ``name`` (the inlier share) a result may have."""
-        q: Quantiles = getattr(self, name)
-        tail = q.at(1.0 - TAIL)
-        return tail - self.margin * max(q.at(0.5) - tail, MIN_SPREAD[name])
+        """The least of measure ``name`` (the inlier share) a result may have with the others at the median."""
+        return self.__getattribute__(name).at(0.5) - self.margin * self.spread(name, worse_up=False)
 
     def summary(self) -> str:
         """What it learned, in words and numbers, for the CLI."""
@@ -148,8 +171,9 @@ class MapProfile:
             f"fit at the true pose: misfit median {m.at(0.5):.2f}, p99 {m.at(0.99):.2f}, p99.5 {m.at(0.995):.2f}; "
             f"inliers median {i.at(0.5):.2f}, p1 {i.at(0.01):.2f}; see-through median {t.at(0.5):.1%}, "
             f"p99 {t.at(0.99):.1%}",
-            f"not consistent beyond: misfit {self.upper('misfit'):.2f}, inliers below {self.lower('inliers'):.2f}, "
-            f"see-through {self.upper('see_through'):.1%} (99.5% tail + {self.margin:g}× the map's spread)",
+            f"not consistent when the excesses over the median, in spreads (median to p99 of the map's own "
+            f"scans), sum past {self.margin:g}: alone, misfit above {self.upper('misfit'):.2f}, inliers below "
+            f"{self.lower('inliers'):.2f}, see-through above {self.upper('see_through'):.1%}",
             f"covariance: κ × {self.kappa_scale:.2f} from the NEES against the log's poses "
             f"(median NEES {self.nees.at(0.5):.2f}, {self.in95:.0%} inside the 95% ellipsoid)",
             f"probabilities: tempered to {self.effective_points:.1f} independent points per scan "
@@ -287,7 +311,7 @@ def kappa_scale(parts: Sequence[tuple[FloatArray, FloatArray]], target: float = 
 
 
 def temper(outcomes: Sequence[tuple[FloatArray, int, int]], default: float) -> float:
-    """The effective points per scan (at most ``default``) that make the right candidates most likely.
+    """The effective points per scan (``MIN_TEMPER`` to 1 times ``default``) that make the right candidates most likely.
 
     Each outcome is a global answer's ranked costs, the index of the right candidate (-1:
     none was) and the points the costs are over. A miss counts as the probability left
@@ -296,7 +320,7 @@ def temper(outcomes: Sequence[tuple[FloatArray, int, int]], default: float) -> f
     cases = [(c, r, n) for c, r, n in outcomes if len(c)]
     if not cases:
         return default
-    grid = np.geomspace(default / 100.0, default, 80)
+    grid = np.geomspace(default * MIN_TEMPER, default, 60)
 
     def loglik(neff: float) -> float:
         total = 0.0

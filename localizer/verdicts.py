@@ -14,10 +14,10 @@ it can be trusted and why not:
 - **moved** (`localizer.stack`): stacked scans disagree with each other.
 
 The thresholds are `HypothesisConfig`'s on a map that is not calibrated. A calibrated
-map (`localizer.calibrate.MapProfile`) brings its own: a result is not consistent when it
-fits worse than 99.5% of the map's own scans do, by a margin of the map's own spread
-(`MapProfile.upper`, `MapProfile.lower`), each measure on its own (misfit, inliers,
-see-through), so that each reason says which measure and by how much; a best pose is
+map (`localizer.calibrate.MapProfile`) brings its own: a result is not consistent when its
+misfit, see-through and inlier shares together lie too far beyond those of the map's own
+scans (`MapProfile.score`: the excesses over the median in units of the map's own spread,
+summed, against its margin); the reason is named after the worst of them; a best pose is
 poorly constrained when its 1σ exceeds both the global bound and the map's own; and the
 result is ambiguous also when its calibrated p1 is below `localizer.calibrate.MIN_P1`.
 """
@@ -121,31 +121,23 @@ def consistency_reasons(
 
 
 def _calibrated_consistency(best: Candidate, profile: MapProfile) -> list[Reason]:
-    """`consistency_reasons` against the map's own scans' fit."""
-    reasons: list[Reason] = []
-    least = profile.lower("inliers")
-    if best.inlier_fraction < least:
-        share = profile.inliers.share_below(best.inlier_fraction)
-        reasons.append(Reason(
-            "few_inliers",
-            f"only {best.inlier_fraction:.0%} of the scan fits the map at the best pose, fewer than "
-            f"{1.0 - share:.1%} of {_OWN} (limit {least:.0%}): is this the right map (building, floor), "
-            "and the lidar mounted as set?",
-        ))
-    most = profile.upper("misfit")
-    if math.isfinite(best.misfit) and best.misfit > most and not reasons:
-        reasons.append(Reason(
-            "loose_fit",
-            f"the scan fits the map only loosely even at the best pose (misfit {best.misfit:.2f}): worse than "
-            f"{profile.misfit.share_below(best.misfit):.1%} of {_OWN} (limit {most:.2f}): is this the right "
-            "map, and the lidar mounted as set?",
-        ))
-    through, most = best.see_through, profile.upper("see_through")
-    if math.isfinite(through) and through > most:
-        reasons.append(Reason(
-            "sees_through_walls",
-            f"{through:.0%} of the beams at the best pose pass through walls of the map, more than in "
-            f"{profile.see_through.share_below(through):.1%} of {_OWN} (limit {most:.1%}): is this the right "
-            "map, and the lidar mounted as set?",
-        ))
-    return reasons
+    """`consistency_reasons` against the map's own scans' fit: one reason, named by the worst measure."""
+    parts = profile.score(best.misfit, best.see_through, best.inlier_fraction)
+    total = sum(parts.values())
+    if total <= profile.margin:
+        return []
+    worst = max(parts, key=lambda name: parts[name])
+    code = {"misfit": "loose_fit", "see_through": "sees_through_walls", "inliers": "few_inliers"}[worst]
+    words = []
+    for name, value, shown in (("misfit", best.misfit, f"misfit {best.misfit:.2f}"),
+                               ("see_through", best.see_through, f"{best.see_through:.0%} of beams through walls"),
+                               ("inliers", best.inlier_fraction, f"inliers {best.inlier_fraction:.0%}")):
+        if parts[name] > 0 and math.isfinite(value):
+            q = getattr(profile, name)
+            share = q.share_below(value) if name != "inliers" else 1.0 - q.share_below(value)
+            words.append(f"{shown} (worse than {share:.0%} of {_OWN})")
+    return [Reason(
+        code,
+        f"the scan fits this map worse than its own scans do, by {total:.1f} spreads where {profile.margin:g} is "
+        f"the limit: {', '.join(words)}: is this the right map (building, floor), and the lidar mounted as set?",
+    )]

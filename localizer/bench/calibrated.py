@@ -40,7 +40,7 @@ from .core import LABEL_NOISE_M, LABEL_NOISE_YAW, _close, building_name, log_sca
 #: p1 bins of the reliability table.
 BINS = (0.0, 0.5, 0.8, 0.9, 0.95, 0.99, 1.0000001)
 #: Margins the leave-one-building-out check chooses from.
-MARGINS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+MARGINS = (1.5, 1.8, 2.0, 2.2, 2.4, 2.6, 2.8, 3.0, 3.5)
 #: The most right answers a margin may flag (the issue's target).
 MAX_RIGHT_FLAGGED = 0.04
 
@@ -55,15 +55,18 @@ class Query:
     truth: tuple[float, float, float]
     label_noise: bool
     hyps: Hypotheses
+    scan_from: str = ""  # the log a cross pair's scan came from
 
     def to_dict(self, before: Hypotheses, after: Hypotheses) -> dict[str, Any]:
         """For ``--json``: what the query is, its best pose's measures, and both judgements."""
         best = before.best
         cov = after.best.covariance
         return {
-            "building": self.building, "kind": self.kind, "index": self.index, "label_noise": self.label_noise,
+            "building": self.building, "kind": self.kind, "scan_from": self.scan_from or self.building,
+            "index": self.index, "label_noise": self.label_noise,
             "right": self.right(before), "misfit": best.misfit, "inliers": best.inlier_fraction,
-            "see_through": best.see_through, "p1_before": best.probability, "p1_after": after.best.probability,
+            "see_through": best.see_through, "beams": best.beams, "n_points": before.n_points,
+            "p1_before": best.probability, "p1_after": after.best.probability,
             "sigma_xy": None if cov is None else math.sqrt(float(np.linalg.eigvalsh(np.asarray(cov)[:2, :2])[-1])),
             "nees_before": _nees(self, before), "nees_after": _nees(self, after),
             "reasons_before": [r.code for r in (*before.ambiguity_reasons, *before.consistency_reasons)],
@@ -73,6 +76,11 @@ class Query:
     def right(self, h: Hypotheses) -> bool:
         """Whether ``h``'s best pose is this query's true pose (a cross pair never is)."""
         return self.kind == "own" and _close(h.best.pose, self.truth)
+
+
+def _place(name: str) -> str:
+    """The building a log was taken in (``csail`` for both CSAIL logs)."""
+    return name.split("-")[0]
 
 
 def _flagged(h: Hypotheses) -> bool:
@@ -162,12 +170,12 @@ def run_calibrated(
             noise = not _close(settled, truth, LABEL_NOISE_M, LABEL_NOISE_YAW)
             hyps = localize(site.prepared, [scan], settings, T_base_lidar=scan.T_base_lidar, profile=None)
             queries.append(Query(site.name, "own", 2 * int(i) + 1, truth, noise, hyps))
-        others = [o for o in sites if o is not site]
+        others = [o for o in sites if _place(o.name) != _place(site.name)]  # the two CSAIL logs: one building
         for k in range(n_cross if others else 0):
             other = others[k % len(others)]
             scan = other.scans[1::2][int(rng.integers(len(other.scans) // 2))]
             hyps = localize(site.prepared, [scan], settings, T_base_lidar=scan.T_base_lidar, profile=None)
-            queries.append(Query(site.name, "cross", k, (0.0, 0.0, 0.0), False, hyps))
+            queries.append(Query(site.name, "cross", k, (0.0, 0.0, 0.0), False, hyps, other.name))
     profiles = {s.name: s.profile for s in sites}
     before = [q.hyps for q in queries]
     after = [rescore(q.hyps, profiles[q.building], settings) for q in queries]
