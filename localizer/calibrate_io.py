@@ -99,7 +99,7 @@ def profile_text(profile: MapProfile) -> str:
     """The profile as YAML, with a comment that says what it is."""
     head = ("# globloc map profile: how this map's own scans fit it (globloc calibrate).\n"
             "# Commit it beside the map; globloc finds it by itself.\n")
-    return head + yaml.safe_dump(profile.to_dict(), sort_keys=False, allow_unicode=True)
+    return head + yaml.safe_dump(profile.to_dict(), sort_keys=False, allow_unicode=True, default_flow_style=None)
 
 
 def write_profile(path: str | Path, profile: MapProfile) -> Path:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -117,14 +118,16 @@ def _profile(**kw) -> MapProfile:
                 inliers=Quantiles((0.005, 0.5, 0.995), (0.9, 0.98, 1.0)),
                 see_through=Quantiles((0.005, 0.5, 0.995), (0.0, 0.01, 0.03)), sigma_xy=Quantiles((0.5,), (0.01,)),
                 sigma_yaw=Quantiles((0.5,), (0.001,)), kappa_scale=1.0, nees=Quantiles((0.5,), (1.0,)), in95=1.0,
-                effective_points=30.0, n_global=0, global_right=0, margin=1.0)
+                effective_points=30.0, n_global=0, global_right=0, margin=2.4)
     return MapProfile(**(base | kw))
 
 
 def test_the_verdicts_read_the_map_s_own_distribution():
     profile = _profile()
     config = HypothesisConfig()
-    assert profile.upper("misfit") == pytest.approx(0.5 + 1.0 * 0.2)
+    spread = profile.misfit.at(0.99) - 0.3
+    assert profile.upper("misfit") == pytest.approx(0.3 + profile.margin * spread)
+    assert profile.score(0.3 + 2 * spread, 0.01, 0.98)["misfit"] == pytest.approx(2.0)
     assert consistency_reasons(_candidate(), config, profile) == []
     # a misfit the global constant (1.15) passes, but this tight map's own scans never reach
     loose = _candidate(inlier_rms=0.9)
@@ -197,7 +200,8 @@ def test_a_huge_or_truncated_profile_file_is_refused(mapped, tmp_path):
     huge.write_text("x: [" + ", ".join(["1"] * 5000) + "]\n")
     with pytest.raises(ProfileError):
         read_profile(huge)
-    quantiles_nan = text.replace("values:\n  - ", "values:\n  - .nan\n  - ", 1)
+    quantiles_nan = re.sub(r"values: \[[^,]+,", "values: [.nan,", text, count=1)
+    assert quantiles_nan != text
     with pytest.raises(ProfileError):
         parse_profile(quantiles_nan, "p.yaml")
 
