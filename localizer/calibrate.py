@@ -146,7 +146,8 @@ class MapProfile:
         """How far ``value`` lies beyond the map's own median, the worse way, in spreads (>= 0)."""
         if not math.isfinite(value):
             return 0.0
-        beyond = (value - self.__getattribute__(name).at(0.5)) * (1.0 if worse_up else -1.0)
+        q: Quantiles = getattr(self, name)
+        beyond = (value - q.at(0.5)) * (1.0 if worse_up else -1.0)
         return max(beyond, 0.0) / self.spread(name, worse_up)
 
     def score(self, misfit: float, see_through: float, inliers: float) -> dict[str, float]:
@@ -156,11 +157,13 @@ class MapProfile:
 
     def upper(self, name: str) -> float:
         """The most of measure ``name`` a result may have with the others at the median."""
-        return self.__getattribute__(name).at(0.5) + self.margin * self.spread(name)
+        q: Quantiles = getattr(self, name)
+        return q.at(0.5) + self.margin * self.spread(name)
 
     def lower(self, name: str) -> float:
         """The least of measure ``name`` (the inlier share) a result may have with the others at the median."""
-        return self.__getattribute__(name).at(0.5) - self.margin * self.spread(name, worse_up=False)
+        q: Quantiles = getattr(self, name)
+        return q.at(0.5) - self.margin * self.spread(name, worse_up=False)
 
     def summary(self) -> str:
         """What it learned, in words and numbers, for the CLI."""
