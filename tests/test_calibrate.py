@@ -249,3 +249,21 @@ def test_calibrate_refuses_a_log_without_poses_in_one_line(mapped, tmp_path, cap
     err = capsys.readouterr().err.strip()
     assert "no map pose" in err and "\n" not in err
     assert main(["calibrate", "--map", str(map_path), "--log", str(plain), "--scans", "3"]) == 2
+
+
+SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "logs" / "radish_gmapping_corrected"
+
+
+@pytest.mark.skipif(not (SHARED / "aces-corrected.log.gz").is_file(), reason="needs ../shared/data")
+def test_bench_calibrated_on_two_shared_logs_scores_before_and_after():
+    from localizer.bench.calibrated import run_calibrated
+
+    logs = [SHARED / "aces-corrected.log.gz", SHARED / "csail-corrected.log.gz"]
+    text, doc = run_calibrated(logs, n_cases=2, n_cross=1, n_calibrate=20, echo=None)
+    assert "right flagged" in text and "leave-one-building-out" in text
+    rows = {(r["building"], r["when"]): r for r in doc["rows"]}
+    assert rows[("all", "before")]["top1"] == rows[("all", "after")]["top1"]  # the search does not read the profile
+    assert rows[("all", "after")]["cross"] == 2
+    assert {q["kind"] for q in doc["queries"]} == {"own", "cross"}
+    for profile in doc["profiles"].values():
+        assert profile["n_used"] >= 10

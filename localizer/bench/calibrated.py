@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..api import localize
-from ..calibrate import CHI2_3_95, LABEL_SIGMA, MapProfile, calibrate_map, rescore
+from ..calibrate import CHI2_3_95, DEFAULT_GLOBAL, LABEL_SIGMA, MapProfile, calibrate_map, rescore
 from ..hypotheses import Hypotheses, angle_diff
 from ..model import scan_points
 from ..prepared import PreparedMap, prepare
@@ -153,7 +153,8 @@ def run_calibrated(
         name = building_name(Path(log))
         if any(o.name == name for o in sites):  # the two CSAIL logs
             name = f"{name}-{Path(log).parent.name.split('_')[1] if '_' in Path(log).parent.name else len(sites)}"
-        profile = calibrate_map(prepared, scans[0::2], settings, source=f"{name} even scans", n_scans=n_calibrate)
+        profile = calibrate_map(prepared, scans[0::2], settings, source=f"{name} even scans", n_scans=n_calibrate,
+                                n_global=min(DEFAULT_GLOBAL, n_calibrate // 6))
         sites.append(Site(name, prepared, scans, profile))
         if echo:
             echo(f"{name}:\n  " + profile.summary().replace("\n", "\n  "))
