@@ -86,6 +86,8 @@ _SPECS: dict[str, dict[str, tuple[Callable[[np.ndarray], bool], int]]] = {
     "field": {"distance": (_is_float, 2)},
     "pyramid": {"levels": (_is_uint8, 3), "scalars": (_is_float, 1)},
     "free": {"flat": (_is_uint8, 1), "offsets": (_is_int, 1), "widths": (_is_int, 1), "heights": (_is_int, 1)},
+    # the map's calibration (`localizer.calibrate_io`): its JSON as bytes, every field checked when parsed
+    "profile": {"json": (_is_uint8, 1)},
 }
 
 

@@ -92,6 +92,9 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     from .bench_cli import add_bench_parser
 
     add_bench_parser(sub)
+    from .calibrate_cli import add_calibrate_parser
+
+    add_calibrate_parser(sub)
 
     for add_parser, _ in extra_commands.values():
         add_parser(sub)
@@ -257,6 +260,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return cmd_bench(args)
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from .calibrate_cli import cmd_calibrate
+
+    return cmd_calibrate(args)
+
+
 def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCommand] | None = None) -> int:
     """Run ``globloc``; ``extra_commands`` maps a name to ``(add_parser, handler)``.
 
@@ -268,6 +277,7 @@ def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCo
         "localize": _cmd_localize,
         "bench": _cmd_bench,
         "prepare": _cmd_prepare,
+        "calibrate": _cmd_calibrate,
         **{name: handler for name, (_, handler) in extra_commands.items()},
     }
     previous = limits.active()

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 from .errors import OutputError, one_line
 
 if TYPE_CHECKING:
+    from .calibrate import MapProfile
     from .hypotheses import Candidate, Hypotheses, HypothesisConfig
 
 
@@ -85,25 +86,29 @@ TABLE_LEGEND = ("inl: share of the scan's points on a wall; σ: 1-sigma, '-' whe
                 "on a wall), walls (beams pass through walls)")
 
 
-def fit_word(candidate: Candidate, rule: HypothesisConfig) -> str:
-    """The table's **fit** for ``candidate``: the library's consistency rule applied to it ("-": not scored)."""
+def fit_word(candidate: Candidate, rule: HypothesisConfig, profile: MapProfile | None = None) -> str:
+    """The table's **fit** for ``candidate``: the library's consistency rule applied to it ("-": not scored).
+
+    ``profile``: the map's own yardstick, when it is calibrated (the verdicts use the same).
+    """
     from .verdicts import consistency_reasons
 
     if candidate.beams is None and not math.isfinite(candidate.inlier_rms):
         return "-"
-    codes = {r.code for r in consistency_reasons(candidate, rule)}
+    codes = {r.code for r in consistency_reasons(candidate, rule, profile)}
     return next((word for code, word in FIT_WORDS if code in codes), "good")
 
 
 def _print_human(hyps: Hypotheses, rule: HypothesisConfig) -> None:
     out = _OUT.print
+    profile = None if hyps.calibration is None else hyps.calibration.profile
     out(f"{'#':>2} {'x':>9} {'y':>9} {'yaw°':>7} {'σx':>7} {'σy':>7} {'σyaw°':>6} {'prob':>6} {'inl':>5} {'fit':>5}")
     for k, c in enumerate(hyps.candidates, 1):
         sig = c.sigmas
         sx, sy, st = (f"{sig[0]:.3f}", f"{sig[1]:.3f}", f"{math.degrees(sig[2]):.2f}") if sig else ("-",) * 3
         out(
             f"{k:>2} {c.pose[0]:9.3f} {c.pose[1]:9.3f} {math.degrees(c.pose[2]):7.2f} "
-            f"{sx:>7} {sy:>7} {st:>6} {c.probability:6.3f} {c.inlier_fraction:5.2f} {fit_word(c, rule):>5}"
+            f"{sx:>7} {sy:>7} {st:>6} {c.probability:6.3f} {c.inlier_fraction:5.2f} {fit_word(c, rule, profile):>5}"
         )
     out(TABLE_LEGEND)
     for reason in hyps.ambiguity_reasons:
@@ -116,6 +121,8 @@ def _print_human(hyps: Hypotheses, rule: HypothesisConfig) -> None:
         out(f"drive: {hyps.motion.note}; the poses are the last scan's")
     if hyps.trusted:
         out("verdict: trusted (one clear pose that explains the scan)")
+    if hyps.calibration is not None:
+        out(hyps.calibration.line())
     t = hyps.timing
     out(f"time: total {t['total_s']:.3f} s (EDT {t['edt_s']:.3f}, search {t['search_s']:.3f}, "
         f"covariance {t['covariance_s']:.3f})")

@@ -215,6 +215,11 @@ def is_saved_map_yaml(head: bytes) -> bool:
     return _MAP_YAML.fullmatch(head.decode("ascii", "replace")) is not None
 
 
+def is_profile_yaml(head: bytes) -> bool:
+    """Whether ``head`` begins a map profile as ``globloc calibrate`` writes it."""
+    return head.startswith(b"# globloc map profile:")
+
+
 def is_bench_json(head: bytes) -> bool:
     """Whether ``head`` begins a ``globloc bench --json`` file (``{"command": [...``)."""
     return head.startswith(b'{"command": [')

@@ -13,24 +13,50 @@ it can be trusted and why not:
   upside down;
 - **moved** (`localizer.stack`): stacked scans disagree with each other.
 
-The thresholds are `HypothesisConfig`'s.
+The thresholds are `HypothesisConfig`'s on a map that is not calibrated. A calibrated
+map (`localizer.calibrate.MapProfile`) brings its own: a result is not consistent when its
+misfit, see-through and inlier shares together lie too far beyond those of the map's own
+scans (`MapProfile.score`: the excesses over the median in units of the map's own spread,
+summed, against its margin); the reason is named after the worst of them; a best pose is
+poorly constrained when its 1σ exceeds both the global bound and the map's own; and the
+result is ambiguous also when its calibrated p1 is below `localizer.calibrate.MIN_P1`.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ._types import FloatArray
 from .hypotheses import Candidate, HypothesisConfig, Reason
 
+if TYPE_CHECKING:
+    from .calibrate import MapProfile
+
+_OWN = "this map's own scans"
+
 
 def ambiguity_reasons(
-    candidates: list[Candidate], probs: FloatArray, flat: bool, config: HypothesisConfig
+    candidates: list[Candidate], probs: FloatArray, flat: bool, config: HypothesisConfig,
+    profile: MapProfile | None = None,
 ) -> list[Reason]:
-    """Why the result is ambiguous (empty: it is not)."""
+    """Why the result is ambiguous (empty: it is not); ``profile``: the map's own yardstick."""
     reasons: list[Reason] = []
+    max_xy, max_yaw = config.max_sigma_xy, config.max_sigma_yaw
+    if profile is not None:
+        from .calibrate import MIN_P1
+
+        max_xy = max(max_xy, profile.upper("sigma_xy"))
+        max_yaw = max(max_yaw, profile.upper("sigma_yaw"))
+        if len(probs) and float(probs[0]) < MIN_P1 and not (len(probs) >= 2 and
+                                                              probs[1] / probs[0] >= config.ambiguity_ratio):
+            reasons.append(Reason(
+                "low_probability",
+                f"candidate #1 has p {float(probs[0]):.2f} by this map's calibrated probabilities, below "
+                f"{MIN_P1:g}: check the candidates before you choose",
+            ))
     if len(probs) >= 2:
         second = float(probs[1] / probs[0])
         if second >= config.ambiguity_ratio:
@@ -51,7 +77,7 @@ def ambiguity_reasons(
             cov = np.asarray(best.covariance)
             sigma_xy = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0))
             sigma_yaw = math.sqrt(max(float(cov[2, 2]), 0.0))
-            if sigma_xy > config.max_sigma_xy or sigma_yaw > config.max_sigma_yaw:
+            if sigma_xy > max_xy or sigma_yaw > max_yaw:
                 reasons.append(Reason(
                     "poorly_constrained",
                     f"the best pose is loosely pinned down (1σ {sigma_xy:.2f} m, "
@@ -65,8 +91,12 @@ def ambiguity_reasons(
     return reasons
 
 
-def consistency_reasons(best: Candidate, config: HypothesisConfig) -> list[Reason]:
-    """Why even the best pose does not explain the scan (empty: it does)."""
+def consistency_reasons(
+    best: Candidate, config: HypothesisConfig, profile: MapProfile | None = None
+) -> list[Reason]:
+    """Why even the best pose does not explain the scan (empty: it does); ``profile``: the map's own."""
+    if profile is not None:
+        return _calibrated_consistency(best, profile)
     reasons: list[Reason] = []
     if best.inlier_fraction < config.min_inliers:
         reasons.append(Reason(
@@ -88,3 +118,26 @@ def consistency_reasons(best: Candidate, config: HypothesisConfig) -> list[Reaso
             "is this the right map, and the lidar mounted as set?",
         ))
     return reasons
+
+
+def _calibrated_consistency(best: Candidate, profile: MapProfile) -> list[Reason]:
+    """`consistency_reasons` against the map's own scans' fit: one reason, named by the worst measure."""
+    parts = profile.score(best.misfit, best.see_through, best.inlier_fraction)
+    total = sum(parts.values())
+    if total <= profile.margin:
+        return []
+    worst = max(parts, key=lambda name: parts[name])
+    code = {"misfit": "loose_fit", "see_through": "sees_through_walls", "inliers": "few_inliers"}[worst]
+    words = []
+    for name, value, shown in (("misfit", best.misfit, f"misfit {best.misfit:.2f}"),
+                               ("see_through", best.see_through, f"{best.see_through:.0%} of beams through walls"),
+                               ("inliers", best.inlier_fraction, f"inliers {best.inlier_fraction:.0%}")):
+        if parts[name] > 0 and math.isfinite(value):
+            q = getattr(profile, name)
+            share = q.share_below(value) if name != "inliers" else 1.0 - q.share_below(value)
+            words.append(f"{shown} (worse than {share:.0%} of {_OWN})")
+    return [Reason(
+        code,
+        f"the scan fits this map worse than its own scans do, by {total:.1f} spreads where {profile.margin:g} is "
+        f"the limit: {', '.join(words)}: is this the right map (building, floor), and the lidar mounted as set?",
+    )]
