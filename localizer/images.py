@@ -1,9 +1,12 @@
 r"""Map images: the size their header claims, checked before decoding, and a decode that prints nothing.
 
 `read_header` parses the header of a PNG, PGM/PPM/PBM, BMP or JPEG file without
-decoding it, so that an image too large for `limits.Limits.cells` is refused before a
-byte of pixels is allocated; it also checks what it can cheaply: PNG chunk lengths and
-the CRCs of the critical chunks, the PGM pixel bytes a binary PNM needs. `decode` runs
+decoding it, so that an image too large for `limits.Limits.cells`, or whose decoded
+pixels (pixels x channels x bytes per sample, from the header) pass
+`limits.Limits.image_bytes`, is refused before a byte of pixels is allocated; it also
+checks what it can cheaply: PNG chunk lengths and the CRCs of the critical chunks
+(ancillary chunks are skipped, never copied), the PGM pixel bytes a binary PNM needs. A
+progressive JPEG is refused: libjpeg takes many seconds on a small hostile one. `decode` runs
 OpenCV with its log silenced and the C library's stderr (libpng writes there) captured,
 and turns any failure into one `MapError` that summarises what the decoder said.
 
@@ -41,6 +44,13 @@ _PNG_CRITICAL = (b"IHDR", b"PLTE", b"IDAT", b"IEND")
 _PNM_KINDS = {b"P1": "PBM", b"P2": "PGM", b"P3": "PPM", b"P4": "PBM", b"P5": "PGM", b"P6": "PPM"}
 _PNM_WHITESPACE = b" \t\n\r\x0b\x0c"
 _JPEG_SOF = frozenset({0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF})
+_JPEG_PROGRESSIVE = frozenset({0xC2, 0xC6, 0xCA, 0xCE})
+#: Channels OpenCV decodes a PNG colour type to (a palette becomes BGR, or BGRA with tRNS).
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 4, 4: 2, 6: 4}
+#: How lines that libjpeg, libpng and OpenCV print start (kept back from the terminal).
+_DECODER_LINES = ("libpng", "[ WARN", "[ERROR", "[ INFO", "Corrupt JPEG", "Premature end of JPEG", "Invalid SOS",
+                  "Inconsistent progression", "Warning: unknown JFIF", "Bogus", "Unsupported JPEG", "Not a JPEG",
+                  "Huffman", "Invalid JPEG", "Quantization table", "Unsupported marker")
 _DECODE_LOCK = threading.Lock()
 _CAPTURE_BYTES = 4096
 FORMATS = "PNG, PGM, PPM, PBM, BMP or JPEG"
@@ -76,12 +86,17 @@ def read_header(content: bytes, where: str) -> ImageHeader:
     return header
 
 
-def _check_size(kind: str, width: int, height: int, where: str) -> ImageHeader:
+def _check_size(kind: str, width: int, height: int, where: str, pixel_bytes: int = 1) -> ImageHeader:
+    """Refuse a size of no pixels, over the ``cells`` limit, or whose decoded pixels pass ``image_bytes``."""
     if width < 1 or height < 1:
         raise MapError(f"{where}: cannot decode image ({kind} header claims {width}x{height} pixels)")
     cells = width * height
     if cells > limits.active().cells:
         raise MapError(f"{where}: image of {width}x{height} pixels is too large: {cells} cells, {limits.over('cells')}")
+    decoded = cells * pixel_bytes
+    if decoded > limits.active().image_bytes:
+        raise MapError(f"{where}: image of {width}x{height} pixels is too large: it decodes to {decoded} bytes "
+                       f"({pixel_bytes} per pixel), {limits.over('image_bytes', 'bytes')}")
     return ImageHeader(kind, width, height)
 
 
@@ -101,21 +116,21 @@ def _png_header(content: bytes, where: str) -> ImageHeader:
         if end > len(content):
             raise MapError(f"{where}: cannot decode image (PNG truncated: chunk {one_line(name)} at byte {pos} "
                            f"runs past the end)")
-        data = content[pos + 8 : pos + 8 + length]
-        if ctype in _PNG_CRITICAL:
+        if ctype in _PNG_CRITICAL:  # an ancillary chunk is skipped: not copied, its CRC not checked
             (crc,) = struct.unpack_from(">I", content, end - 4)
-            if zlib.crc32(ctype + data) != crc:
+            if zlib.crc32(memoryview(content)[pos + 4 : end - 4]) != crc:
                 raise MapError(f"{where}: cannot decode image (PNG chunk {name} at byte {pos} has a bad CRC: corrupt)")
         if not seen and ctype != b"IHDR":
             raise MapError(f"{where}: cannot decode image (PNG does not start with IHDR)")
         if ctype == b"IHDR":
             if seen or length != 13:
                 raise MapError(f"{where}: cannot decode image (corrupt PNG IHDR)")
-            width, height, depth, color_type, method, filt, interlace = struct.unpack(">IIBBBBB", data)
+            width, height, depth, color_type, method, filt, interlace = struct.unpack_from(">IIBBBBB", content, pos + 8)
             if depth not in _PNG_DEPTHS.get(color_type, ()) or method or filt or interlace > 1:
                 raise MapError(f"{where}: cannot decode image (PNG IHDR has bit depth {depth}, colour type "
                                f"{color_type}, compression {method}, filter {filt}, interlace {interlace})")
-            header = _check_size("PNG", width, height, where)
+            sample = 2 if depth == 16 else 1
+            header = _check_size("PNG", width, height, where, _PNG_CHANNELS[color_type] * sample)
         seen.append(ctype)
         pos = end
         if ctype == b"IEND":
@@ -177,8 +192,8 @@ def _pnm_header(content: bytes, where: str) -> ImageHeader:
     if fields is None:
         raise MapError(f"{where}: cannot decode image (corrupt or truncated {kind} header)")
     (width, height, *rest), raster = fields
-    header = _check_size(kind, width, height, where)
     maxval = rest[0] if rest else 1
+    header = _check_size(kind, width, height, where, (3 if kind == "PPM" else 1) * (2 if maxval > 255 else 1))
     if not 1 <= maxval <= 65535:
         raise MapError(f"{where}: cannot decode image ({kind} maxval {maxval} must lie in 1..65535)")
     if magic in (b"P4", b"P5", b"P6"):
@@ -200,7 +215,7 @@ def _bmp_header(content: bytes, where: str) -> ImageHeader:
         width, height = struct.unpack_from("<ii", content, 18)
     else:
         raise MapError(f"{where}: cannot decode image (BMP header of {dib} bytes)")
-    return _check_size("BMP", width, abs(height), where)
+    return _check_size("BMP", width, abs(height), where, 4)  # OpenCV decodes a BMP to BGR or BGRA
 
 
 def _jpeg_header(content: bytes, where: str) -> ImageHeader:
@@ -217,10 +232,13 @@ def _jpeg_header(content: bytes, where: str) -> ImageHeader:
             continue
         (length,) = struct.unpack_from(">H", content, pos + 2)
         if marker in _JPEG_SOF:
-            if pos + 9 > len(content):
+            if pos + 10 > len(content):
                 break
+            if marker in _JPEG_PROGRESSIVE:
+                raise MapError(f"{where}: cannot decode image (progressive JPEG is not read; save the map as PNG "
+                               "or PGM)")
             height, width = struct.unpack_from(">HH", content, pos + 5)
-            return _check_size("JPEG", width, height, where)
+            return _check_size("JPEG", width, height, where, max(1, min(content[pos + 9], 4)))
         if marker == 0xDA or length < 2:
             break
         pos += 2 + length
@@ -308,7 +326,7 @@ def _fd2_to(said: _Said) -> Iterator[None]:
             os.close(saved)
             tmp.seek(0)
             text = tmp.read(64 * _CAPTURE_BYTES).decode("utf-8", "replace")
-            ours = [ln for ln in text.splitlines() if ln.startswith(("libpng", "[ WARN", "[ERROR", "[ INFO"))]
+            ours = [ln for ln in text.splitlines() if ln.startswith(_DECODER_LINES)]
             others = [ln for ln in text.splitlines() if ln and ln not in ours]
             said.text = "\n".join(ours)[-_CAPTURE_BYTES:]
             if others:

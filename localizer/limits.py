@@ -13,15 +13,17 @@ limit               default      flag                     bounds
                                                           map YAML, bag ``metadata.yaml``)
 ``yaml_nodes``      100 000      ``--max-yaml-nodes``     values in one YAML document (an echo document may
                                                           always hold 2 x ``beams`` + 1000)
-``image_bytes``     512 MiB      ``--max-image-bytes``    a map image file
+``image_bytes``     128 MiB      ``--max-image-bytes``    a map image file; its decoded pixels (pixels x
+                                                          channels x bytes per sample, from the header)
 ``cells``           40 000 000   ``--max-cells``          pixels of a map image; cells of its padded
                                                           distance field
 ``beams``           100 000      ``--max-beams``          beams in one scan
 ``scans``           100 000      ``--max-scans``          scans in one file (echo documents, CARMEN laser
                                                           lines, bag messages)
 ``total_beams``     20 000 000   ``--max-total-beams``    beams in all the scans of one file
-``chunk_bytes``     256 MiB      ``--max-chunk-bytes``    one chunk of a ROS 1 bag or MCAP file, inflated
-                                                          (the size its header claims)
+``chunk_bytes``     64 MiB       ``--max-chunk-bytes``    one chunk of a ROS 1 bag or MCAP file, inflated
+                                                          (the size its header claims, and what it really
+                                                          inflates to: decompression stops there)
 ``top_k``           100          ``--max-top-k``          hypotheses one search returns (``--top-k``)
 ``search_poses``    20 000 000   ``--max-search-poses``   coarse poses of ``--method grid``: positions x
                                                           headings
@@ -96,12 +98,12 @@ class Limits:
     text_bytes: int = 128 * MIB
     record_bytes: int = 16 * MIB
     yaml_nodes: int = 100_000
-    image_bytes: int = 512 * MIB
+    image_bytes: int = 128 * MIB
     cells: int = 40_000_000
     beams: int = 100_000
     scans: int = 100_000
     total_beams: int = 20_000_000
-    chunk_bytes: int = 256 * MIB
+    chunk_bytes: int = 64 * MIB
     top_k: int = 100
     search_poses: int = 20_000_000
     headings: int = 3600

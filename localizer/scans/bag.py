@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 from collections.abc import Iterator, Mapping
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -21,6 +22,7 @@ from .. import limits
 from .._yaml import Refused, TooManyNodes, load_document
 from ..errors import ScanError, shown
 from ..geometry import Pose
+from .bagcheck import refuse_compressed
 from .bagio import _call, _field, _guarded, _number, _open_bag, header_stamp
 from .cloudbag import _read_clouds
 from .common import ScanRead, _count_mismatch, _make_scan
@@ -284,12 +286,24 @@ def _check_metadata(path: Path, label: str) -> None:
     except (OSError, UnicodeDecodeError) as err:
         raise ScanError(f"{label}: cannot read metadata.yaml ({getattr(err, 'strerror', None) or err})") from err
     try:
-        load_document(text, active.yaml_nodes)
+        doc = load_document(text, active.yaml_nodes)
     except yaml.YAMLError as err:
         first = str(err).splitlines()[0] if str(err) else "syntax error"
         raise ScanError(f"{label}: metadata.yaml is not valid YAML ({first})") from err
     except (Refused, TooManyNodes) as err:
         raise ScanError(f"{label}: metadata.yaml is not a plain bag description ({err})") from err
+    refuse_compressed(doc, label)
+    _check_storage_files(doc, path.parent)
+
+
+def _check_storage_files(doc: object, folder: Path) -> None:
+    """Refuse a storage file that ``metadata.yaml`` names and that is there but is no regular file (a FIFO)."""
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    names = info.get("relative_file_paths") if isinstance(info, dict) else None
+    for name in names[:1000] if isinstance(names, list) else ():
+        path = folder / PurePath(str(name)).name  # where rosbags looks for it
+        if os.path.lexists(path):
+            _check_file(path, str(path))
 
 
 def _ranges(value: object, where: str) -> np.ndarray:

@@ -1,17 +1,30 @@
-"""Bag chunks: the size each one claims to inflate to, checked before ``rosbags`` decompresses it.
+"""Bag chunks: the size each one claims to inflate to, and a cap on what it really inflates to.
 
 ``rosbags`` decompresses every chunk of a ROS 1 ``.bag`` or an MCAP file whole, so a
-small file can claim (and take) gigabytes. `check_chunks` walks the record headers of
-the file (not its data) and refuses a chunk whose declared uncompressed size is over the
-``chunk_bytes`` limit (`localizer.limits`). It only reads headers: a damaged file is left
-to ``rosbags`` to report, and a walk stops after `MAX_RECORDS` records.
+small file can claim (and take) gigabytes. Two checks bound it:
+
+* `check_chunks` walks the record headers of the file (not its data) and refuses a chunk
+  whose declared uncompressed size is over the ``chunk_bytes`` limit (`localizer.limits`)
+  at once. It only reads headers: a damaged file is left to ``rosbags`` to report, and a
+  walk stops after `MAX_RECORDS` records.
+* the claim can be false (a ROS 1 chunk's ``size`` is not even read by ``rosbags``), so
+  `cap_decompressors` replaces the decompressors of ``rosbags``' ROS 1 and MCAP readers
+  by streamed ones that stop once the output passes ``chunk_bytes`` (and, for MCAP, the
+  size the chunk claims): `ChunkTooLarge`. A bomb costs at most ``chunk_bytes`` of memory.
+
+ROS 2 bags compressed per file or per message (``compression_mode`` in
+``metadata.yaml``) are refused before ``rosbags`` opens them (`refuse_compressed`): it
+inflates a compressed file whole into the temporary folder.
 """
 
 from __future__ import annotations
 
+import bz2
+import functools
 import struct
+from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from .. import limits
 from ..errors import ScanError
@@ -23,10 +36,14 @@ _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _BAG1_MAGIC = b"#ROSBAG V2.0\n"
 
 
+class ChunkTooLarge(Exception):
+    """A chunk inflated past ``chunk_bytes`` (or its own claim); `_bag_errors` names the file."""
+
+
 def check_chunks(bag: Path, label: str) -> None:
     """Refuse a bag (file or ROS 2 folder) with a chunk that claims more than ``chunk_bytes``."""
     if bag.is_dir():
-        files = sorted(f for f in bag.iterdir() if f.suffix == ".mcap")
+        files = sorted(f for f in bag.iterdir() if f.suffix == ".mcap" and f.is_file())
     else:
         files = [bag] if bag.suffix in (".mcap", ".bag") else []
     for path in files:
@@ -103,3 +120,65 @@ def _fields(header: bytes) -> dict[str, bytes]:
             out[name.decode("latin-1")] = value
         at += 4 + n
     return out
+
+
+def refuse_compressed(metadata: object, label: str) -> None:
+    """Refuse a ROS 2 bag whose ``metadata.yaml`` says its files or messages are compressed."""
+    info = metadata.get("rosbag2_bagfile_information") if isinstance(metadata, dict) else None
+    mode = str(info.get("compression_mode") or "").lower() if isinstance(info, dict) else ""
+    if mode not in ("", "none"):
+        fmt = str(info.get("compression_format") or "?")[:20] if isinstance(info, dict) else "?"
+        raise ScanError(
+            f"{label}: a ROS 2 bag compressed per {mode[:20]} ({fmt}) is not read (it would be inflated whole); "
+            "decompress it first: ros2 bag convert, with compression_mode: none"
+        )
+
+
+def inflate(make: Callable[[], Any], data: bytes, cap: int, claim: int | None = None) -> bytes:
+    """Decompress ``data`` (one or more concatenated streams) streamed, refusing more than ``cap`` bytes.
+
+    ``make`` builds a decompressor object with ``decompress(data, max_length)``, ``eof``
+    and ``unused_data`` (``bz2``, ``zstd``, ``lz4.frame``). Raises `ChunkTooLarge` once the
+    output would pass ``cap``; ``ValueError`` on a stream cut short.
+    """
+    out: list[bytes] = []
+    total = 0
+    while True:
+        dec = make()
+        piece = dec.decompress(data, max_length=cap + 1 - total)
+        total += len(piece)
+        if total > cap:
+            if claim is not None and claim < limits.active().chunk_bytes:
+                raise ChunkTooLarge(f"a chunk inflates to more than the {claim} bytes it claims (corrupt)")
+            raise ChunkTooLarge(f"a chunk inflates to {limits.over('chunk_bytes', 'bytes')}")
+        out.append(piece)
+        if not dec.eof:
+            raise ValueError("compressed chunk cut short")
+        data = dec.unused_data
+        if not data:
+            return b"".join(out)
+
+
+@functools.cache
+def cap_decompressors() -> None:
+    """Put streamed, capped decompressors into ``rosbags``' ROS 1 and MCAP readers (once)."""
+    import lz4.frame  # type: ignore[import-untyped]
+    from rosbags.rosbag1 import reader as rosbag1_reader
+    from rosbags.rosbag2 import storage_mcap
+
+    try:
+        from compression import zstd  # type: ignore[import-not-found]
+    except ImportError:  # before Python 3.14: what rosbags itself uses
+        from backports import zstd  # type: ignore[import-not-found,no-redef]
+
+    def most() -> int:
+        return limits.active().chunk_bytes
+
+    def bag1(make: Callable[[], Any]) -> Callable[[bytes], bytes]:
+        return lambda data: inflate(make, data, most())
+
+    def mcap(make: Callable[[], Any]) -> Callable[[bytes, int], bytes]:
+        return lambda data, size: inflate(make, data, min(size, most()), size)
+
+    rosbag1_reader.decompressors.update(bz2=bag1(bz2.BZ2Decompressor), lz4=bag1(lz4.frame.LZ4FrameDecompressor))
+    storage_mcap.DECOMPRESSORS.update(lz4=mcap(lz4.frame.LZ4FrameDecompressor), zstd=mcap(zstd.ZstdDecompressor))

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 from .._validate import check_stamp
 from ..errors import ScanError, shown, summarize
-from .bagcheck import check_chunks
+from .bagcheck import cap_decompressors, check_chunks
 
 if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
@@ -81,6 +81,7 @@ def _open_bag(bag: Path, label: str) -> Iterator[AnyReader]:
     from rosbags.highlevel import AnyReader
 
     check_chunks(bag, label)
+    cap_decompressors()
     with _bag_errors(label, bag):
         reader = AnyReader([bag], default_typestore=_default_typestore())
         reader.open()

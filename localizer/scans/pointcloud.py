@@ -19,6 +19,7 @@ with the PCL command that converts it.
 from __future__ import annotations
 
 import math
+import os
 import re
 from dataclasses import dataclass
 from typing import Any
@@ -33,6 +34,11 @@ from .laserscan import LaserScan
 from .source import Format, Input, ScanSource, open_input
 
 _HEADER_BYTES = 64 * 1024
+#: Bytes one value of ASCII PCD data may take at most, its separator included (PCL writes
+#: at most about 25): the ASCII data read is bounded by the header's POINTS before any read.
+_ASCII_VALUE_BYTES = 64
+#: Bytes after the points that are only warned about; more is refused before it is read.
+_TRAILING_BYTES = 4096
 _PCD_KEYS = ("VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA")
 _PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8",
               ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4", ("I", 8): "i8"}
@@ -290,10 +296,24 @@ def _parse_pcd_header(head: bytes, where: str) -> _PcdHeader:
     return _PcdHeader(fields, size, kinds, count, points, data, viewpoint, pos)
 
 
+def _check_body_size(size: int, header: _PcdHeader, where: str) -> None:
+    """Refuse data after the header that is far more than its POINTS need (checked on the file's size)."""
+    if header.data == "binary":
+        need = header.points * header.point_bytes
+        if size - need > _TRAILING_BYTES:
+            raise ScanError(f"{where}: {size - need} bytes after the last point (POINTS {header.points} x "
+                            f"{header.point_bytes} bytes needs {need}): not a PCD file as PCL writes it")
+        return
+    values = sum(header.count) * header.points
+    if size > limits.active().text_bytes:
+        raise ScanError(f"{where}: ASCII data of {size} bytes, {limits.over('text_bytes', 'bytes')}")
+    if size > _ASCII_VALUE_BYTES * values + _TRAILING_BYTES:
+        raise ScanError(f"{where}: {size} bytes of ASCII data for POINTS {header.points} x {sum(header.count)} "
+                        f"values: more than {_ASCII_VALUE_BYTES} bytes a value (trailing data?)")
+
+
 def _pcd_ascii(body: bytes, header: _PcdHeader, where: str) -> np.ndarray:
     values_per_point = sum(header.count)
-    if len(body) > limits.active().text_bytes:
-        raise ScanError(f"{where}: ASCII data of {len(body)} bytes, {limits.over('text_bytes', 'bytes')}")
     tokens = body.split()
     if len(tokens) != header.points * values_per_point:
         raise ScanError(f"{where}: {len(tokens)} values in the ASCII data, POINTS {header.points} x "
@@ -309,13 +329,13 @@ def _pcd_ascii(body: bytes, header: _PcdHeader, where: str) -> np.ndarray:
     return np.column_stack([values[:, index[k]] for k in ("x", "y", "z")])
 
 
-def _pcd_binary(body: bytes, header: _PcdHeader, where: str, warnings: list[str]) -> np.ndarray:
+def _pcd_binary(body: bytes, size: int, header: _PcdHeader, where: str, warnings: list[str]) -> np.ndarray:
     need = header.points * header.point_bytes
     if len(body) < need:
         raise ScanError(f"{where}: {len(body)} bytes of binary data, POINTS {header.points} x "
                         f"{header.point_bytes} bytes needs {need} (truncated?)")
-    if len(body) > need:
-        warnings.append(f"{where}: {len(body) - need} bytes after the last point are ignored")
+    if size > need:
+        warnings.append(f"{where}: {size - need} bytes after the last point are ignored")
     if need == 0:
         return np.zeros((0, 3))
     dtype = _xyz_dtype(header.xyz_fields(where), header.point_bytes, big_endian=False)
@@ -327,15 +347,17 @@ def _read_pcd(inp: Input, cloud: CloudConfig | None = None) -> ScanRead:
     config = cloud or CloudConfig()
     where = inp.label
     with inp.open_binary() as stream:
-        try:
-            content = stream.read(limits.active().file_bytes + 1)
+        try:  # the header first: it and the file's size say how many bytes to read, before reading them
+            header = _parse_pcd_header(stream.read(_HEADER_BYTES), where)
+            size = stream.seek(0, os.SEEK_END) - header.header_bytes
+            _check_body_size(size, header, where)
+            stream.seek(header.header_bytes)
+            body = stream.read(header.points * header.point_bytes if header.data == "binary" else size)
         except OSError as err:
             raise ScanError(f"{where}: cannot read ({err.strerror or err})") from err
-    header = _parse_pcd_header(content[:_HEADER_BYTES], where)
-    body = content[header.header_bytes :]
     warnings: list[str] = []
     binary = header.data == "binary"
-    xyz = _pcd_binary(body, header, where, warnings) if binary else _pcd_ascii(body, header, where)
+    xyz = _pcd_binary(body, size, header, where, warnings) if binary else _pcd_ascii(body, header, where)
     if header.viewpoint != _IDENTITY_VIEWPOINT:
         warnings.append(f"{where}: VIEWPOINT {shown(header.viewpoint)} is ignored; the points are taken "
                         "as in the lidar frame")
