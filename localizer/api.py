@@ -117,7 +117,8 @@ def localize(
     stack = check_stack(scans, settings.model, T_base_lidar, settings.stack) if check else None
     if stack is not None and stack.moved:
         # never search a smear: search the scans that agree with the first, and say so
-        scans = [s for k, s in enumerate(scans) if k not in stack.moved_scans]
+        moved = set(stack.moved_scans)  # a set: a stack of thousands of scans stays linear
+        scans = [s for k, s in enumerate(scans) if k not in moved]
     t_stack = time.perf_counter() - t1
     if drive is not None:
         points = scan_points(drive.scans, settings.model, T_base_lidar, drive.poses)

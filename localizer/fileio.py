@@ -223,6 +223,10 @@ def read_limited(path: Path, what: str, limit: str, error: type[LocalizerError])
         if size > most:
             raise error(f"{path}: {what} file has {size} bytes, {limits.over(limit, 'bytes')}")
         with path.open("rb") as raw:
-            return raw.read(most + 1)
+            content = raw.read(most + 1)  # a file whose size stat does not tell (/proc) is read with the cap
     except OSError as err:
         raise error(f"{path}: cannot read {what} ({err.strerror or err})") from err
+    if len(content) > most:
+        raise error(f"{path}: {what} file has more than {most} bytes (its size on disk says {size}), "
+                    f"{limits.over(limit, 'bytes')}")
+    return content

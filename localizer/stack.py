@@ -34,6 +34,8 @@ STACK_BORDER_M = 1.0
 STACK_RANGE_M = 40.0
 #: Points of each scan used to register it.
 STACK_POINTS = 360
+#: Scans of one stack registered at most (each costs a few milliseconds, whatever its size).
+STACK_MAX_CHECKED = 200
 
 
 @dataclass(frozen=True)
@@ -138,38 +140,61 @@ def check_stack(
 
     Each scan is refined from the identity pose by the grid descent of
     `localizer.search.common.local_refine` against a map made of the first scan's
-    endpoints; scans without a valid beam are skipped (they say nothing).
+    endpoints; scans without a valid beam are skipped (they say nothing). Of a stack of
+    more than `STACK_MAX_CHECKED` scans, that many are registered, evenly spread and the
+    last included, so that the work is bounded whatever the stack (`checked_scans`); a
+    scan between two registered ones takes the verdict, offset and overlap of the next
+    registered one (if the robot moved by then, it may have moved at any scan before).
     """
     config = config or StackConfig()
     zero: Pose = (0.0, 0.0, 0.0)
-    if len(scans) < 2:
-        return StackCheck(False, 0.0, 0.0, (zero,) * len(scans), (1.0,) * len(scans), ())
-    per_scan = [scan_points([s], model, T_base_lidar) if s.valid.any() else None for s in scans]
-    first = next((p for p in per_scan if p is not None), None)
-    if first is None:
-        return StackCheck(False, 0.0, 0.0, (zero,) * len(scans), (1.0,) * len(scans), ())
+    n = len(scans)
+    offsets: list[Pose] = [zero] * n
+    overlaps: list[float] = [1.0] * n
+    if n < 2:
+        return StackCheck(False, 0.0, 0.0, tuple(offsets), tuple(overlaps), ())
+    valid = [k for k, s in enumerate(scans) if s.valid.any()]
+    if not valid:
+        return StackCheck(False, 0.0, 0.0, tuple(offsets), tuple(overlaps), ())
+    first = scan_points([scans[valid[0]]], model, T_base_lidar)
     field = build_field(endpoint_map(first.xy), pad_m=STACK_BORDER_M)
     grid = GridConfig(xy_step=0.2, yaw_step=math.radians(4.0), levels=5)
-    offsets: list[Pose] = []
-    overlaps: list[float] = []
-    moved: list[int] = []
-    for k, pts in enumerate(per_scan):
-        if pts is None or pts is first:
-            offsets.append(zero)
-            overlaps.append(1.0)
-            continue
-        pts = pts.decimate(STACK_POINTS)
+    others = valid[1:]
+    moved_at: dict[int, bool] = {}
+    for k in checked_scans(others):
+        pts = scan_points([scans[k]], model, T_base_lidar).decimate(STACK_POINTS)
         pose_arr, _ = local_refine(field, pts, model, zero, grid)
         pose: Pose = (float(pose_arr[0]), float(pose_arr[1]), wrap_angle(float(pose_arr[2])))
-        overlap = inlier_fraction(field, pts, model, pose)
-        offsets.append(pose)
-        overlaps.append(overlap)
-        if (
+        offsets[k] = pose
+        overlaps[k] = inlier_fraction(field, pts, model, pose)
+        moved_at[k] = (
             math.hypot(pose[0], pose[1]) > config.tolerance_m
             or abs(pose[2]) > config.tolerance_yaw
-            or overlap < config.min_overlap
-        ):
+            or overlaps[k] < config.min_overlap
+        )
+    moved: list[int] = []
+    cover = -1
+    for k in reversed(others):  # each unregistered scan takes the next registered one's verdict
+        if k in moved_at:
+            cover = k
+        else:
+            offsets[k], overlaps[k] = offsets[cover], overlaps[cover]
+        if moved_at[cover]:
             moved.append(k)
+    moved.reverse()
     spread_m = max(math.hypot(p[0], p[1]) for p in offsets)
     spread_yaw = max(abs(p[2]) for p in offsets)
     return StackCheck(bool(moved), spread_m, spread_yaw, tuple(offsets), tuple(overlaps), tuple(moved))
+
+
+def checked_scans(indices: Sequence[int], most: int | None = None) -> list[int]:
+    """The scans of ``indices`` that `check_stack` registers: all, or ``most`` evenly spread with the last.
+
+    >>> checked_scans(range(1, 11), most=4)
+    [1, 4, 7, 10]
+    """
+    most = STACK_MAX_CHECKED if most is None else most
+    if len(indices) <= most:
+        return list(indices)
+    picks = np.unique(np.linspace(0, len(indices) - 1, most).round().astype(np.int64))
+    return [indices[int(i)] for i in picks]

@@ -35,7 +35,7 @@ def zeros_stream(fmt: str, total: int) -> bytes:
     return one * (total // _BLOCK)
 
 
-def _scan_bag(path: Path, kind: str, count: int = 3, beams: int = 16, compress: str = "") -> Path:
+def _scan_bag(path: Path, kind: str, count: int = 3, beams: int = 12, compress: str = "") -> Path:
     """A bag of ``count`` random LaserScans, written by rosbags (compressed when asked)."""
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
@@ -115,7 +115,7 @@ def mcap_bomb(folder: Path, inflate: int = GIB) -> Path:
     """
     from rosbags.rosbag2 import StoragePlugin  # noqa: F401  (the writer below needs rosbags)
 
-    bag = _scan_bag(folder / "bomb_mcap", "mcap", count=40, beams=2000, compress="storage")
+    bag = _scan_bag(folder / "bomb_mcap", "mcap", count=1500, compress="storage")
     path = next(bag.glob("*.mcap"))
     data = bytearray(path.read_bytes())
     pos = 8

@@ -79,6 +79,9 @@ def _read_echo(inp: Input, topic: str | None = None) -> ScanRead:
     """The echo reader of the `read_scans` registry (``topic`` is ignored)."""
     warnings: list[str] = []
     with inp.open_binary() as raw:
+        for _ in chunks(raw, inp.label):  # count the documents first: the scans limit fires before
+            pass  # any is parsed (parsing 100 000 tiny ones would take seconds)
+        raw.seek(0)
         scans = _read_echo_chunks(chunks(raw, inp.label), inp.label, warnings)
     return ScanRead(tuple(scans), tuple(warnings), Format.ECHO, inp.label)
 

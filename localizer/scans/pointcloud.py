@@ -305,11 +305,11 @@ def _check_body_size(size: int, header: _PcdHeader, where: str) -> None:
                             f"{header.point_bytes} bytes needs {need}): not a PCD file as PCL writes it")
         return
     values = sum(header.count) * header.points
-    if size > limits.active().text_bytes:
-        raise ScanError(f"{where}: ASCII data of {size} bytes, {limits.over('text_bytes', 'bytes')}")
     if size > _ASCII_VALUE_BYTES * values + _TRAILING_BYTES:
         raise ScanError(f"{where}: {size} bytes of ASCII data for POINTS {header.points} x {sum(header.count)} "
                         f"values: more than {_ASCII_VALUE_BYTES} bytes a value (trailing data?)")
+    if size > limits.active().text_bytes:
+        raise ScanError(f"{where}: ASCII data of {size} bytes, {limits.over('text_bytes', 'bytes')}")
 
 
 def _pcd_ascii(body: bytes, header: _PcdHeader, where: str) -> np.ndarray:
