@@ -35,7 +35,7 @@ STACK_RANGE_M = 40.0
 #: Points of each scan used to register it.
 STACK_POINTS = 360
 #: Scans of one stack registered at most (each costs a few milliseconds, whatever its size).
-STACK_MAX_CHECKED = 200
+STACK_MAX_CHECKED = 64
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from localizer import images, limits, stack
-from localizer.errors import LocalizerError, MapError, ScanError
+from localizer.errors import MapError, ScanError
 from localizer.maps import load_map
 from localizer.model import ModelConfig
 from localizer.scans import LaserScan, read_scans
@@ -317,7 +317,8 @@ def test_the_stack_check_registers_a_bounded_number_of_scans(monkeypatch: pytest
     assert len(calls) == stack.STACK_MAX_CHECKED
     assert len(check.offsets) == 3000
     assert check.moved and check.moved_scans[-1] == 2999
-    assert all(k >= 1900 for k in check.moved_scans)  # a moved scan takes the scans before it back to the last still one
+    gap = 3000 // stack.STACK_MAX_CHECKED + 1
+    assert all(k >= 2000 - gap for k in check.moved_scans)  # a moved scan takes those back to the last still one
     assert 2000 in check.moved_scans
 
 
@@ -386,4 +387,3 @@ def test_stack_of_8000_one_beam_scans_through_the_cli(harness: _Harness, tmp_pat
     result = harness.run(argv, tmp_path)
     assert result["rc"] in (0, 2), result
     assert float(str(result["cpu_s"])) < 30.0, result
-    assert isinstance(LocalizerError, type)

@@ -73,6 +73,41 @@ def _odom_bag() -> bytes:
         return path.read_bytes()
 
 
+def _compressed_bag(kind: str, compress: str) -> bytes:
+    """A small honest compressed bag: ROS 1 with bz2 or lz4 chunks, or MCAP with zstd chunks."""
+    from tests.bombs import _scan_bag
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = _scan_bag(Path(tmp) / ("b.bag" if kind == "bag1" else "b"), kind, compress=compress)
+        if kind != "bag1":
+            (path,) = [f for f in path.iterdir() if f.suffix == ".mcap"]
+        return path.read_bytes()
+
+
+@functools.cache
+def _compressed_db3() -> tuple[bytes, bytes]:
+    """``metadata.yaml`` and the ``.db3`` of a ROS 2 bag compressed per message (zstd)."""
+    from tests.bombs import compressed_db3
+
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = compressed_db3(Path(tmp), "message")
+        (db3,) = [f for f in bag.iterdir() if f.suffix == ".db3"]
+        return (bag / "metadata.yaml").read_bytes(), db3.read_bytes()
+
+
+_CACHE_KEY = "ab" * 32 + "-pad1.0"
+
+
+def _cache_entry() -> bytes:
+    """A prepared-map cache entry (``field.npz``) as `localizer.cache.MapCache.save` writes it."""
+    from localizer.cache import MapCache
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cache = MapCache(Path(tmp))
+        cache.save(_CACHE_KEY, "field", {"distance": np.linspace(0.0, 3.0, 48, dtype=np.float32).reshape(6, 8)})
+        return (cache.folder(_CACHE_KEY) / "field.npz").read_bytes()
+
+
 def _pcd() -> bytes:
     from tests.ros_fixtures import pcd_bytes
 
@@ -104,10 +139,19 @@ SEEDS: dict[str, tuple[str, Callable[[], bytes]]] = {
     "mcap": ("run.mcap", lambda: _bag("mcap")),
     "odom_db3": ("odom.db3", _odom_bag),
     "pcd": ("cloud.pcd", _pcd),
+    "bag1_bz2": ("run.bag", lambda: _compressed_bag("bag1", "bz2")),
+    "bag1_lz4": ("run.bag", lambda: _compressed_bag("bag1", "lz4")),
+    "mcap_zstd": ("run.mcap", lambda: _compressed_bag("mcap", "storage")),
+    "db3_zstd_dir": ("metadata.yaml", lambda: _compressed_db3()[0]),
+    "cache_entry": ("field.npz", _cache_entry),
     "map_yaml": ("m.yaml", lambda: _MAP_TEXT.encode()),
     "map_pgm": ("m.pgm", _pgm),
     "map_png": ("m.png", _png),
 }
+
+
+#: Readers whose valid seed is refused: a compressed ROS 2 bag is refused before it is inflated.
+REFUSED_SEEDS = frozenset({"db3_zstd_dir"})
 
 
 @functools.cache
@@ -183,12 +227,27 @@ def check(reader: str, data: bytes) -> str:
     return outcome
 
 
-def _read(reader: str, name: str, data: bytes) -> ScanRead | OccupancyMap:
+def _read(reader: str, name: str, data: bytes) -> ScanRead | OccupancyMap | None:
+    if reader == "cache_entry":  # the loader never raises: it returns the arrays or None
+        from localizer.cache import MapCache
+
+        with tempfile.TemporaryDirectory() as tmp:
+            cache = MapCache(Path(tmp))
+            cache.folder(_CACHE_KEY).mkdir()
+            (cache.folder(_CACHE_KEY) / name).write_bytes(data)
+            arrays = cache.load(_CACHE_KEY, "field")
+        assert arrays is None or all(isinstance(a, np.ndarray) for a in arrays.values())
+        return None
+    if reader == "db3_zstd_dir":  # a bag folder: its metadata.yaml damaged, its storage file whole
+        with tempfile.TemporaryDirectory() as tmp:
+            (Path(tmp) / "metadata.yaml").write_bytes(data)
+            (Path(tmp) / "db3_message.db3").write_bytes(_compressed_db3()[1])  # the name it gives
+            return read_scans(Path(tmp))
     if reader == "map_yaml":
         return map_from_bytes(data.decode("utf-8", "surrogateescape"), seed("map_pgm"), source=name)
     if reader in ("map_pgm", "map_png"):
         return map_from_bytes(_MAP_TEXT.replace("m.pgm", name), data, source="m.yaml")
-    if reader in ("bag1", "db3", "mcap"):  # the GUI's topic picker reads an upload first
+    if reader in ("bag1", "db3", "mcap", "bag1_bz2", "bag1_lz4", "mcap_zstd"):  # the topic picker reads it first
         try:
             assert all(isinstance(t, str) for t in list_scan_topics(Upload(name, data)))
         except LocalizerError as err:
@@ -196,7 +255,9 @@ def _read(reader: str, name: str, data: bytes) -> ScanRead | OccupancyMap:
     return read_scans(Upload(name, data))
 
 
-def _check_result(result: ScanRead | OccupancyMap) -> None:
+def _check_result(result: ScanRead | OccupancyMap | None) -> None:
+    if result is None:  # checked by its reader
+        return
     if isinstance(result, OccupancyMap):
         rows, cols = result.shape
         assert 0 < rows * cols <= limits.active().cells
@@ -217,7 +278,7 @@ READERS = sorted(SEEDS)
 
 @pytest.mark.parametrize("reader", READERS)
 def test_the_seeds_are_valid(reader: str) -> None:
-    assert check(reader, seed(reader)) == "ok"
+    assert check(reader, seed(reader)) == ("refused" if reader in REFUSED_SEEDS else "ok")
 
 
 @pytest.mark.parametrize("reader", READERS)
