@@ -29,7 +29,7 @@ limit               default      flag                     bounds
                                                           headings
 ``headings``        3 600        ``--max-headings``       coarse headings of ``--method grid`` over 360°
                                                           (``--yaw-step`` >= 0.1°)
-``cloud_points``    10 000 000   ``--max-cloud-points``   points of one 3-D cloud (a PCD file, a
+``cloud_points``    2 000 000    ``--max-cloud-points``   points of one 3-D cloud (a PCD file, a
                                                           ``PointCloud2``); cells of a live ``/map``
                                                           use ``cells``
 ==================  ===========  =======================  ===============================================
@@ -107,7 +107,7 @@ class Limits:
     top_k: int = 100
     search_poses: int = 20_000_000
     headings: int = 3600
-    cloud_points: int = 10_000_000
+    cloud_points: int = 2_000_000
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

@@ -256,7 +256,8 @@ def test_an_image_of_unknown_size_is_read_with_the_cap(tmp_path: Path) -> None:
         load_map(_map_with(tmp_path, "pagemap", image_field="/proc/self/pagemap"))
 
 
-def test_a_progressive_jpeg_is_refused_and_nothing_is_printed(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+def test_a_progressive_jpeg_is_refused_and_nothing_is_printed(tmp_path: Path,
+                                                              capfd: pytest.CaptureFixture[str]) -> None:
     path = _map_with(tmp_path, "p.jpg", progressive_jpeg())
     with pytest.raises(MapError, match="progressive JPEG is not read"):
         load_map(path)

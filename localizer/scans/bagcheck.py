@@ -169,7 +169,7 @@ def cap_decompressors() -> None:
     try:
         from compression import zstd  # type: ignore[import-not-found]
     except ImportError:  # before Python 3.14: what rosbags itself uses
-        from backports import zstd  # type: ignore[import-not-found,no-redef]
+        from backports import zstd
 
     def most() -> int:
         return limits.active().chunk_bytes

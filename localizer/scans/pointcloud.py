@@ -22,7 +22,7 @@ import math
 import os
 import re
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -39,6 +39,8 @@ _HEADER_BYTES = 64 * 1024
 _ASCII_VALUE_BYTES = 64
 #: Bytes after the points that are only warned about; more is refused before it is read.
 _TRAILING_BYTES = 4096
+#: Bytes of point data read at a time.
+_BLOCK_BYTES = 1 << 20
 _PCD_KEYS = ("VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA")
 _PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8",
               ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4", ("I", 8): "i8"}
@@ -312,52 +314,86 @@ def _check_body_size(size: int, header: _PcdHeader, where: str) -> None:
         raise ScanError(f"{where}: ASCII data of {size} bytes, {limits.over('text_bytes', 'bytes')}")
 
 
-def _pcd_ascii(body: bytes, header: _PcdHeader, where: str) -> np.ndarray:
-    values_per_point = sum(header.count)
-    tokens = body.split()
-    if len(tokens) != header.points * values_per_point:
-        raise ScanError(f"{where}: {len(tokens)} values in the ASCII data, POINTS {header.points} x "
-                        f"{values_per_point} per point needs {header.points * values_per_point} (truncated?)")
-    try:
-        values = np.array(tokens, dtype=np.float64).reshape(header.points, values_per_point)
-    except ValueError:
-        bad = next((t for t in tokens if not _NUMBER.fullmatch(t.decode("ascii", "replace"))), b"?")
-        raise ScanError(f"{where}: ASCII data holds {shown(bad.decode('ascii', 'replace'))}, not a number") from None
+def _pcd_ascii(stream: BinaryIO, header: _PcdHeader, where: str) -> np.ndarray:
+    """The x, y, z of ASCII data, parsed block by block: memory stays at one block and the points."""
+    per_point = sum(header.count)
+    need = header.points * per_point
     columns = np.cumsum((0, *header.count))[:-1]
     index = {name: int(columns[k]) for k, name in enumerate(header.fields)}
     header.xyz_fields(where)
-    return np.column_stack([values[:, index[k]] for k in ("x", "y", "z")])
+    xyz = np.empty((header.points, 3))
+    done = 0
+    tail = b""
+    while True:
+        block = stream.read(_BLOCK_BYTES)
+        data = tail + block
+        cut = len(data) if not block else max(data.rfind(c) for c in (b" ", b"\n", b"\t", b"\r")) + 1
+        if block and cut == 0:
+            raise ScanError(f"{where}: ASCII data holds a value of more than {len(data)} bytes, not a number")
+        tokens, tail = data[:cut].split(), data[cut:]
+        if done + len(tokens) > need:
+            raise ScanError(f"{where}: more than {need} values in the ASCII data, POINTS {header.points} x "
+                            f"{per_point} per point needs {need}")
+        try:
+            values = np.array(tokens, dtype=np.float64)
+        except ValueError:
+            bad = next((t for t in tokens if not _NUMBER.fullmatch(t.decode("ascii", "replace"))), b"?")
+            text = shown(bad.decode("ascii", "replace"))
+            raise ScanError(f"{where}: ASCII data holds {text}, not a number") from None
+        at = done + np.arange(len(values))
+        point, column = np.divmod(at, per_point)
+        for axis, name in enumerate(("x", "y", "z")):
+            mine = column == index[name]
+            xyz[point[mine], axis] = values[mine]
+        done += len(values)
+        if not block:
+            break
+    if done != need:
+        raise ScanError(f"{where}: {done} values in the ASCII data, POINTS {header.points} x "
+                        f"{per_point} per point needs {need} (truncated?)")
+    return xyz
 
 
-def _pcd_binary(body: bytes, size: int, header: _PcdHeader, where: str, warnings: list[str]) -> np.ndarray:
+def _pcd_binary(stream: BinaryIO, size: int, header: _PcdHeader, where: str, warnings: list[str]) -> np.ndarray:
+    """The x, y, z of binary data, read block by block of whole points."""
     need = header.points * header.point_bytes
-    if len(body) < need:
-        raise ScanError(f"{where}: {len(body)} bytes of binary data, POINTS {header.points} x "
+    if size < need:
+        raise ScanError(f"{where}: {size} bytes of binary data, POINTS {header.points} x "
                         f"{header.point_bytes} bytes needs {need} (truncated?)")
     if size > need:
         warnings.append(f"{where}: {size - need} bytes after the last point are ignored")
     if need == 0:
         return np.zeros((0, 3))
     dtype = _xyz_dtype(header.xyz_fields(where), header.point_bytes, big_endian=False)
-    return _to_xyz(np.frombuffer(body, dtype=dtype, count=header.points))
+    xyz = np.empty((header.points, 3))
+    step = max(1, _BLOCK_BYTES // header.point_bytes)
+    for first in range(0, header.points, step):
+        count = min(step, header.points - first)
+        block = stream.read(count * header.point_bytes)
+        if len(block) < count * header.point_bytes:
+            raise ScanError(f"{where}: binary data ends at point {first + len(block) // header.point_bytes} of "
+                            f"{header.points} (truncated?)")
+        xyz[first : first + count] = _to_xyz(np.frombuffer(block, dtype=dtype, count=count))
+    return xyz
 
 
 def _read_pcd(inp: Input, cloud: CloudConfig | None = None) -> ScanRead:
     """The PCD reader of the `read_scans` registry (see `read_pcd`)."""
     config = cloud or CloudConfig()
     where = inp.label
+    warnings: list[str] = []
     with inp.open_binary() as stream:
-        try:  # the header first: it and the file's size say how many bytes to read, before reading them
+        try:  # the header first: it and the file's size say how much to read, before reading it
             header = _parse_pcd_header(stream.read(_HEADER_BYTES), where)
             size = stream.seek(0, os.SEEK_END) - header.header_bytes
             _check_body_size(size, header, where)
             stream.seek(header.header_bytes)
-            body = stream.read(header.points * header.point_bytes if header.data == "binary" else size)
+            if header.data == "binary":
+                xyz = _pcd_binary(stream, size, header, where, warnings)
+            else:
+                xyz = _pcd_ascii(stream, header, where)
         except OSError as err:
             raise ScanError(f"{where}: cannot read ({err.strerror or err})") from err
-    warnings: list[str] = []
-    binary = header.data == "binary"
-    xyz = _pcd_binary(body, size, header, where, warnings) if binary else _pcd_ascii(body, header, where)
     if header.viewpoint != _IDENTITY_VIEWPOINT:
         warnings.append(f"{where}: VIEWPOINT {shown(header.viewpoint)} is ignored; the points are taken "
                         "as in the lidar frame")
