@@ -25,7 +25,6 @@ from localizer.maps import load_map
 from localizer.model import ModelConfig
 from localizer.scans import LaserScan, read_scans
 from localizer.scans import echo as echo_module
-from localizer.scans.bagcheck import ChunkTooLarge, inflate
 from tests import bombs
 from tests.ros_fixtures import pcd_bytes
 from tests.test_hostile_cli import _check_one_line, _Harness
@@ -122,6 +121,8 @@ def echo_documents(folder: Path, count: int) -> Path:
 def test_inflate_stops_at_the_cap_and_reads_concatenated_streams() -> None:
     import bz2
 
+    from localizer.scans.bagcheck import ChunkTooLarge, inflate
+
     data = bombs.zeros_stream("bz2", 8 << 20)
     assert inflate(bz2.BZ2Decompressor, data, 8 << 20) == bytes(8 << 20)
     with pytest.raises(ChunkTooLarge, match="--max-chunk-bytes"):
@@ -130,6 +131,32 @@ def test_inflate_stops_at_the_cap_and_reads_concatenated_streams() -> None:
         inflate(bz2.BZ2Decompressor, data, 100, claim=100)
     with pytest.raises(ValueError, match="cut short"):
         inflate(bz2.BZ2Decompressor, data[: len(data) // 2 + 3], 8 << 20)
+
+
+def test_many_tiny_streams_cost_linear_time_and_are_bounded() -> None:
+    import bz2
+
+    from localizer.scans.bagcheck import MAX_STREAMS, ChunkTooLarge, inflate
+
+    empty = bz2.compress(b"")
+    assert inflate(bz2.BZ2Decompressor, empty * 1000, 100) == b""
+    with pytest.raises(ChunkTooLarge, match=f"more than {MAX_STREAMS} compressed streams"):
+        inflate(bz2.BZ2Decompressor, empty * (MAX_STREAMS + 1), 100)
+
+
+def test_a_ros1_chunk_whose_data_is_over_the_limit_is_refused_from_its_header(tmp_path: Path) -> None:
+    bag = bombs._scan_bag(tmp_path / "plain.bag", "bag1", count=50)
+    with limits.override(chunk_bytes=1000), pytest.raises(ScanError, match=r"the chunk at byte \d+ (holds|inflates "
+                                                                           r"to) \d+ bytes"):
+        read_scans(bag)
+
+
+def test_a_ros1_record_header_over_the_record_limit_is_refused(tmp_path: Path) -> None:
+    bag = tmp_path / "h.bag"
+    bag.write_bytes(b"#ROSBAG V2.0\n" + struct.pack("<I", 0xFFFFFF00) + bytes(64))
+    with pytest.raises(ScanError, match=r"header of 4294967040 bytes, over the limit of \d+ bytes "
+                                        r"\(--max-record-bytes\)"):
+        read_scans(bag)
 
 
 @pytest.mark.parametrize("fmt", ["bz2", "lz4"])

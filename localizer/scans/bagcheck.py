@@ -4,9 +4,10 @@
 small file can claim (and take) gigabytes. Two checks bound it:
 
 * `check_chunks` walks the record headers of the file (not its data) and refuses a chunk
-  whose declared uncompressed size is over the ``chunk_bytes`` limit (`localizer.limits`)
-  at once. It only reads headers: a damaged file is left to ``rosbags`` to report, and a
-  walk stops after `MAX_RECORDS` records.
+  whose data, or whose declared uncompressed size, is over the ``chunk_bytes`` limit
+  (`localizer.limits`), and a ROS 1 record header over ``record_bytes``, at once. It only
+  reads headers: a damaged file is left to ``rosbags`` to report, and a walk stops after
+  `MAX_RECORDS` records.
 * the claim can be false (a ROS 1 chunk's ``size`` is not even read by ``rosbags``), so
   `cap_decompressors` replaces the decompressors of ``rosbags``' ROS 1 and MCAP readers
   by streamed ones that stop once the output passes ``chunk_bytes`` (and, for MCAP, the
@@ -32,8 +33,15 @@ from ..errors import ScanError
 MAX_RECORDS = 1_000_000
 """Records walked per file at most (a file of tiny records would take long to walk)."""
 
+FEED_BYTES = 1 << 20
+"""Compressed bytes given to a decompressor at a time."""
+
+MAX_STREAMS = 10_000
+"""Compressed streams (bz2 streams, zstd or lz4 frames) one chunk may hold; a writer makes one."""
+
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _BAG1_MAGIC = b"#ROSBAG V2.0\n"
+_MCAP_CHUNK_FIELDS = 4096  # an MCAP chunk's fields before its records: times, sizes, CRC, compression name
 
 
 class ChunkTooLarge(Exception):
@@ -58,11 +66,12 @@ def check_chunks(bag: Path, label: str) -> None:
             continue  # unreadable, cut short or a length past any file: rosbags will say so
 
 
-def _refuse(label: str, size: int, offset: int) -> None:
+def _refuse(label: str, size: int, offset: int, verb: str = "inflates to") -> None:
+    """Refuse a chunk whose data (``verb``: "holds") or claimed inflated size is over ``chunk_bytes``."""
     limit = limits.active().chunk_bytes
     if size > limit:
         raise ScanError(
-            f"{label}: the chunk at byte {offset} inflates to {size} bytes, {limits.over('chunk_bytes', 'bytes')}"
+            f"{label}: the chunk at byte {offset} {verb} {size} bytes, {limits.over('chunk_bytes', 'bytes')}"
         )
 
 
@@ -81,6 +90,7 @@ def _walk_mcap(raw: BinaryIO, label: str) -> None:
                 return
             _, _, uncompressed = struct.unpack("<QQQ", content)
             _refuse(label, uncompressed, pos)
+            _refuse(label, length - _MCAP_CHUNK_FIELDS, pos, "holds")
         elif op == 0x02:  # the footer: nothing after it
             return
         pos += 9 + length
@@ -96,6 +106,9 @@ def _walk_bag1(raw: BinaryIO, label: str) -> None:
         if len(size) < 4:
             return
         (header_len,) = struct.unpack("<I", size)
+        if header_len > limits.active().record_bytes:
+            raise ScanError(f"{label}: the record at byte {pos} has a header of {header_len} bytes, "
+                            f"{limits.over('record_bytes', 'bytes')}")
         header = raw.read(header_len)
         data_len_bytes = raw.read(4)
         if len(header) < header_len or len(data_len_bytes) < 4:
@@ -105,6 +118,8 @@ def _walk_bag1(raw: BinaryIO, label: str) -> None:
             (uncompressed,) = struct.unpack("<I", fields["size"])
             _refuse(label, uncompressed, pos)
         (data_len,) = struct.unpack("<I", data_len_bytes)
+        if fields.get("op") == b"\x05":
+            _refuse(label, data_len, pos, "holds")
         pos += 8 + header_len + data_len
         raw.seek(pos)
 
@@ -129,34 +144,47 @@ def refuse_compressed(metadata: object, label: str) -> None:
     if mode not in ("", "none"):
         fmt = str(info.get("compression_format") or "?")[:20] if isinstance(info, dict) else "?"
         raise ScanError(
-            f"{label}: a ROS 2 bag compressed per {mode[:20]} ({fmt}) is not read (it would be inflated whole); "
-            "decompress it first: ros2 bag convert, with compression_mode: none"
+            f"{label}: a ROS 2 bag compressed per {mode[:20]} ({fmt}) is not read: its data would be inflated "
+            "without a bound; decompress it first (ros2 bag convert, with compression_mode: none)"
         )
 
 
 def inflate(make: Callable[[], Any], data: bytes, cap: int, claim: int | None = None) -> bytes:
     """Decompress ``data`` (one or more concatenated streams) streamed, refusing more than ``cap`` bytes.
 
-    ``make`` builds a decompressor object with ``decompress(data, max_length)``, ``eof``
-    and ``unused_data`` (``bz2``, ``zstd``, ``lz4.frame``). Raises `ChunkTooLarge` once the
-    output would pass ``cap``; ``ValueError`` on a stream cut short.
+    ``make`` builds a decompressor object with ``decompress(data, max_length)``, ``eof``,
+    ``needs_input`` and ``unused_data`` (``bz2``, ``zstd``, ``lz4.frame``). The input is fed
+    `FEED_BYTES` at a time, so that many small streams cost linear time. Raises
+    `ChunkTooLarge` once the output would pass ``cap`` or there are more than
+    `MAX_STREAMS` streams; ``ValueError`` on a stream cut short.
     """
+    view = memoryview(data)
     out: list[bytes] = []
-    total = 0
-    while True:
+    total = pos = streams = 0
+    feed: bytes | memoryview = b""
+    while feed or pos < len(view):
+        streams += 1
+        if streams > MAX_STREAMS:
+            raise ChunkTooLarge(f"more than {MAX_STREAMS} compressed streams in one chunk (corrupt)")
         dec = make()
-        piece = dec.decompress(data, max_length=cap + 1 - total)
-        total += len(piece)
-        if total > cap:
-            if claim is not None and claim < limits.active().chunk_bytes:
-                raise ChunkTooLarge(f"a chunk inflates to more than the {claim} bytes it claims (corrupt)")
-            raise ChunkTooLarge(f"a chunk inflates to {limits.over('chunk_bytes', 'bytes')}")
-        out.append(piece)
-        if not dec.eof:
-            raise ValueError("compressed chunk cut short")
-        data = dec.unused_data
-        if not data:
-            return b"".join(out)
+        while True:
+            if not feed and dec.needs_input:
+                if pos >= len(view):
+                    raise ValueError("compressed chunk cut short")
+                feed, pos = view[pos : pos + FEED_BYTES], pos + FEED_BYTES
+            piece = dec.decompress(feed, max_length=cap + 1 - total)
+            feed = b""
+            total += len(piece)
+            if total > cap:
+                if claim is not None and claim < limits.active().chunk_bytes:
+                    raise ChunkTooLarge(f"a chunk inflates to more than the {claim} bytes it claims (corrupt)")
+                raise ChunkTooLarge(f"a chunk inflates to {limits.over('chunk_bytes', 'bytes')}")
+            if piece:
+                out.append(piece)
+            if dec.eof:
+                feed = dec.unused_data  # at most one feed: the start of the next stream
+                break
+    return out[0] if len(out) == 1 else b"".join(out)
 
 
 @functools.cache
