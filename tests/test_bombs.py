@@ -27,7 +27,7 @@ from localizer.scans import LaserScan, read_scans
 from localizer.scans import echo as echo_module
 from tests import bombs
 from tests.ros_fixtures import pcd_bytes
-from tests.test_hostile_cli import _check_one_line, _Harness
+from tests.test_hostile_cli import LIMIT_S, _check_one_line, _Harness
 from tests.test_hostile_files import MAP_YAML, png_chunk, valid_map
 
 # --------------------------------------------------------------------------------------
@@ -145,9 +145,14 @@ def test_many_tiny_streams_cost_linear_time_and_are_bounded() -> None:
 
 
 def test_a_ros1_chunk_whose_data_is_over_the_limit_is_refused_from_its_header(tmp_path: Path) -> None:
+    """An uncompressed chunk that claims 1 byte: rosbags reads its data whole, whatever the claim."""
     bag = bombs._scan_bag(tmp_path / "plain.bag", "bag1", count=50)
-    with limits.override(chunk_bytes=1000), pytest.raises(ScanError, match=r"the chunk at byte \d+ (holds|inflates "
-                                                                           r"to) \d+ bytes"):
+    data = bytearray(bag.read_bytes())
+    (chunk,) = [r for r in bombs._bag1_records(bytes(data)) if r[1].get("op") == b"\x05"]
+    at = bytes(data).index(b"size=", chunk[0]) + len(b"size=")
+    data[at : at + 4] = struct.pack("<I", 1)
+    bag.write_bytes(bytes(data))
+    with limits.override(chunk_bytes=1000), pytest.raises(ScanError, match=r"the chunk at byte \d+ holds \d+ bytes"):
         read_scans(bag)
 
 
@@ -207,8 +212,11 @@ def alarm() -> Iterator[None]:
     """A hang fails the test after 20 s instead of blocking the run."""
     import signal
 
+    class Hung(BaseException):  # not an OSError: a reader's `except OSError` must not swallow it
+        pass
+
     def hung(*_: object) -> None:
-        raise TimeoutError("hung on a FIFO")
+        raise Hung("hung on a FIFO")
 
     old = signal.signal(signal.SIGALRM, hung)
     signal.alarm(20)
@@ -414,4 +422,4 @@ def test_stack_of_8000_one_beam_scans_through_the_cli(harness: _Harness, tmp_pat
     argv = _scan_case(lambda f: echo_documents(f, 8000))(tmp_path)
     result = harness.run(argv, tmp_path)
     assert result["rc"] in (0, 2), result
-    assert float(str(result["cpu_s"])) < 30.0, result
+    assert float(str(result["cpu_s"])) < LIMIT_S, result
