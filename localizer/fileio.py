@@ -377,9 +377,10 @@ def read_limited(path: Path, what: str, limit: str, error: type[LocalizerError])
             size = os.fstat(raw.fileno()).st_size
             if size > most:
                 raise error(f"{path}: {what} file has {size} bytes, {limits.over(limit, 'bytes')}")
-            data = read_capped(raw, most)
+            data = read_capped(raw, most)  # a file whose size stat does not tell (/proc) is read with the cap
     except (OSError, ValueError) as err:
         raise error(f"{path}: cannot read {what} ({getattr(err, 'strerror', None) or err})") from err
-    if len(data) > most:  # grew while read
-        raise error(f"{path}: {what} file has over {most} bytes, {limits.over(limit, 'bytes')}")
+    if len(data) > most:  # grew while read, or stat did not tell
+        raise error(f"{path}: {what} file has more than {most} bytes (its size on disk says {size}), "
+                    f"{limits.over(limit, 'bytes')}")
     return data
