@@ -25,6 +25,7 @@ _LAZY = {
     ".frames": ("GridFrame",),
     ".geometry": ("Pose",),
     ".hypotheses": ("Candidate", "Hypotheses", "HypothesisConfig"),
+    ".kernel_cache": ("warm_up_estimate_s",),
     ".maps": ("OccupancyMap", "cell_to_world", "decode_image", "load_map", "map_from_bytes", "parse_map_yaml",
               "save_map", "world_to_cell"),
     ".model": ("LOSSES", "ModelConfig", "ScanPoints", "scan_points"),
@@ -46,6 +47,7 @@ if TYPE_CHECKING:
     from .frames import GridFrame
     from .geometry import Pose
     from .hypotheses import Candidate, Hypotheses, HypothesisConfig
+    from .kernel_cache import warm_up_estimate_s
     from .maps import (
         OccupancyMap,
         cell_to_world,
@@ -109,5 +111,6 @@ __all__ = [
     "scan_endpoints_in_map",
     "scan_points",
     "warm_up",
+    "warm_up_estimate_s",
     "world_to_cell",
 ]

@@ -42,6 +42,11 @@ def add_bench_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
     bench.add_argument("--no-logs", action="store_true", help="skip the logs (only --sim-map maps)")
     bench.add_argument("--compare", action="store_true",
                        help="run every case with both methods (bnb and grid): times, EDT lookups, agreement")
+    bench.add_argument("--against", type=Path, default=None, metavar="OLD_CHECKOUT",
+                       help="time this code against an old checkout on the same cases, interleaved, each in "
+                            "its own process (localizer.bench.compare); --split picks the maps")
+    bench.add_argument("--split", default="even", help="with --against: even, odd, thirds or a comma list")
+    bench.add_argument("--threads", type=int, default=2, help="with --against: Numba threads per side (2)")
     bench.add_argument("--exhaustive", type=int, default=0, metavar="N",
                        help="with --compare, also score every leaf for the first N cases per map (slow)")
     bench.add_argument("--variants", metavar="NAMES", default=None,
@@ -76,6 +81,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise ConfigError(f"--cases must be >= 1, got {args.cases}")
     if args.exhaustive < 0 or (args.exhaustive and not args.compare):
         raise ConfigError(f"--exhaustive N needs --compare and N >= 0, got {args.exhaustive}")
+    if args.against is not None:
+        return _bench_against(args, logs)
     if args.variants is not None:
         return _bench_variants(args, logs)
     if args.drives:
@@ -123,6 +130,21 @@ def _bench_variants(args: argparse.Namespace, logs: Sequence[Path]) -> int:
     return 0
 
 
+
+
+def _bench_against(args: argparse.Namespace, logs: Sequence[Path]) -> int:
+    """``globloc bench --against OLD``: both checkouts on the same cases (`localizer.bench.compare`)."""
+    from .bench.compare import run_compare
+    from .fileio import check_target
+
+    target = check_target(args.json) if args.json else None
+    splits = tuple(v.strip() for v in args.split.split(",") if v.strip())
+    text, doc = run_compare(args.against, list(logs), args.out_dir, args.cases, args.seed, splits, args.threads)
+    _OUT.print(text)
+    if target is not None:
+        _write_json(args.json, {"command": sys.argv, **doc})
+    _OUT.flush()
+    return 0
 
 
 def _bench_drives(args: argparse.Namespace, logs: Sequence[Path]) -> int:

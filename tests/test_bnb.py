@@ -326,3 +326,16 @@ def test_returns_beyond_the_whole_map_do_not_set_the_heading_step():
     a, b = localize(grid, [scan]), localize(grid, [far_scan])
     assert b.stats.to_dict()["headings"] == a.stats.to_dict()["headings"]
     assert math.hypot(b.best.pose[0] - a.best.pose[0], b.best.pose[1] - a.best.pose[1]) < 0.05
+
+
+def test_heading_step_follows_the_median_range_not_the_farthest_return():
+    from localizer.search.headings import heading_count
+
+    ranges = np.concatenate([np.full(99, 2.0), [40.0]])
+    angles = np.linspace(-math.pi, math.pi, 100, endpoint=False)
+    xy = np.column_stack([ranges * np.cos(angles), ranges * np.sin(angles)])
+    pts = ScanPoints(xy, ranges, np.full(100, 0.01), np.zeros((100, 2)))
+    assert heading_count(pts, 0.05, quantile=0.5) == math.ceil(2 * math.pi * 2.0 / 0.05)  # 252, not 5027
+    assert heading_count(pts, 0.05, quantile=1.0) == math.ceil(2 * math.pi * 40.0 / 0.05)
+    _, n_t, _ = search_points(pts, BnbConfig(points=100, depth=4), 0.05)
+    assert n_t < 300

@@ -40,6 +40,7 @@ NON_DEFAULT = {
     "bnb_margin": math.inf,
     "bnb_tau_start": 0.2,
     "bnb_dives": 8,
+    "bnb_heading_quantile": 0.9,
     "nms_radius": 0.3,
     "nms_yaw": math.radians(10.0),
     "effective_points": 20.0,
@@ -114,7 +115,8 @@ def test_from_options_with_every_option_at_once():
         assert getattr(getattr(s, stage), attr) == value
     assert s.model == ModelConfig(sigma_r=0.02, sigma_theta=0.01, sigma_map=0.04, loss="mixture", truncation=2.5,
                                   random_weight=0.1, inlier_sigmas=2.0)
-    assert s.bnb == BnbConfig(points=40, depth=4, refine_levels=1, margin=math.inf, tau_start=0.2, dives=8)
+    assert s.bnb == BnbConfig(points=40, depth=4, refine_levels=1, margin=math.inf, tau_start=0.2, dives=8,
+                               heading_quantile=0.9)
     assert s.covariance == CovarianceConfig(fd_steps=(0.02, 0.03, 0.01), calibration="neff", cell_m=1.0,
                                             neff_points=20.0)
 

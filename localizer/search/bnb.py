@@ -113,7 +113,7 @@ class BnbResult:
     lookups : pooled reads plus point samples.
     stats : the tree's counters.
     points : the search points the costs are over.
-    timing : ``pyramid_s`` and ``coarse_s``.
+    timing : ``pyramid_s``, ``coarse_s`` and ``sub_s`` (the quarter-points part of it).
     """
 
     poses: FloatArray
@@ -200,6 +200,7 @@ def branch_and_bound(
         sub_poses, sub_cost, _ = rounds(sub_tree, config.tau_start * n_sub, True, 0.0, _max_cost(model, len(sub)),
                                         counters, progress, (0.02, 0.3))
     sub_rounds, sub_lookups = counters.rounds, counters.lookups
+    timing["sub_s"] = time.perf_counter() - t1
 
     # 2. the full J of those poses bounds J*: one full search from there
     tree = Tree(problem(prepared, pts, tables, model, search.region, roots),

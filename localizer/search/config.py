@@ -131,6 +131,11 @@ class BnbConfig:
         below it (J* is then exact).
     dives : greedy dives from a spread of roots; their leaves fill the runners-up when
         fewer than ``top_k`` distinct poses lie below the threshold.
+    heading_quantile : the heading step is set so that a point at this quantile of the
+        search points' ranges moves at most one cell between neighbouring headings (1: the
+        farthest point, as before issue 18). Farther points move more; their σ² is widened
+        by half a heading step like every point's, and the bounds cover their whole
+        motion, so the best leaf is still the exact minimum over the (coarser) leaf grid.
     """
 
     points: int = 200
@@ -139,6 +144,7 @@ class BnbConfig:
     margin: float | None = None
     tau_start: float = 0.1
     dives: int = 64
+    heading_quantile: float = 0.5
 
     def __post_init__(self) -> None:
         check_int_range("bnb_points", self.points, 1)
@@ -148,3 +154,4 @@ class BnbConfig:
             raise ConfigError(f"bnb_margin must be >= 0 (inf allowed), got {self.margin}")
         check_positive("bnb_tau_start", self.tau_start)
         check_int_range("bnb_dives", self.dives, 0, MAX_DIVES)
+        check_range("bnb_heading_quantile", self.heading_quantile, 0.0, 1.0, low_open=True)

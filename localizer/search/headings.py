@@ -1,7 +1,11 @@
 """The headings of the branch and bound, and where each search point lands under each.
 
-Headings are ``2π/T`` apart with ``T >= 2π r_max / res`` (a multiple of 2^J), so that no
-point moves by more than one cell between neighbouring headings. The heading tables
+Headings are ``2π/T`` apart with ``T >= 2π r_q / res`` (a multiple of 2^J), so that a
+point at range ``r_q`` (`BnbConfig.heading_quantile` of the ranges: the median by
+default) moves by at most one cell between neighbouring headings. The farthest return
+no longer sets T (a 40 m return made ~3000 headings); the points beyond ``r_q`` move
+more than a cell per step, which the bounds cover (each point's footprint is its own
+motion) and the σ² widening by half a heading step prices. The heading tables
 hold, for every heading node of the tree, where each point lands and how far it moves
 (`localizer.kernels.bnb`).
 """
@@ -22,9 +26,11 @@ from .config import BnbConfig
 GOLDEN = 0.6180339887498949
 
 
-def heading_count(points: ScanPoints, resolution: float, cells: float = 1.0) -> int:
-    """Headings T over 360° so that the farthest point moves at most ``cells`` cells."""
-    r_max = float(np.max(np.hypot(points.xy[:, 0], points.xy[:, 1]))) if len(points) else 0.0
+def heading_count(points: ScanPoints, resolution: float, cells: float = 1.0, quantile: float = 1.0) -> int:
+    """Headings T over 360° so that a point at the ``quantile`` of the ranges (1: the
+    farthest) moves at most ``cells`` cells between neighbouring headings."""
+    ranges = np.hypot(points.xy[:, 0], points.xy[:, 1])
+    r_max = float(np.quantile(ranges, quantile)) if len(points) else 0.0
     r_max = max(r_max, resolution)
     return max(8, int(math.ceil(2.0 * math.pi * r_max / (cells * resolution))))
 
@@ -113,7 +119,7 @@ def search_points(
     if not near.all():
         points = points.subset(np.flatnonzero(near))
     pts = points.decimate(config.points)
-    n_min = heading_count(pts, resolution)
+    n_min = heading_count(pts, resolution, quantile=config.heading_quantile)
     n_headings, top_j = heading_levels(n_min, config.depth)
     pts = pts.inflated(resolution / 2, math.pi / n_headings)
     order = np.argsort((np.arange(len(pts)) * GOLDEN) % 1.0, kind="stable")
