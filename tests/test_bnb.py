@@ -102,7 +102,7 @@ def _setup(prepared, scan, loss, points=40):
     """Search points, heading tables, pyramid and kernel bundle as `branch_and_bound` builds them."""
     field = prepared.field
     model = ModelConfig(loss=loss)
-    config = BnbConfig(points=points, depth=4)
+    config = BnbConfig(points=points, depth=4, heading_quantile=1.0)  # headings enough for 3 heading levels
     pts, n_t, top_j = search_points(scan_points([scan], model), config, field.resolution)
     tables = heading_tables(pts.xy[:, 0], pts.xy[:, 1], field.resolution, n_t, top_j)
     pyr = prepared.pyramid(4)
