@@ -78,6 +78,9 @@ def run_serve(args: argparse.Namespace) -> int:
         print(f"globloc: warning: --host {args.host} is not loopback: anyone who can reach this machine on "
               f"port {args.port} can use the page (load files, run searches, export poses)",
               file=sys.stderr, flush=True)
+    from .warmup import start_warm_up
+
+    start_warm_up()  # load or compile the kernels now, while viser imports and before the URL is printed
     from .server import serve
 
     ros = start_link(args) if args.ros else None  # a missing extra: one line naming the install
