@@ -10,6 +10,7 @@ that private API is not there.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 
 #: The kernel modules (`localizer.kernels`).
@@ -21,7 +22,7 @@ COMPILE_S = 120.0
 
 
 def _dispatchers() -> list[object]:
-    out = []
+    out: list[object] = []
     for name in KERNEL_MODULES:
         module = importlib.import_module(f"localizer.kernels.{name}")
         out.extend(v for v in vars(module).values()
@@ -37,10 +38,9 @@ def cached_fraction() -> float:
         return 0.0
     hits = 0
     for kernel in kernels:
-        try:
+        # a private API of Numba: absent or changed means "not known to be cached"
+        with contextlib.suppress(Exception):
             hits += bool(kernel._cache._cache_file._load_index())  # type: ignore[attr-defined]
-        except Exception:  # a private API of Numba: absent or changed means "not known cached"
-            pass
     return hits / len(kernels)
 
 

@@ -31,8 +31,8 @@ from typing import IO, Any
 import numpy as np
 
 from ..errors import LocalizerError
-from ..maps import save_map
 from ..mapping import build_map
+from ..maps import save_map
 from ..scans import LaserScan, read_scans, to_echo_yaml
 from .core import _close, building_name
 
@@ -125,7 +125,8 @@ def run_compare(
     splits: tuple[str, ...] = ("even",), threads: int = 2, echo: bool = True,
 ) -> tuple[str, dict[str, Any]]:
     """Time this checkout against ``old_root`` on every log's cases, for each of ``splits``
-    (`SPLITS`); the table and a JSON document."""
+    (`SPLITS`); the table and a JSON document.
+    """
     for split in splits:
         if split not in SPLITS:
             raise LocalizerError(f"split {split!r}: pick from {', '.join(SPLITS)}")

@@ -75,6 +75,7 @@ def measure(log: Path, n_cases: int = 5, gather_level: int = 3) -> dict[str, flo
 
 
 def main() -> None:
+    """``python -m localizer.bench.throughput``: print `measure`'s rates."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("log", nargs="?", type=Path, default=DEFAULT_LOG)
     parser.add_argument("--cases", type=int, default=5)

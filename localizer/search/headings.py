@@ -28,7 +28,8 @@ GOLDEN = 0.6180339887498949
 
 def heading_count(points: ScanPoints, resolution: float, cells: float = 1.0, quantile: float = 1.0) -> int:
     """Headings T over 360° so that a point at the ``quantile`` of the ranges (1: the
-    farthest) moves at most ``cells`` cells between neighbouring headings."""
+    farthest) moves at most ``cells`` cells between neighbouring headings.
+    """
     ranges = np.hypot(points.xy[:, 0], points.xy[:, 1])
     r_max = float(np.quantile(ranges, quantile)) if len(points) else 0.0
     r_max = max(r_max, resolution)
