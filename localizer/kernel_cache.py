@@ -16,9 +16,10 @@ import importlib
 #: The kernel modules (`localizer.kernels`).
 KERNEL_MODULES = ("common", "cost", "pyramid", "bnb", "ray", "edt")
 #: CPU seconds to load every kernel from the cache, and to compile them all (measured
-#: on the 2-core development machine, issue 18).
+#: on the 2-core development machine, issue 18: a cold compile of the warm-up took
+#: 71 CPU-seconds).
 LOAD_S = 2.0
-COMPILE_S = 120.0
+COMPILE_S = 75.0
 
 
 def _dispatchers() -> list[object]:

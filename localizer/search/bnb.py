@@ -3,7 +3,7 @@ r"""Exact global search by branch and bound over translation and heading (``--me
 The grid search (`localizer.search.grid`) scores a coarse grid and refines the best
 poses; it can step over a narrow basin. This module finds the pose of lowest J on the
 grid of *every* free map cell and a set of headings (`localizer.search.headings`: the
-median range's point moves one cell per heading step),
+point at the 80th percentile of the ranges moves one cell per heading step),
 exactly, without scoring most of it, after the multi-level search of Cartographer's
 FastCorrelativeScanMatcher2D (Hess et al. 2016, §V):
 

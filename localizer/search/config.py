@@ -133,7 +133,7 @@ class BnbConfig:
         fewer than ``top_k`` distinct poses lie below the threshold.
     heading_quantile : the heading step is set so that a point at this quantile of the
         search points' ranges moves at most one cell between neighbouring headings (1: the
-        farthest point, as before issue 18). Farther points move more; their σ² is widened
+        farthest point, as before issue 18; 0.5 lost one of 80 bench cases). Farther points move more; their σ² is widened
         by half a heading step like every point's, and the bounds cover their whole
         motion, so the best leaf is still the exact minimum over the (coarser) leaf grid.
     """
@@ -144,7 +144,7 @@ class BnbConfig:
     margin: float | None = None
     tau_start: float = 0.1
     dives: int = 64
-    heading_quantile: float = 0.5
+    heading_quantile: float = 0.8
 
     def __post_init__(self) -> None:
         check_int_range("bnb_points", self.points, 1)

@@ -1,8 +1,8 @@
 """The headings of the branch and bound, and where each search point lands under each.
 
 Headings are ``2π/T`` apart with ``T >= 2π r_q / res`` (a multiple of 2^J), so that a
-point at range ``r_q`` (`BnbConfig.heading_quantile` of the ranges: the median by
-default) moves by at most one cell between neighbouring headings. The farthest return
+point at range ``r_q`` (`BnbConfig.heading_quantile` of the ranges: the 80th
+percentile by default) moves by at most one cell between neighbouring headings. The farthest return
 no longer sets T (a 40 m return made ~3000 headings); the points beyond ``r_q`` move
 more than a cell per step, which the bounds cover (each point's footprint is its own
 motion) and the σ² widening by half a heading step prices. The heading tables
