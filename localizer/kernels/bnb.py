@@ -279,6 +279,42 @@ def _children(prob, k, j, r0, c0, u, ck, cj, cr, cc, cu):  # type: ignore[no-unt
     return count
 
 
+@njit(cache=True)
+def _dive(prob, m, q_m, n, bounds, leaves, reads):  # type: ignore[no-untyped-def]
+    """The greedy dive from root ``m`` into row ``q_m`` of the outputs of `_bnb_dives` (its
+    parallel loop's body, compiled once on its own, as `_bnb_chunk`).
+    """
+    b, nl, _ = _eval_node(prob, prob.depth, prob.top_j, prob.root_r[m], prob.root_c[m], prob.root_u[m], np.inf)
+    bounds[q_m] = b
+    count = nl
+    ck = np.empty(8, np.int64)
+    cj = np.empty(8, np.int64)
+    cr = np.empty(8, np.int64)
+    cc = np.empty(8, np.int64)
+    cu = np.empty(8, np.int64)
+    k, j, r0, c0, u = prob.depth, prob.top_j, prob.root_r[m], prob.root_c[m], prob.root_u[m]
+    best = np.inf
+    while k > 0 or j > 0:
+        nc = _children(prob, k, j, r0, c0, u, ck, cj, cr, cc, cu)
+        if nc == 0:
+            break
+        best = np.inf
+        pick = 0
+        for q in range(nc):
+            v, nl, _ = _eval_node(prob, ck[q], cj[q], cr[q], cc[q], cu[q], np.inf)
+            count += nl
+            if q == 0 or v < best:
+                best = v
+                pick = q
+        k, j, r0, c0, u = ck[pick], cj[pick], cr[pick], cc[pick], cu[pick]
+    if k == 0 and j == 0 and n > 0:
+        leaves[q_m, 0] = best
+        leaves[q_m, 1] = r0
+        leaves[q_m, 2] = c0
+        leaves[q_m, 3] = u
+    reads[q_m] = count
+
+
 @njit(cache=True, parallel=True)
 def _bnb_dives(prob, picks):  # type: ignore[no-untyped-def]
     """Bounds of the roots ``picks``, and a greedy dive from each of them.
@@ -294,36 +330,7 @@ def _bnb_dives(prob, picks):  # type: ignore[no-untyped-def]
     reads = np.zeros(n_m, np.int64)
     n = prob.w2.shape[0]
     for q_m in prange(n_m):
-        m = picks[q_m]
-        b, nl, _ = _eval_node(prob, prob.depth, prob.top_j, prob.root_r[m], prob.root_c[m], prob.root_u[m], np.inf)
-        bounds[q_m] = b
-        count = nl
-        ck = np.empty(8, np.int64)
-        cj = np.empty(8, np.int64)
-        cr = np.empty(8, np.int64)
-        cc = np.empty(8, np.int64)
-        cu = np.empty(8, np.int64)
-        k, j, r0, c0, u = prob.depth, prob.top_j, prob.root_r[m], prob.root_c[m], prob.root_u[m]
-        best = np.inf
-        while k > 0 or j > 0:
-            nc = _children(prob, k, j, r0, c0, u, ck, cj, cr, cc, cu)
-            if nc == 0:
-                break
-            best = np.inf
-            pick = 0
-            for q in range(nc):
-                v, nl, _ = _eval_node(prob, ck[q], cj[q], cr[q], cc[q], cu[q], np.inf)
-                count += nl
-                if q == 0 or v < best:
-                    best = v
-                    pick = q
-            k, j, r0, c0, u = ck[pick], cj[pick], cr[pick], cc[pick], cu[pick]
-        if k == 0 and j == 0 and n > 0:
-            leaves[q_m, 0] = best
-            leaves[q_m, 1] = r0
-            leaves[q_m, 2] = c0
-            leaves[q_m, 3] = u
-        reads[q_m] = count
+        _dive(prob, picks[q_m], q_m, n, bounds, leaves, reads)
     return bounds, leaves, reads
 
 
@@ -375,6 +382,114 @@ def _topk_insert(cost, r, c, t, kc, kr, kk, kt, n, k_max, rad2, yaw_steps, n_t):
     return m
 
 
+@njit(cache=True)
+def _bnb_chunk(prob, tasks, lo, hi, tau0, margin, k_max, rad2, yaw_steps, depth, out_c, out_r, out_k, out_t,
+               counters):  # type: ignore[no-untyped-def]
+    """The search below roots ``tasks[lo:hi]`` into their output rows: the body of
+    `_bnb_batch`'s parallel loop, a function of its own so that Numba compiles this large
+    body once, outside the parallel transform (which took most of the cold compile).
+    """
+    top_k = prob.depth
+    top_j = prob.top_j
+    n_t = prob.fr.shape[0]
+    kc = np.empty(k_max)
+    kr = np.empty(k_max, np.int64)
+    kk = np.empty(k_max, np.int64)
+    kt = np.empty(k_max, np.int64)
+    s_k = np.empty(depth, np.int64)
+    s_j = np.empty(depth, np.int64)
+    s_r = np.empty(depth, np.int64)
+    s_c = np.empty(depth, np.int64)
+    s_u = np.empty(depth, np.int64)
+    s_b = np.empty(depth)
+    ck = np.empty(8, np.int64)
+    cj = np.empty(8, np.int64)
+    cr = np.empty(8, np.int64)
+    cc = np.empty(8, np.int64)
+    cu = np.empty(8, np.int64)
+    cb = np.empty(8)
+    for jb in range(lo, hi):
+        m = tasks[jb]
+        n_kept = 0
+        best = np.inf
+        tau = tau0
+        n_pool = 0
+        n_samp = 0
+        n_nodes = 0
+        n_leaves = 0
+        b0, nl, _ = _eval_node(prob, top_k, top_j, prob.root_r[m], prob.root_c[m], prob.root_u[m], tau)
+        n_pool += nl
+        n_nodes += 1
+        s_k[0] = top_k
+        s_j[0] = top_j
+        s_r[0] = prob.root_r[m]
+        s_c[0] = prob.root_c[m]
+        s_u[0] = prob.root_u[m]
+        s_b[0] = b0
+        sp = 1 if b0 < tau else 0
+        while sp > 0:
+            sp -= 1
+            if s_b[sp] >= tau:
+                continue
+            nc = _children(prob, s_k[sp], s_j[sp], s_r[sp], s_c[sp], s_u[sp], ck, cj, cr, cc, cu)
+            keep = 0
+            for q in range(nc):
+                v, nl, leaf = _eval_node(prob, ck[q], cj[q], cr[q], cc[q], cu[q], tau)
+                if leaf:
+                    n_samp += nl
+                    n_leaves += 1
+                    if v < tau:
+                        n_kept = _topk_insert(v, cr[q], cc[q], cu[q], kc, kr, kk, kt, n_kept, k_max, rad2,
+                                              yaw_steps, n_t)
+                        best = min(best, v)
+                        tau = min(tau0, best + margin)
+                        if n_kept == k_max:
+                            worst = kc[0]
+                            for q2 in range(1, n_kept):
+                                worst = max(worst, kc[q2])
+                            tau = min(tau, worst)
+                else:
+                    n_pool += nl
+                    n_nodes += 1
+                    counters[jb, 4 + ck[q]] += 1
+                    if v < tau:
+                        ck[keep] = ck[q]
+                        cj[keep] = cj[q]
+                        cr[keep] = cr[q]
+                        cc[keep] = cc[q]
+                        cu[keep] = cu[q]
+                        cb[keep] = v
+                        keep += 1
+            # push the worst first, so that the best child is expanded next
+            for a in range(keep):
+                wi = a
+                for b2 in range(a + 1, keep):
+                    if cb[b2] > cb[wi]:
+                        wi = b2
+                s_k[sp] = ck[wi]
+                s_j[sp] = cj[wi]
+                s_r[sp] = cr[wi]
+                s_c[sp] = cc[wi]
+                s_u[sp] = cu[wi]
+                s_b[sp] = cb[wi]
+                sp += 1
+                ck[wi] = ck[a]
+                cj[wi] = cj[a]
+                cr[wi] = cr[a]
+                cc[wi] = cc[a]
+                cu[wi] = cu[a]
+                cb[wi] = cb[a]
+        for q in range(n_kept):
+            out_c[jb, q] = kc[q]
+            out_r[jb, q] = kr[q]
+            out_k[jb, q] = kk[q]
+            out_t[jb, q] = kt[q]
+        counters[jb, 0] = n_pool
+        counters[jb, 1] = n_samp
+        counters[jb, 2] = n_nodes
+        counters[jb, 3] = n_leaves
+
+
 @njit(cache=True, parallel=True)
 def _bnb_batch(prob, tasks, tau0, margin, k_max, rad2, yaw_steps):  # type: ignore[no-untyped-def]
     """Depth-first branch and bound below the roots ``tasks``, each on its own.
@@ -391,7 +506,6 @@ def _bnb_batch(prob, tasks, tau0, margin, k_max, rad2, yaw_steps):  # type: igno
     top_k = prob.depth
     top_j = prob.top_j
     nb = tasks.shape[0]
-    n_t = prob.fr.shape[0]
     levels = max(top_k, top_j) + 1
     depth = 8 * (levels + 1)
     out_c = np.full((nb, k_max), np.inf)
@@ -402,100 +516,6 @@ def _bnb_batch(prob, tasks, tau0, margin, k_max, rad2, yaw_steps):  # type: igno
     # chunks of consecutive tasks, each with its own work arrays (allocated once per chunk)
     n_chunks = min(nb, 512)
     for ch in prange(n_chunks):
-        kc = np.empty(k_max)
-        kr = np.empty(k_max, np.int64)
-        kk = np.empty(k_max, np.int64)
-        kt = np.empty(k_max, np.int64)
-        s_k = np.empty(depth, np.int64)
-        s_j = np.empty(depth, np.int64)
-        s_r = np.empty(depth, np.int64)
-        s_c = np.empty(depth, np.int64)
-        s_u = np.empty(depth, np.int64)
-        s_b = np.empty(depth)
-        ck = np.empty(8, np.int64)
-        cj = np.empty(8, np.int64)
-        cr = np.empty(8, np.int64)
-        cc = np.empty(8, np.int64)
-        cu = np.empty(8, np.int64)
-        cb = np.empty(8)
-        for jb in range(ch * nb // n_chunks, (ch + 1) * nb // n_chunks):
-            m = tasks[jb]
-            n_kept = 0
-            best = np.inf
-            tau = tau0
-            n_pool = 0
-            n_samp = 0
-            n_nodes = 0
-            n_leaves = 0
-            b0, nl, _ = _eval_node(prob, top_k, top_j, prob.root_r[m], prob.root_c[m], prob.root_u[m], tau)
-            n_pool += nl
-            n_nodes += 1
-            s_k[0] = top_k
-            s_j[0] = top_j
-            s_r[0] = prob.root_r[m]
-            s_c[0] = prob.root_c[m]
-            s_u[0] = prob.root_u[m]
-            s_b[0] = b0
-            sp = 1 if b0 < tau else 0
-            while sp > 0:
-                sp -= 1
-                if s_b[sp] >= tau:
-                    continue
-                nc = _children(prob, s_k[sp], s_j[sp], s_r[sp], s_c[sp], s_u[sp], ck, cj, cr, cc, cu)
-                keep = 0
-                for q in range(nc):
-                    v, nl, leaf = _eval_node(prob, ck[q], cj[q], cr[q], cc[q], cu[q], tau)
-                    if leaf:
-                        n_samp += nl
-                        n_leaves += 1
-                        if v < tau:
-                            n_kept = _topk_insert(v, cr[q], cc[q], cu[q], kc, kr, kk, kt, n_kept, k_max, rad2,
-                                                  yaw_steps, n_t)
-                            best = min(best, v)
-                            tau = min(tau0, best + margin)
-                            if n_kept == k_max:
-                                worst = kc[0]
-                                for q2 in range(1, n_kept):
-                                    worst = max(worst, kc[q2])
-                                tau = min(tau, worst)
-                    else:
-                        n_pool += nl
-                        n_nodes += 1
-                        counters[jb, 4 + ck[q]] += 1
-                        if v < tau:
-                            ck[keep] = ck[q]
-                            cj[keep] = cj[q]
-                            cr[keep] = cr[q]
-                            cc[keep] = cc[q]
-                            cu[keep] = cu[q]
-                            cb[keep] = v
-                            keep += 1
-                # push the worst first, so that the best child is expanded next
-                for a in range(keep):
-                    wi = a
-                    for b2 in range(a + 1, keep):
-                        if cb[b2] > cb[wi]:
-                            wi = b2
-                    s_k[sp] = ck[wi]
-                    s_j[sp] = cj[wi]
-                    s_r[sp] = cr[wi]
-                    s_c[sp] = cc[wi]
-                    s_u[sp] = cu[wi]
-                    s_b[sp] = cb[wi]
-                    sp += 1
-                    ck[wi] = ck[a]
-                    cj[wi] = cj[a]
-                    cr[wi] = cr[a]
-                    cc[wi] = cc[a]
-                    cu[wi] = cu[a]
-                    cb[wi] = cb[a]
-            for q in range(n_kept):
-                out_c[jb, q] = kc[q]
-                out_r[jb, q] = kr[q]
-                out_k[jb, q] = kk[q]
-                out_t[jb, q] = kt[q]
-            counters[jb, 0] = n_pool
-            counters[jb, 1] = n_samp
-            counters[jb, 2] = n_nodes
-            counters[jb, 3] = n_leaves
+        _bnb_chunk(prob, tasks, ch * nb // n_chunks, (ch + 1) * nb // n_chunks, tau0, margin, k_max, rad2,
+                   yaw_steps, depth, out_c, out_r, out_k, out_t, counters)
     return out_c, out_r, out_k, out_t, counters
