@@ -237,9 +237,18 @@ def _eval_node(prob, k, j, r0, c0, u, tau):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
+def _node_bound(prob, k, j, r0, c0, u, tau):  # type: ignore[no-untyped-def]
+    """`_eval_node` as a called function: the cold paths (roots, dives, single nodes) call
+    this one, so that only the search's inner loop inlines the bound (each inlined copy
+    costs seconds of compile).
+    """
+    return _eval_node(prob, k, j, r0, c0, u, tau)
+
+
+@njit(cache=True)
 def _node_value(prob, k, j, r0, c0, u):  # type: ignore[no-untyped-def]
     """The full bound of node (k, j, r0, c0, u), or the exact J when it is a leaf."""
-    v, _, _ = _eval_node(prob, k, j, r0, c0, u, np.inf)
+    v, _, _ = _node_bound(prob, k, j, r0, c0, u, np.inf)
     return v
 
 
@@ -284,7 +293,7 @@ def _dive(prob, m, q_m, n, bounds, leaves, reads):  # type: ignore[no-untyped-de
     """The greedy dive from root ``m`` into row ``q_m`` of the outputs of `_bnb_dives` (its
     parallel loop's body, compiled once on its own, as `_bnb_chunk`).
     """
-    b, nl, _ = _eval_node(prob, prob.depth, prob.top_j, prob.root_r[m], prob.root_c[m], prob.root_u[m], np.inf)
+    b, nl, _ = _node_bound(prob, prob.depth, prob.top_j, prob.root_r[m], prob.root_c[m], prob.root_u[m], np.inf)
     bounds[q_m] = b
     count = nl
     ck = np.empty(8, np.int64)
@@ -301,7 +310,7 @@ def _dive(prob, m, q_m, n, bounds, leaves, reads):  # type: ignore[no-untyped-de
         best = np.inf
         pick = 0
         for q in range(nc):
-            v, nl, _ = _eval_node(prob, ck[q], cj[q], cr[q], cc[q], cu[q], np.inf)
+            v, nl, _ = _node_bound(prob, ck[q], cj[q], cr[q], cc[q], cu[q], np.inf)
             count += nl
             if q == 0 or v < best:
                 best = v
@@ -417,7 +426,7 @@ def _bnb_chunk(prob, tasks, lo, hi, tau0, margin, k_max, rad2, yaw_steps, depth,
         n_samp = 0
         n_nodes = 0
         n_leaves = 0
-        b0, nl, _ = _eval_node(prob, top_k, top_j, prob.root_r[m], prob.root_c[m], prob.root_u[m], tau)
+        b0, nl, _ = _node_bound(prob, top_k, top_j, prob.root_r[m], prob.root_c[m], prob.root_u[m], tau)
         n_pool += nl
         n_nodes += 1
         s_k[0] = top_k

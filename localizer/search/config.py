@@ -133,9 +133,10 @@ class BnbConfig:
         fewer than ``top_k`` distinct poses lie below the threshold.
     heading_quantile : the heading step is set so that a point at this quantile of the
         search points' ranges moves at most one cell between neighbouring headings (1: the
-        farthest point, as before issue 18; 0.5 lost one of 80 bench cases). Farther points move more; their σ² is widened
-        by half a heading step like every point's, and the bounds cover their whole
-        motion, so the best leaf is still the exact minimum over the (coarser) leaf grid.
+        farthest point, as before issue 18; 0.5 lost one of the 80 bench cases). Farther
+        points move more; their σ² is widened by half a heading step like every point's,
+        and the bounds cover their whole motion, so the best leaf is still the exact
+        minimum over the (coarser) leaf grid.
     """
 
     points: int = 200
