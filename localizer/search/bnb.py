@@ -2,7 +2,8 @@ r"""Exact global search by branch and bound over translation and heading (``--me
 
 The grid search (`localizer.search.grid`) scores a coarse grid and refines the best
 poses; it can step over a narrow basin. This module finds the pose of lowest J on the
-grid of *every* free map cell and a fine set of headings (`localizer.search.headings`),
+grid of *every* free map cell and a set of headings (`localizer.search.headings`: the
+point at the 80th percentile of the ranges moves one cell per heading step),
 exactly, without scoring most of it, after the multi-level search of Cartographer's
 FastCorrelativeScanMatcher2D (Hess et al. 2016, §V):
 
@@ -113,7 +114,7 @@ class BnbResult:
     lookups : pooled reads plus point samples.
     stats : the tree's counters.
     points : the search points the costs are over.
-    timing : ``pyramid_s`` and ``coarse_s``.
+    timing : ``pyramid_s``, ``coarse_s`` and ``sub_s`` (the quarter-points part of it).
     """
 
     poses: FloatArray
@@ -200,6 +201,7 @@ def branch_and_bound(
         sub_poses, sub_cost, _ = rounds(sub_tree, config.tau_start * n_sub, True, 0.0, _max_cost(model, len(sub)),
                                         counters, progress, (0.02, 0.3))
     sub_rounds, sub_lookups = counters.rounds, counters.lookups
+    timing["sub_s"] = time.perf_counter() - t1
 
     # 2. the full J of those poses bounds J*: one full search from there
     tree = Tree(problem(prepared, pts, tables, model, search.region, roots),
