@@ -3,13 +3,23 @@
 `GloblocApp` holds one `app.session.Session` per browser tab: each tab has its own map,
 scans, settings, candidates and search, so one tab never changes or cancels another's
 work; the prepared maps underneath are shared (`app.maps.SharedMaps`). A tab is known by
-an id in its ``sessionStorage`` (`app.tabs`), so a reload shows the tab's state again; a
-tab closed for longer than `DETACHED_S` is forgotten. The kernels load in the background
-meanwhile (`app.warmup`). Run it with ``globloc serve [--map MAP.yaml] [--scan FILE ...]``.
+an id in its ``sessionStorage`` (`app.tabs`), so a reload shows the tab's state again.
+
+A closed tab costs nothing for long (issue 19): its session is forgotten `DETACHED_S`
+after its page went away (a reload comes back well within that), and its memory goes
+back to the system; at most `MAX_SESSIONS` tabs are kept, and past that a new page is
+told so in one line (tabs without a page go first). The callback threads end when idle
+(`app.pool`), and uploads and frames are checked as they arrive (`app.wire`). The
+kernels load in the background meanwhile (`app.warmup`). Run it with
+``globloc serve [--map MAP.yaml] [--scan FILE ...]``.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import ctypes.util
+import gc
 import logging
 import sys
 import threading
@@ -24,9 +34,10 @@ import viser
 from localizer import LaserScan, OccupancyMap, PreparedMap, load_map
 from localizer.scans import read_scans
 
-from . import guard, tabs
+from . import guard, tabs, wire
 from . import scene as draw
 from .maps import SharedMaps
+from .pool import Pool, call_later, use_pool
 from .session import Session
 from .state import AppState
 from .warmup import start_warm_up
@@ -40,9 +51,14 @@ if TYPE_CHECKING:
 _log = logging.getLogger(__name__)
 
 #: A tab whose page went away is kept this long for a reload [s], then forgotten.
-DETACHED_S = 600.0
+DETACHED_S = 30.0
 #: At most this many tabs without a page are kept (the oldest go first).
 DETACHED_KEPT = 8
+#: At most this many tabs have a session (with or without a page); past it a new page is refused.
+MAX_SESSIONS = 16
+#: What a page past `MAX_SESSIONS` is told.
+TOO_MANY = ("Too many open tabs: this server keeps {n}. Close a tab, then reload this page "
+            "(a closed tab is released within a minute).")
 #: How long a reloaded page waits for its old page's disconnect [s].
 RELOAD_WAIT_S = 3.0
 
@@ -87,6 +103,9 @@ class GloblocApp:
         self._lock = threading.RLock()
         self._newest: Session | None = None
         self._connected = threading.Condition(self._lock)
+        self.pool = Pool()
+        use_pool(server, self.pool)
+        wire.quiet_bad_frames()
         start_warm_up()
         server.gui.configure_theme(show_share_button=False, control_width="large")
         server.scene.configure_environment_map(None)
@@ -104,6 +123,10 @@ class GloblocApp:
             tab = tabs.tab_id(client)
             session = self._reclaim(tab) if tab is not None else None
             if session is None:
+                if not self._make_room():
+                    client.add_notification("globloc", TOO_MANY.format(n=MAX_SESSIONS), color="red",
+                                            with_close_button=False)
+                    return
                 tab = tab if tab is not None and tab not in self.sessions else tabs.new_id()
                 tabs.set_tab_id(client, tab)
                 session = Session(self, self.inputs.state(), tab)
@@ -112,6 +135,8 @@ class GloblocApp:
                 self._detached_at.pop(session.tab, None)
                 self._by_client[client.client_id] = session
             session.attach(client)
+            wire.guard_uploads(client, upload_limits(session),
+                               lambda line: session.notify(client, "Upload refused", line))
             with self._connected:
                 self._newest = session
                 self._connected.notify_all()
@@ -141,17 +166,41 @@ class GloblocApp:
                 return  # a page the session has left already (a reload attached it anew)
             session.detach()
             self._detached_at[session.tab] = time.monotonic()
-            self._forget_old()
+        self._forget_old()
+        call_later(self.server, DETACHED_S + 0.5, self._forget_old)
+
+    def _make_room(self) -> bool:
+        """Whether a new session may start: forgets the oldest pageless tabs past `MAX_SESSIONS`."""
+        with self._lock:
+            old = sorted(self._detached_at, key=self._detached_at.__getitem__)
+            drop = old[:max(0, len(self.sessions) + 1 - MAX_SESSIONS)]
+        self._forget(drop)
+        with self._lock:
+            return len(self.sessions) < MAX_SESSIONS
 
     def _forget_old(self) -> None:
+        """Forget the tabs without a page for `DETACHED_S`, and the oldest past `DETACHED_KEPT`."""
         now = time.monotonic()
-        old = sorted(self._detached_at, key=self._detached_at.__getitem__)
-        for k, tab in enumerate(old):
-            if now - self._detached_at[tab] > DETACHED_S or len(old) - k > DETACHED_KEPT:
-                self._detached_at.pop(tab)
-                gone = self.sessions.pop(tab, None)
-                if gone is not None:
-                    gone.forget()
+        with self._lock:
+            old = sorted(self._detached_at, key=self._detached_at.__getitem__)
+            drop = [tab for k, tab in enumerate(old)
+                    if now - self._detached_at[tab] >= DETACHED_S or len(old) - k > DETACHED_KEPT]
+        self._forget(drop)
+
+    def _forget(self, drop: Sequence[str]) -> None:
+        gone = []
+        with self._lock:
+            for tab in drop:
+                if self._detached_at.pop(tab, None) is not None:  # still without a page
+                    session = self.sessions.pop(tab, None)
+                    if session is not None:
+                        session.forget()
+                        gone.append(session)
+                        if self._newest is session:
+                            self._newest = None
+        if gone:
+            del gone
+            release_memory()
 
     def session_of(self, client: viser.ClientHandle) -> Session:
         """The session of ``client``'s tab; raises `KeyError` before it is set up."""
@@ -184,6 +233,25 @@ class GloblocApp:
     def search_panel(self) -> SearchPanel:
         """The newest tab's Run search and settings."""
         return self.newest().search_panel
+
+
+def upload_limits(session: Session) -> dict[str, str]:
+    """Which `localizer.limits` limit each of the tab's upload buttons has (others: ``file_bytes``)."""
+    return {session.map_panel.up_yaml._impl.uuid: "record_bytes",
+            session.map_panel.up_image._impl.uuid: "image_bytes"}
+
+
+def release_memory() -> None:
+    """Collect what forgotten tabs held and give the freed heap back to the system.
+
+    A session's objects hold each other (panels, handles, callbacks), so they wait for
+    the cycle collector; glibc then keeps the freed pages unless asked (``malloc_trim``).
+    """
+    gc.collect()
+    name = ctypes.util.find_library("c")
+    if name is not None and sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):  # not glibc
+            ctypes.CDLL(name).malloc_trim(0)
 
 
 def start(map_path: Path | None, scans: Sequence[Path], topic: str | None = None, host: str = "127.0.0.1",
