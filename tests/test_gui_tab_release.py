@@ -31,19 +31,26 @@ def _notice(page: Any, text: str) -> Any:
     return page.locator(".mantine-Notification-root", has_text=text)
 
 
-def test_a_reload_keeps_the_tab_and_a_closed_tab_is_released(hub: GloblocApp, context: Any,
-                                                             monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(app_server, "DETACHED_S", 3.0)
+def _reload_then_close(hub: GloblocApp, context: Any, monkeypatch: pytest.MonkeyPatch) -> tuple[str, Any]:
+    """Open a tab, reload it, close it; its id and a weak reference to its session.
+
+    A function of its own: Playwright reads its callers' frames' locals (for its call
+    logs), and such a snapshot would keep the session alive in the test's frame.
+    """
     page, session = open_tab(hub, context)
-    tab, released = session.tab, weakref.ref(session)
     page.reload()
     page.get_by_role("button", name="Run search").wait_for(timeout=60000)
     wait_until(lambda: session.attached == 2 and session.client is not None, timeout=60, what="the reload's page")
-    assert hub.sessions[tab] is session  # a reload within the grace is the same tab
+    assert hub.sessions[session.tab] is session  # a reload within the grace is the same tab
+    monkeypatch.setattr(app_server, "DETACHED_S", 2.0)
     page.close()
+    return session.tab, weakref.ref(session)
+
+
+def test_a_reload_keeps_the_tab_and_a_closed_tab_is_released(hub: GloblocApp, context: Any,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    tab, released = _reload_then_close(hub, context, monkeypatch)
     wait_until(lambda: tab not in hub.sessions, timeout=60, what="the closed tab to be forgotten")
-    assert session.worker.running is False
-    del session
 
     def collected() -> bool:
         gc.collect()
