@@ -105,7 +105,7 @@ class GloblocApp:
         self._connected = threading.Condition(self._lock)
         self.pool = Pool()
         use_pool(server, self.pool)
-        wire.quiet_bad_frames()
+        wire.quiet_bad_frames(server)
         start_warm_up()
         server.gui.configure_theme(show_share_button=False, control_width="large")
         server.scene.configure_environment_map(None)

@@ -9,18 +9,23 @@ it is dropped (later parts are ignored), the page's upload progress is closed, a
 page gets one line. So the server never holds more than the limit plus one part.
 
 **Unreadable frames.** viser closes a connection whose frame it cannot decode, and
-websockets logs that with a traceback ("connection handler failed"); viser also warns
-about each frame whose fields do not match their types. `quiet_bad_frames` makes that
-one line per connection (the traceback with ``GLOBLOC_DEBUG`` set) and the warnings
-silent: a hostile page cannot fill the log.
+websockets logs that with a traceback ("connection handler failed"); a frame that
+decodes but whose values a handler cannot take (a slider's value of ``"abc"``) fails in
+an asyncio task of its own, logged with a traceback per frame while the connection
+stays open; viser also warns about each frame whose fields do not match their types.
+`quiet_bad_frames` makes all that one line per connection (tracebacks with
+``GLOBLOC_DEBUG`` set) and the warnings silent: a hostile page cannot fill the log.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
+import sys
 import warnings
 from collections.abc import Callable, Mapping
+from typing import Any
 
 import viser
 from viser._messages import FileTransferPart, FileTransferPartAck, FileTransferStartUpload, RemoveNotificationMessage
@@ -88,7 +93,7 @@ class _OneLine(logging.Filter):
         if record.exc_info and record.exc_info[1] is not None and not os.environ.get("GLOBLOC_DEBUG"):
             err = record.exc_info[1]
             record.msg = "globloc: warning: closed a connection that sent a message the server cannot read (%s)"
-            record.args = (one_line(f"{type(err).__name__}: {err}", 160),)
+            record.args = (_summary(err),)
             record.exc_info, record.exc_text = None, None
         return True
 
@@ -96,11 +101,45 @@ class _OneLine(logging.Filter):
 _ONE_LINE = _OneLine()
 
 
-def quiet_bad_frames() -> None:
-    """One line per connection that sends unreadable frames (idempotent, process-wide)."""
+def _summary(err: BaseException) -> str:
+    return one_line(f"{type(err).__name__}: {err}" if str(err) else type(err).__name__, 160)
+#: Connections whose failed message was reported already (one line each).
+_REPORTED: set[int] = set()
+
+
+def _client_of(err: BaseException) -> int | None:
+    """The connection whose incoming message raised ``err`` (viser's handler names it)."""
+    tb = err.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_name == "_handle_incoming_message":
+            client_id = tb.tb_frame.f_locals.get("client_id")
+            return client_id if isinstance(client_id, int) else None
+        tb = tb.tb_next
+    return None
+
+
+def _on_loop_error(loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
+    err = context.get("exception")
+    client_id = _client_of(err) if isinstance(err, BaseException) else None
+    if client_id is None or os.environ.get("GLOBLOC_DEBUG"):
+        loop.default_exception_handler(context)
+        return
+    if client_id in _REPORTED:
+        return
+    if len(_REPORTED) > 10_000:
+        _REPORTED.clear()
+    _REPORTED.add(client_id)
+    print(f"globloc: warning: connection {client_id} sent a message the server cannot take "
+          f"({_summary(err)}); its later ones are not reported",
+          file=sys.stderr, flush=True)
+
+
+def quiet_bad_frames(server: viser.ViserServer) -> None:
+    """One line per connection that sends unreadable frames (the logger and warnings: process-wide)."""
     logger = logging.getLogger("websockets.server")
     if _ONE_LINE not in logger.filters:
         logger.addFilter(_ONE_LINE)
+    server._event_loop.call_soon_threadsafe(server._event_loop.set_exception_handler, _on_loop_error)
     warnings.filterwarnings("ignore", message=r"\[viser\] .* does not match annotation", category=UserWarning)
     # A page gone before its answer came (a closed tab, a client that never reads).
     warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection", category=UserWarning)

@@ -1,4 +1,5 @@
-"""Soak: RSS and threads of ``globloc serve`` over many searches from a page (issue 9).
+"""Soak: RSS and threads of ``globloc serve`` over many searches from a page (issue 9), and
+over many tabs opened and closed (issue 19).
 
 Starts ``globloc serve`` on the demo as a user does (its own process), opens the page in
 headless Chromium and presses **Run search** again and again, reading the server's
@@ -8,6 +9,9 @@ sets how many (10 by default; the closing note of issue 9 used 50)::
     GLOBLOC_SOAK_SEARCHES=50 .venv/bin/python -m pytest -q -s tests/test_gui_soak.py
 
 The numbers are printed and written to ``GLOBLOC_SOAK_JSON`` (``/tmp/globloc_soak.json``).
+``GLOBLOC_SOAK_TABS`` sets how many tabs the second test opens (8 by default; issue 19
+used 30); at most `OPEN_AT_ONCE` are open together, then all are closed, and the
+server's RSS and threads must come back down within `RELEASED_S`.
 """
 
 from __future__ import annotations
@@ -29,6 +33,10 @@ from tests.gui_harness import ARGS, CHROMIUM, sync_api  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 SEARCHES = int(os.environ.get("GLOBLOC_SOAK_SEARCHES", "10"))
 OUT = Path(os.environ.get("GLOBLOC_SOAK_JSON", "/tmp/globloc_soak.json"))
+TABS = int(os.environ.get("GLOBLOC_SOAK_TABS", "8"))
+OPEN_AT_ONCE = 3
+#: A closed tab is forgotten after `app.server.DETACHED_S` (30 s), idle threads end after 10 s.
+RELEASED_S = 150.0
 
 
 def proc_status(pid: int) -> tuple[float, int]:
@@ -37,20 +45,24 @@ def proc_status(pid: int) -> tuple[float, int]:
     return int(fields["VmRSS"].split()[0]) / 1024.0, int(fields["Threads"])
 
 
-def test_rss_and_threads_stay_flat_over_many_searches() -> None:
+def serve() -> tuple[subprocess.Popen[str], int]:
+    """``globloc serve`` on the demo, as a user starts it, and its port."""
     proc = subprocess.Popen([sys.executable, "-c", "import sys; from app.cli import main; sys.exit(main())",
                              "serve", "--port", "0"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        found = re.search(r"globloc: open http://[\w.]+:(\d+)", line)
+        if found:
+            return proc, int(found.group(1))
+    proc.kill()
+    raise AssertionError("globloc serve printed no URL")
+
+
+def test_rss_and_threads_stay_flat_over_many_searches() -> None:
+    proc, port = serve()
     samples: list[tuple[int, float, int, float]] = []
     try:
-        assert proc.stdout is not None
-        port = None
-        for line in proc.stdout:
-            found = re.search(r"globloc: open http://[\w.]+:(\d+)", line)
-            if found:
-                port = int(found.group(1))
-                break
-        assert port is not None, "globloc serve printed no URL"
         with sync_api.sync_playwright() as p:
             browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
             page = browser.new_page(viewport={"width": 1366, "height": 768})
@@ -87,3 +99,49 @@ def test_rss_and_threads_stay_flat_over_many_searches() -> None:
     # After the first search has built what it keeps (pyramids, kernels), nothing grows.
     assert last[1] - after1[1] < 0.05 * after1[1] + 20.0, report
     assert last[2] <= after1[2] + 2, report
+
+
+def test_closed_tabs_give_their_memory_and_threads_back() -> None:
+    proc, port = serve()
+    try:
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+            context = browser.new_context(viewport={"width": 1100, "height": 700})
+
+            def open_tab() -> object:
+                page = context.new_page()
+                page.goto(f"http://127.0.0.1:{port}")
+                page.get_by_role("button", name="Run search").wait_for(timeout=180000)
+                return page
+
+            first = open_tab()
+            rss0, threads0 = proc_status(proc.pid)
+            pages: list[object] = []
+            peak = (rss0, threads0)
+            for _ in range(TABS):
+                pages.append(open_tab())
+                if len(pages) >= OPEN_AT_ONCE:
+                    pages.pop(0).close()  # type: ignore[attr-defined]
+                now = proc_status(proc.pid)
+                peak = (max(peak[0], now[0]), max(peak[1], now[1]))
+            for page in [first, *pages]:
+                page.close()  # type: ignore[attr-defined]
+            t0 = time.monotonic()
+            # Released: back near where one tab left it (a closed tab's session is forgotten
+            # after 30 s, its memory returned; idle callback threads end after 10 s).
+            while True:
+                rss, threads = proc_status(proc.pid)
+                if (rss <= rss0 + max(40.0, 0.1 * rss0) and threads <= threads0) or time.monotonic() - t0 > RELEASED_S:
+                    break
+                time.sleep(1.0)  # polling another process's /proc, not waiting for a page
+            report = {"tabs": TABS, "rss_mb": {"one_tab": round(rss0, 1), "peak": round(peak[0], 1),
+                                               "after_close": round(rss, 1)},
+                      "threads": {"one_tab": threads0, "peak": peak[1], "after_close": threads},
+                      "released_after_s": round(time.monotonic() - t0, 1)}
+            print(json.dumps(report))
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+    assert threads <= threads0, report
+    assert rss <= rss0 + max(40.0, 0.1 * rss0), report

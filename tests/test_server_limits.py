@@ -91,10 +91,46 @@ async def _send_garbage(port: int) -> int:
     return len(GARBAGE)
 
 
+CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1, 0, 0, 0], "position": [0, 0, 5], "fov": 1.0, "near": 0.01,
+          "far": 100.0, "image_height": 100, "image_width": 100, "look_at": [0, 0, 0], "up_direction": [0, 0, 1]}
+
+
+def _server_messages(frame: bytes) -> list[dict[str, Any]]:
+    """The messages in one server frame (viser: two sizes, zstd msgpack, raw buffers)."""
+    import msgspec
+    import zstandard
+
+    size, packed = int.from_bytes(frame[:8], "little"), int.from_bytes(frame[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(frame[16:16 + packed], max_output_size=size)
+    return list(msgspec.msgpack.decode(inner)["messages"])
+
+
+async def _send_bad_values(port: int) -> int:
+    """A page that connects as viser's does, then sends a number field ``"abc"``, ten times."""
+    import msgspec
+    import viser
+    from websockets.asyncio.client import connect
+
+    async with connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
+                       max_size=None, open_timeout=30) as ws:
+        await ws.send(msgspec.msgpack.encode(CAMERA))
+        number = None
+        while number is None:  # the tab's widgets arrive once its session is built
+            frame = await asyncio.wait_for(ws.recv(), 120)
+            assert isinstance(frame, bytes)
+            number = next((m["uuid"] for m in _server_messages(frame) if m.get("type") == "GuiNumberMessage"), None)
+        for _ in range(10):
+            await ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": number,
+                                                  "updates": {"value": "abc"}}))
+        await ws.send(msgspec.msgpack.encode(CAMERA))
+        await asyncio.sleep(0.5)  # let the server handle them before the connection closes
+    return 1
+
+
 def test_garbage_frames_cost_one_line_per_connection_and_the_server_goes_on() -> None:
     proc, port = _serve()
     try:
-        connections = asyncio.run(_send_garbage(port))
+        connections = asyncio.run(_send_garbage(port)) + asyncio.run(_send_bad_values(port))
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=30) as page:  # still serves the page
             assert page.status == 200 and b"<html" in page.read().lower()
         assert proc.poll() is None
