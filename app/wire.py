@@ -121,7 +121,7 @@ def _client_of(err: BaseException) -> int | None:
 def _on_loop_error(loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
     err = context.get("exception")
     client_id = _client_of(err) if isinstance(err, BaseException) else None
-    if client_id is None or os.environ.get("GLOBLOC_DEBUG"):
+    if not isinstance(err, BaseException) or client_id is None or os.environ.get("GLOBLOC_DEBUG"):
         loop.default_exception_handler(context)
         return
     if client_id in _REPORTED:
