@@ -51,7 +51,7 @@ if TYPE_CHECKING:
 _log = logging.getLogger(__name__)
 
 #: A tab whose page went away is kept this long for a reload [s], then forgotten.
-DETACHED_S = 30.0
+DETACHED_S = 45.0
 #: At most this many tabs without a page are kept (the oldest go first).
 DETACHED_KEPT = 8
 #: At most this many tabs have a session (with or without a page); past it a new page is refused.

@@ -35,7 +35,7 @@ SEARCHES = int(os.environ.get("GLOBLOC_SOAK_SEARCHES", "10"))
 OUT = Path(os.environ.get("GLOBLOC_SOAK_JSON", "/tmp/globloc_soak.json"))
 TABS = int(os.environ.get("GLOBLOC_SOAK_TABS", "8"))
 OPEN_AT_ONCE = 3
-#: A closed tab is forgotten after `app.server.DETACHED_S` (30 s), idle threads end after 10 s.
+#: A closed tab is forgotten after `app.server.DETACHED_S` (45 s), idle threads end after 10 s.
 RELEASED_S = 150.0
 
 
@@ -128,7 +128,7 @@ def test_closed_tabs_give_their_memory_and_threads_back() -> None:
                 page.close()  # type: ignore[attr-defined]
             t0 = time.monotonic()
             # Released: back near where one tab left it (a closed tab's session is forgotten
-            # after 30 s, its memory returned; idle callback threads end after 10 s).
+            # after 45 s, its memory returned; idle callback threads end after 10 s).
             while True:
                 rss, threads = proc_status(proc.pid)
                 if (rss <= rss0 + max(40.0, 0.1 * rss0) and threads <= threads0) or time.monotonic() - t0 > RELEASED_S:
