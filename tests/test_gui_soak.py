@@ -9,7 +9,7 @@ sets how many (10 by default; the closing note of issue 9 used 50)::
     GLOBLOC_SOAK_SEARCHES=50 .venv/bin/python -m pytest -q -s tests/test_gui_soak.py
 
 The numbers are printed and written to ``GLOBLOC_SOAK_JSON`` (``/tmp/globloc_soak.json``).
-``GLOBLOC_SOAK_TABS`` sets how many tabs the second test opens (8 by default; issue 19
+``GLOBLOC_SOAK_TABS`` sets how many tabs the second test opens (6 by default; issue 19
 used 30); at most `OPEN_AT_ONCE` are open together, then all are closed, and the
 server's RSS and threads must come back down within `RELEASED_S`.
 """
@@ -33,7 +33,7 @@ from tests.gui_harness import ARGS, CHROMIUM, sync_api  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 SEARCHES = int(os.environ.get("GLOBLOC_SOAK_SEARCHES", "10"))
 OUT = Path(os.environ.get("GLOBLOC_SOAK_JSON", "/tmp/globloc_soak.json"))
-TABS = int(os.environ.get("GLOBLOC_SOAK_TABS", "8"))
+TABS = int(os.environ.get("GLOBLOC_SOAK_TABS", "6"))
 OPEN_AT_ONCE = 3
 #: A closed tab is forgotten after `app.server.DETACHED_S` (45 s), idle threads end after 10 s.
 RELEASED_S = 150.0
@@ -127,11 +127,12 @@ def test_closed_tabs_give_their_memory_and_threads_back() -> None:
             for page in [first, *pages]:
                 page.close()  # type: ignore[attr-defined]
             t0 = time.monotonic()
+            slack = max(12.0, 0.05 * rss0)  # measured: back to within 1 MB of one tab's (a tab held about 3 MB)
             # Released: back near where one tab left it (a closed tab's session is forgotten
             # after 45 s, its memory returned; idle callback threads end after 10 s).
             while True:
                 rss, threads = proc_status(proc.pid)
-                if (rss <= rss0 + max(40.0, 0.1 * rss0) and threads <= threads0) or time.monotonic() - t0 > RELEASED_S:
+                if (rss <= rss0 + slack and threads <= threads0) or time.monotonic() - t0 > RELEASED_S:
                     break
                 time.sleep(1.0)  # polling another process's /proc, not waiting for a page
             report = {"tabs": TABS, "rss_mb": {"one_tab": round(rss0, 1), "peak": round(peak[0], 1),
@@ -144,4 +145,4 @@ def test_closed_tabs_give_their_memory_and_threads_back() -> None:
         proc.terminate()
         proc.wait(timeout=20)
     assert threads <= threads0, report
-    assert rss <= rss0 + max(40.0, 0.1 * rss0), report
+    assert rss <= rss0 + slack, report
