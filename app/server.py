@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import ctypes.util
 import gc
 import logging
 import sys
@@ -248,10 +247,9 @@ def release_memory() -> None:
     the cycle collector; glibc then keeps the freed pages unless asked (``malloc_trim``).
     """
     gc.collect()
-    name = ctypes.util.find_library("c")
-    if name is not None and sys.platform.startswith("linux"):
+    if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):  # not glibc
-            ctypes.CDLL(name).malloc_trim(0)
+            ctypes.CDLL(None).malloc_trim(0)
 
 
 def start(map_path: Path | None, scans: Sequence[Path], topic: str | None = None, host: str = "127.0.0.1",
