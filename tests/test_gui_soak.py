@@ -127,7 +127,9 @@ def test_closed_tabs_give_their_memory_and_threads_back() -> None:
             for page in [first, *pages]:
                 page.close()  # type: ignore[attr-defined]
             t0 = time.monotonic()
-            slack = max(12.0, 0.05 * rss0)  # measured: back to within 1 MB of one tab's (a tab held about 3 MB)
+            # Measured on the demo: a tab holds about 3 MB, 12 closed tabs kept 36 MB for 10 minutes
+            # before issue 19; now RSS comes back to within 1 MB of one tab's within 40 s.
+            slack = 5.0
             # Released: back near where one tab left it (a closed tab's session is forgotten
             # after 45 s, its memory returned; idle callback threads end after 10 s).
             while True:
