@@ -28,6 +28,7 @@ import pytest
 
 pytestmark = pytest.mark.e2e
 
+from app.server import DETACHED_S  # noqa: E402
 from tests.gui_harness import ARGS, CHROMIUM, sync_api  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -134,7 +135,8 @@ def test_closed_tabs_give_their_memory_and_threads_back() -> None:
             # after 45 s, its memory returned; idle callback threads end after 10 s).
             while True:
                 rss, threads = proc_status(proc.pid)
-                if (rss <= rss0 + slack and threads <= threads0) or time.monotonic() - t0 > RELEASED_S:
+                past_grace = time.monotonic() - t0 > DETACHED_S + 5.0  # measure once the tabs were forgotten
+                if (past_grace and rss <= rss0 + slack and threads <= threads0) or time.monotonic() - t0 > RELEASED_S:
                     break
                 time.sleep(1.0)  # polling another process's /proc, not waiting for a page
             report = {"tabs": TABS, "rss_mb": {"one_tab": round(rss0, 1), "peak": round(peak[0], 1),
