@@ -54,6 +54,7 @@ NON_DEFAULT = {
     "calibration": "neff",
     "cell_m": 1.0,
     "neff_points": 20.0,
+    "kappa_scale": 2.0,
     "rank_pool": 8,
     "rank_see_through_m": 0.5,
     "rank_see_through_weight": 1.0,
@@ -118,7 +119,7 @@ def test_from_options_with_every_option_at_once():
     assert s.bnb == BnbConfig(points=40, depth=4, refine_levels=1, margin=math.inf, tau_start=0.2, dives=8,
                                heading_quantile=0.9)
     assert s.covariance == CovarianceConfig(fd_steps=(0.02, 0.03, 0.01), calibration="neff", cell_m=1.0,
-                                            neff_points=20.0)
+                                            neff_points=20.0, kappa_scale=2.0)
 
 
 def test_no_options_are_the_defaults():
