@@ -51,6 +51,9 @@ def candidates_legend(k: int | None = None, counts: tuple[int, int, int, int] | 
                       drive: bool = False) -> str:
     """What the arrows' colours, the ring, the ellipses and the scan points' colours mean.
 
+    The candidates' colours and the scan points' are two sets apart (`app.scene`,
+    `app.verdicts`), each in its own ``data-colour-set`` span.
+
     With ``counts`` (beams per class, `app.verdicts.beam_counts`) of candidate ``k``
     (0-based), the scan entry counts the points drawn in each colour; with ``drive`` the
     path of the drive is named too.
@@ -62,13 +65,13 @@ def candidates_legend(k: int | None = None, counts: tuple[int, int, int, int] | 
         head = f"Scan at #{k + 1}, {sum(counts)} points:"
         inl, through, unexplained = f"{counts[0]} ", f"{counts[1]} ", f"{counts[2] + counts[3]} "
     return (
-        f'<div style="{_BOX}">'
+        f'<div style="{_BOX}"><span data-colour-set="candidates">'
         f'Arrow colour = probability: 10⁻⁶<span style="{_BAR};background:{probability_gradient()}"></span>1;'
-        f'{_swatch(scene.MANUAL_RGB)}set by hand;{_swatch(scene.SELECTED_RGB, "ring")}selected; '
+        f'{_swatch(scene.MANUAL_RGB)}set by hand;</span>{_swatch(scene.SELECTED_RGB, "ring")}selected; '
         "ellipse: 95 % of x, y; wedge: ±2σ of yaw.<br>"
-        f"{head}{_swatch(verdicts.INLIER_RGB, 'dot')}{inl}on a wall of the map,"
+        f'<span data-colour-set="scan">{head}{_swatch(verdicts.INLIER_RGB, "dot")}{inl}on a wall of the map,'
         f"{_swatch(verdicts.THROUGH_RGB, 'dot')}{through}through a wall,"
-        f"{_swatch(verdicts.UNEXPLAINED_RGB, 'dot')}{unexplained}far from any wall.{path}</div>"
+        f"{_swatch(verdicts.UNEXPLAINED_RGB, 'dot')}{unexplained}far from any wall.</span>{path}</div>"
     )
 
 

@@ -74,11 +74,42 @@ def _display_size(image: np.ndarray) -> np.ndarray:
     return image[::step, ::step] if step > 1 else image
 
 
-def occupancy_rgb(grid: OccupancyMap) -> np.ndarray:
-    """The map as map_saver draws it: free white, occupied black, unknown gray."""
+def pool_factor(m_per_px: float, resolution: float, cells: int = 1) -> int:
+    """Cells per texel (1, 2, 4, ...) so that one texel spans a screen pixel or more.
+
+    A browser shrinks a texture by averaging (mipmaps) or by skipping texels: either way a
+    wall one cell thick fades to light gray, or vanishes, once a cell is under a pixel
+    (a 30 x 90 m map at whole-map view). A texel of a pixel or more is never shrunk. The
+    20 % margin covers the zoom changes that do not report (`app.camera.RELAYOUT_ZOOM`).
+    ``cells``: the map's longest side, kept under `MAX_IMAGE_SIDE` texels.
+
+    >>> pool_factor(0.12, 0.05), pool_factor(0.01, 0.05), pool_factor(0.01, 0.05, 10000)
+    (4, 1, 4)
+    """
+    ratio = max(1.2 * m_per_px / resolution, cells / MAX_IMAGE_SIDE)
+    return 1 if ratio <= 1.0 else 2 ** math.ceil(math.log2(ratio))
+
+
+def _min_pool(gray: np.ndarray, k: int) -> np.ndarray:
+    """The darkest cell of each ``k`` x ``k`` block (the last blocks padded with their edge)."""
+    if k <= 1:
+        return gray
+    rows, cols = gray.shape
+    R, C = -(-rows // k) * k, -(-cols // k) * k
+    padded = np.pad(gray, ((0, R - rows), (0, C - cols)), mode="edge")
+    out: np.ndarray = padded.reshape(R // k, k, C // k, k).min(axis=(1, 3))
+    return out
+
+
+def occupancy_rgb(grid: OccupancyMap, pool: int = 1) -> np.ndarray:
+    """The map as map_saver draws it: free white, occupied black, unknown gray.
+
+    With ``pool`` > 1 each texel is the darkest of ``pool`` x ``pool`` cells, so that an
+    occupied cell stays black when the image is drawn smaller than its cells (`pool_factor`).
+    """
     occ = grid.data.astype(np.float64)
     gray = np.where(occ < 0, 205.0, 255.0 - 2.55 * np.clip(occ, 0, 100)).astype(np.uint8)
-    return np.ascontiguousarray(np.repeat(_display_size(gray)[:, :, None], 3, axis=2))
+    return np.ascontiguousarray(np.repeat(_min_pool(gray, pool)[:, :, None], 3, axis=2))
 
 
 def distance_rgb(field: DistanceField) -> np.ndarray:
@@ -90,13 +121,24 @@ def distance_rgb(field: DistanceField) -> np.ndarray:
     return np.ascontiguousarray(bgr[:, :, ::-1])
 
 
-def add_map_image(scene: viser.SceneApi, grid: OccupancyMap) -> viser.ImageHandle:
-    """Draw the occupancy image in map coordinates and a metre grid over it."""
+def add_occupancy_image(scene: viser.SceneApi, grid: OccupancyMap, pool: int = 1) -> viser.ImageHandle:
+    """Draw the occupancy image, min-pooled by ``pool``, exactly over the map's cells."""
+    rows, cols = grid.shape
+    R, C = -(-rows // pool) * pool, -(-cols // pool) * pool  # the pooled image covers R x C cells
+    corners = cell_to_world(grid, np.array([-0.5, -0.5, R - 0.5, R - 0.5]), np.array([-0.5, C - 0.5] * 2))
+    centre = corners.mean(axis=0)
     lay = map_layout(grid)
-    handle = scene.add_image(
-        "/map/occupancy", occupancy_rgb(grid), lay.width, lay.height, format="png",
-        cast_shadow=False, receive_shadow=False, wxyz=lay.wxyz, position=(*lay.centre, 0.0),
+    return scene.add_image(
+        f"/map/occupancy_{pool}", occupancy_rgb(grid, pool), C * grid.resolution, R * grid.resolution,
+        format="png", cast_shadow=False, receive_shadow=False, wxyz=lay.wxyz,
+        position=(float(centre[0]), float(centre[1]), 0.0),
     )
+
+
+def add_map_image(scene: viser.SceneApi, grid: OccupancyMap, pool: int = 1) -> viser.ImageHandle:
+    """Draw the occupancy image (`add_occupancy_image`) and a metre grid over it."""
+    lay = map_layout(grid)
+    handle = add_occupancy_image(scene, grid, pool)
     xmin, ymin, xmax, ymax = lay.bounds
     cx, cy = math.floor((xmin + xmax) / 2), math.floor((ymin + ymax) / 2)
     size = 2 * math.ceil(max(xmax - xmin, ymax - ymin) / 2 + 1)

@@ -20,11 +20,13 @@ from .mapview import PANEL_PX as PANEL_PX
 from .mapview import MapLayout as MapLayout
 from .mapview import add_distance_image as add_distance_image
 from .mapview import add_map_image as add_map_image
+from .mapview import add_occupancy_image as add_occupancy_image
 from .mapview import distance_rgb as distance_rgb
 from .mapview import fit_bounds as fit_bounds
 from .mapview import ground_point as ground_point
 from .mapview import map_layout as map_layout
 from .mapview import occupancy_rgb as occupancy_rgb
+from .mapview import pool_factor as pool_factor
 from .mapview import top_down_camera as top_down_camera
 from .verdicts import INLIER_RGB
 
@@ -32,7 +34,7 @@ from .verdicts import INLIER_RGB
 CHI2_2DOF_95 = 5.991
 
 SELECTED_RGB = (255, 200, 0)
-MANUAL_RGB = (200, 0, 200)
+MANUAL_RGB = (0, 150, 0)
 #: The scan's colour: its preview, and its points that lie on a wall at the selected candidate.
 SCAN_RGB = INLIER_RGB
 REGION_RGB = (0, 170, 0)
@@ -45,14 +47,18 @@ SELECTED_ARROW_MARKERS = 1.3
 
 
 def probability_colour(t: float) -> tuple[int, int, int]:
-    """The colour at ``t`` in [0, 1] of the probability scale: blue (p = 1e-6 or less) to red (1)."""
-    low, high = np.array([70, 110, 255]), np.array([235, 40, 0])
+    """The colour at ``t`` in [0, 1] of the probability scale: pale violet (p = 1e-6 or less) to deep violet (1).
+
+    One hue, dark for likely: a set apart from the scan points' colours (`app.verdicts`),
+    read by lightness alone under any colour vision (issue 20).
+    """
+    low, high = np.array([225, 200, 255]), np.array([80, 0, 170])
     r, g, b = (low + float(np.clip(t, 0.0, 1.0)) * (high - low)).round().astype(int)
     return (int(r), int(g), int(b))
 
 
 def probability_rgb(candidate: Candidate) -> tuple[int, int, int]:
-    """Blue for unlikely, red for likely (log scale over 6 decades); magenta for manual."""
+    """Pale for unlikely, deep violet for likely (log scale over 6 decades); green for manual."""
     p = candidate.probability
     if not math.isfinite(p):
         return MANUAL_RGB

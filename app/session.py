@@ -28,7 +28,7 @@ import viser
 from localizer import Hypotheses, LocalizerError, OccupancyMap, scan_endpoints_in_map
 from localizer.errors import format_error
 
-from . import camera, guard
+from . import camera, compat, guard
 from . import scene as draw
 from .gestures import Gestures
 from .messages import Color, Message, from_error, plain_text
@@ -123,6 +123,8 @@ class Session:
             self.map_panel.show_map()
             self.refresh_candidates()
         if client is not None:
+            for title in ("Details", "Why"):  # folds near the bottom: scroll them into view when opened
+                compat.scroll_into_view_on_open(client, title)
             camera.fit_when_ready(client, self.guard(self._first_look))
 
     def detach(self) -> None:
@@ -287,6 +289,7 @@ class Session:
 
     def _on_zoom(self) -> None:
         with self.state.lock:
+            self.map_panel.show_zoom(self.state.m_per_px)
             self.candidates_panel.draw_candidates()
 
     # ------------------------------------------------------------------ camera

@@ -6,8 +6,10 @@ Pure functions, no viser. The verdicts themselves are the library's
 `localizer.rank`); this module only words and colours them:
 
 - the result: the robot moved while stacked scans were taken (naming the scans by their
-  index in the file, as the scan range inputs do), the scan does not fit this map, the
-  answer is ambiguous, or one clear answer;
+  number in the file, 1-based as the scan range inputs and the CLI's ``--span``), the scan
+  does not fit this map, the answer is ambiguous, or one clear answer. Each is said once,
+  in plain words (`Verdict.lines`); the library's own sentences, with their figures, are
+  kept for a closed fold (`Verdict.reasons`);
 - each candidate (the table's **fit** column): the library's consistency rule applied to
   that candidate, as one word;
 - each scan point: fits a wall (an inlier), passes through a wall, or unexplained (its
@@ -25,10 +27,12 @@ from localizer import Candidate, Hypotheses, HypothesisConfig
 from localizer.rank import BEAM_FREE, BEAM_INLIER, BEAM_THROUGH, BEAM_UNKNOWN
 from localizer.verdicts import consistency_reasons
 
-#: Scan point colours by fit: on a wall (the scan colour), through a wall, unexplained.
-INLIER_RGB = (0, 160, 255)
-THROUGH_RGB = (225, 0, 45)
-UNEXPLAINED_RGB = (255, 140, 0)
+#: Scan point colours by fit (Okabe-Ito's colour-blind-safe set; the candidates use another
+#: set, `app.scene.probability_colour`): on a wall (the scan colour), through a wall, unexplained.
+#: Blue, vermillion and near-black differ in lightness and hue for every common colour vision.
+INLIER_RGB = (0, 114, 178)
+THROUGH_RGB = (213, 94, 0)
+UNEXPLAINED_RGB = (40, 40, 40)
 #: The table's word for each of the library's consistency reason codes, worst first.
 FIT_WORDS = (("sees_through_walls", "✗ walls"), ("few_inliers", "✗ poor"), ("loose_fit", "~ loose"))
 GOOD_FIT = "✓ good"
@@ -55,8 +59,11 @@ class Verdict:
     ----------
     ambiguity : why the result is ambiguous (the library's reason texts; empty: it is not).
     consistency : why even the best pose does not explain the scan (empty: it does).
-    moved_scans : the scans that disagree with the first one used, by file index.
-    first_scan : file index of the first scan used.
+    moved_scans : the scans that disagree with the first one used, by file index (0-based).
+    first_scan : file index (0-based) of the first scan used.
+    consistency_codes, ambiguity_codes : the library's reason codes, for the plain words.
+    inliers, through : the share of the best pose's points on a wall, and of its beams
+        through walls (NaN when not known).
     spread_m, spread_deg : how far the farthest of them sits from the first [m, °].
     drive : the drive the scans were taken on, in words ("" for a robot standing still).
     """
@@ -68,6 +75,10 @@ class Verdict:
     spread_m: float = 0.0
     spread_deg: float = 0.0
     drive: str = ""
+    consistency_codes: tuple[str, ...] = ()
+    ambiguity_codes: tuple[str, ...] = ()
+    inliers: float = math.nan
+    through: float = math.nan
 
     @classmethod
     def of(cls, hyps: Hypotheses, first_scan: int = 0) -> Verdict:
@@ -77,9 +88,14 @@ class Verdict:
             ambiguity = (hyps.ambiguity_note,) if hyps.ambiguity_note else ("several poses fit",)
         stack = hyps.stack
         moved = tuple(first_scan + k for k in stack.moved_scans) if hyps.moved and stack is not None else ()
+        best = hyps.candidates[0] if hyps.candidates else None
         return cls(
             ambiguity=ambiguity,
             consistency=tuple(r.text for r in hyps.consistency_reasons) if not hyps.consistent else (),
+            consistency_codes=tuple(r.code for r in hyps.consistency_reasons) if not hyps.consistent else (),
+            ambiguity_codes=tuple(r.code for r in hyps.ambiguity_reasons),
+            inliers=best.inlier_fraction if best is not None else math.nan,
+            through=best.see_through if best is not None else math.nan,
             moved_scans=moved,
             first_scan=first_scan,
             spread_m=stack.spread_m if stack is not None and moved else 0.0,
@@ -103,26 +119,57 @@ class Verdict:
         return not (self.ambiguity or self.consistency or self.moved_scans)
 
     def lines(self) -> list[str]:
-        """The verdict as markdown lines, worst first (one green line when trusted)."""
+        """The verdict as short markdown lines in plain words, worst first (one green line when trusted)."""
         out = []
         if self.moved:
-            which = ", ".join(str(k) for k in self.moved_scans)
+            which = ", ".join(str(k + 1) for k in self.moved_scans)
             plural = "s" if len(self.moved_scans) > 1 else ""
             out.append(
                 f"**⚠ The robot moved** while these scans were taken: scan{plural} {which} "
                 f"{'sit' if plural else 'sits'} up to {self.spread_m:.2f} m and {self.spread_deg:.1f}° "
-                f"from scan {self.first_scan}, the first one used. The candidates come from the scans "
-                f"that agree with scan {self.first_scan}; a stack from a moving robot is not to be trusted."
+                f"from scan {self.first_scan + 1}. The candidates use only the scans that agree with it."
             )
         if self.consistency:
-            out.append("**⚠ Does this scan belong to this map?** " + " ".join(_sentence(t) for t in self.consistency))
+            out.append(f"**⚠ Does this scan belong to this map?** At the best pose {self._misfit()}. "
+                       "Check that this is the right map and the lidar is mounted as set.")
         if self.ambiguity:
-            out.append("**⚠ Ambiguous:** " + " ".join(_sentence(t) for t in self.ambiguity))
+            out.append(f"**⚠ Ambiguous:** {self._ambiguity()}")
         if not out:
             out.append("**✓ One clear answer:** no other place fits nearly as well.")
         if self.drive:
-            out.append(f"**Drive:** {_sentence(self.drive)} The poses are where the robot is now, at the last scan.")
+            out.append(f"**Drive:** {_sentence(self.drive)} The poses are where the robot is at the last scan.")
         return out
+
+    def reasons(self) -> list[str]:
+        """The library's own sentences behind the verdict, with their figures (for a closed fold)."""
+        return [_sentence(t) for t in self.consistency + self.ambiguity]
+
+    def _misfit(self) -> str:
+        """What is wrong with the best pose's fit, in words (the library's codes)."""
+        parts = []
+        if "few_inliers" in self.consistency_codes:
+            share = f"only {self.inliers:.0%}" if math.isfinite(self.inliers) else "few"
+            parts.append(f"{share} of the scan's points lie on a wall")
+        if "loose_fit" in self.consistency_codes:
+            parts.append("the scan's points lie near walls but not on them")
+        if "sees_through_walls" in self.consistency_codes:
+            share = f"{self.through:.0%}" if math.isfinite(self.through) else "many"
+            parts.append(f"{share} of its beams would pass through walls")
+        return " and ".join(parts) or "the scan does not fit the map well"
+
+    def _ambiguity(self) -> str:
+        """Why another pose may be the right one, in words (the library's codes)."""
+        words = {
+            "runner_up": "another place fits about as well as #1: compare the candidates before you choose.",
+            "no_covariance": "the best pose is not pinned down in some direction, as in a long corridor.",
+            "poorly_constrained": "the best pose is only loosely pinned down, as in a corridor.",
+            "flat": "many places fit about equally: the right one may not be among the candidates.",
+        }
+        said = [words[c] for c in dict.fromkeys(self.ambiguity_codes) if c in words]
+        if not said:  # reasons the page has no words for: the library's own
+            return " ".join(_sentence(t) for t in self.ambiguity)
+        text = " ".join(said)
+        return text[0].upper() + text[1:]
 
     def title(self) -> str:
         """A notification title for a result that needs a look ("" when trusted)."""

@@ -74,6 +74,22 @@ def seconds_so_far() -> float:
     return (end if end is not None else time.monotonic()) - start
 
 
+def preparing_text(elapsed: float) -> str:
+    """The status line before any click while the kernels load: what it waits for, and how long.
+
+    >>> print(preparing_text(0.5))  # doctest: +NORMALIZE_WHITESPACE
+    ⏳ Preparing the search (about 2 s; once after an install, about 2 min). You can press
+    **Run search** now: it starts when ready.
+    """
+    if elapsed < 2.0 * LOAD_S + 1.0:
+        eta = f"about {LOAD_S:.0f} s; once after an install, about {COMPILE_S / 60:.0f} min"
+    elif elapsed < COMPILE_S:
+        eta = f"compiling the search kernels, once after an install: about {COMPILE_S - elapsed:.0f} s to go"
+    else:
+        eta = f"compiling the search kernels, once after an install: {elapsed:.0f} s so far (a busy machine?)"
+    return f"⏳ Preparing the search ({eta}). You can press **Run search** now: it starts when ready."
+
+
 def waiting_text(elapsed: float) -> str:
     """What a search waiting for the kernels tells the user after ``elapsed`` seconds.
 

@@ -14,6 +14,9 @@ Everything here is pure text generation; nothing imports ROS. The outputs are:
 * `candidate_pose_yaml`: `pose_with_covariance_yaml` of a search candidate, refusing one
   without a valid covariance (the CLI's ``--out`` and the GUI's Export both use it).
 * `write_pose_yaml`: saves any of these texts atomically.
+* `round_pose` and `round_covariance`: a pose and a covariance cut to what a search
+  supports (1 mm, 0.0001 rad, 3 significant digits), so that what a person reads or pastes
+  carries no float noise (``4.743270000000001``); `candidate_pose_yaml` writes them so.
 
 Poses are ``T_map_base = (x, y, yaw)`` in the map frame (metres, radians), i.e. the pose
 of the robot base in the map: to parent ``map`` from local ``base``.
@@ -47,6 +50,12 @@ COVARIANCE_INDEX = (0, 1, 5)
 #: AMCL (ROS 1 and nav2) reads only entries 0, 1, 6, 7 and 35 of the 36 and ignores the rest.
 UNUSED_VARIANCE = 0.0
 
+#: Decimals of a written position [m] (1 mm), of a yaw [rad] (0.0001 rad, under 0.01°), and of
+#: a quaternion component (1e-6: a yaw within 0.0001°, a norm within 1e-5 of 1).
+POSITION_DECIMALS, YAW_DECIMALS, QUATERNION_DECIMALS = 3, 4, 6
+#: Significant digits of a written covariance entry (more only when fewer would break it).
+COVARIANCE_DIGITS = 3
+
 _FRAME_ID = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_./-]*")
 _INT32_MAX = 2**31 - 1
 _NSEC_PER_SEC = 1_000_000_000
@@ -78,6 +87,45 @@ def _check_pose(pose: Sequence[float]) -> tuple[float, float, float]:
     if not all(math.isfinite(v) for v in values):
         raise ExportError(f"pose must be finite, got {tuple(values)!r}")
     return values[0], values[1], wrap_angle(values[2])
+
+
+def round_pose(pose: Sequence[float]) -> tuple[float, float, float]:
+    """``(x, y, yaw)`` rounded to 1 mm and 0.0001 rad, yaw wrapped; checked like every pose.
+
+    A search pins a pose down to millimetres at best, so further digits are noise to the
+    reader (and ``-0.0`` becomes ``0.0``).
+
+    >>> round_pose((4.743270000000001, -0.39028399999999997, -0.03856868))
+    (4.743, -0.39, -0.0386)
+    """
+    x, y, yaw = _check_pose(pose)
+    return (round(x, POSITION_DECIMALS) + 0.0, round(y, POSITION_DECIMALS) + 0.0, round(yaw, YAW_DECIMALS) + 0.0)
+
+
+def _significant(value: float, digits: int) -> float:
+    return float(f"{value:.{digits}g}") + 0.0
+
+
+def round_covariance(covariance: Any) -> np.ndarray:
+    """A 3x3 covariance with each entry cut to `COVARIANCE_DIGITS` significant digits.
+
+    More digits are kept only where fewer would leave the matrix not positive definite
+    (a strongly correlated one); the result is exactly symmetric.
+
+    >>> round_covariance([[2.5000000000000004e-05, 1e-06, 0.0], [1e-06, 1.6e-05, 0.0], [0.0, 0.0, 3.0000000001e-06]])[0]
+    array([2.5e-05, 1.0e-06, 0.0e+00])
+    """
+    cov = _check_covariance(covariance)
+    for digits in range(COVARIANCE_DIGITS, 18):
+        out = np.vectorize(lambda v, d=digits: _significant(float(v), d))(cov)
+        out = 0.5 * (out + out.T)
+        try:
+            np.linalg.cholesky(out)
+        except np.linalg.LinAlgError:
+            continue
+        result: np.ndarray = out
+        return result
+    return cov
 
 
 def _check_covariance(covariance: Any) -> np.ndarray:
@@ -162,6 +210,7 @@ def pose_with_covariance_yaml(
     covariance: Any,
     frame_id: str = "map",
     stamp: tuple[int, int] | None = None,
+    rounded: bool = False,
 ) -> str:
     """YAML body of a ``geometry_msgs/msg/PoseWithCovarianceStamped`` for ``/initialpose``.
 
@@ -177,6 +226,10 @@ def pose_with_covariance_yaml(
         (``map`` by default).
     stamp : (sec, nanosec), optional
         ``header.stamp``. The default ``(0, 0)`` makes AMCL use the latest transform.
+    rounded : bool, optional
+        Write the pose (`round_pose`), its quaternion (`QUATERNION_DECIMALS`) and the
+        covariance (`round_covariance`) rounded to what a search supports, as every
+        export of a candidate does; by default every float is written exactly.
 
     Returns
     -------
@@ -194,11 +247,13 @@ def pose_with_covariance_yaml(
     AMCL keeps only the x-y block and the yaw variance (entries 0, 1, 6, 7, 35); the x-yaw
     and y-yaw correlations are written but dropped by it.
     """
-    x, y, yaw = _check_pose(pose)
-    cov = covariance_6x6(covariance)
+    x, y, yaw = round_pose(pose) if rounded else _check_pose(pose)
+    cov = covariance_6x6(round_covariance(covariance) if rounded else covariance)
     frame = _check_frame_id(frame_id)
     sec, nanosec = _check_stamp(stamp)
     qx, qy, qz, qw = yaw_to_quaternion(yaw)
+    if rounded:
+        qx, qy, qz, qw = (round(float(q), QUATERNION_DECIMALS) + 0.0 for q in (qx, qy, qz, qw))
     f = yaml_float
     rows = [", ".join(f(v) for v in cov[i : i + 6]) for i in range(0, 36, 6)]
     covariance_text = "[\n    " + ",\n    ".join(rows) + "]"
@@ -226,7 +281,7 @@ def pose_with_covariance_yaml(
 def candidate_pose_yaml(
     candidate: Candidate, label: str = "the candidate", frame_id: str = "map", stamp: tuple[int, int] | None = None
 ) -> str:
-    """`pose_with_covariance_yaml` of a search candidate; what every export of a pose writes.
+    """`pose_with_covariance_yaml` of a search candidate, rounded; what every export of a pose writes.
 
     Raises
     ------
@@ -237,7 +292,7 @@ def candidate_pose_yaml(
     if candidate.covariance is None or not candidate.covariance_ok:
         reason = candidate.covariance_note or "Hessian not positive definite"
         raise ExportError(f"{label} has no covariance ({reason})")
-    return pose_with_covariance_yaml(candidate.pose, candidate.covariance, frame_id, stamp)
+    return pose_with_covariance_yaml(candidate.pose, candidate.covariance, frame_id, stamp, rounded=True)
 
 
 def amcl_initial_pose_yaml(pose: Pose) -> str:

@@ -15,9 +15,9 @@ from viser import transforms as tf
 
 from app import layout, legend, messages, scene, warmup
 from app.camera import is_level
-from app.panels.export import origin_yaw_warning, rounded_pose
+from app.panels.export import origin_yaw_warning
 from localizer import Candidate, ConfigError, ExportError, MapError, ScanError
-from localizer.export import amcl_initial_pose_yaml
+from localizer.export import amcl_initial_pose_yaml, round_pose
 from tests.test_app_unit import room
 
 
@@ -135,14 +135,14 @@ def test_merge_message_names_the_rule() -> None:
 # Export numbers and the nav2 warning.
 
 
-def test_amcl_numbers_are_rounded_but_the_pose_file_is_not() -> None:
+def test_amcl_numbers_are_rounded_like_the_pose_file() -> None:
     pose = (4.743270000000001, -0.39028399999999997, -0.038568659809696)
-    text = amcl_initial_pose_yaml(rounded_pose(pose))
+    text = amcl_initial_pose_yaml(round_pose(pose))
     doc = yaml.safe_load(text)["amcl"]["ros__parameters"]["initial_pose"]
-    assert (doc["x"], doc["y"], doc["yaw"]) == (4.743, -0.39, -0.039)
+    assert (doc["x"], doc["y"], doc["yaw"]) == (4.743, -0.39, -0.0386)
     assert "0000000" not in text and "9999999" not in text
-    assert rounded_pose((-0.0001, 0.0, 0.0)) == (0.0, 0.0, 0.0)  # no "-0.0"
-    assert str(rounded_pose((-0.0001, 0.0, 0.0))[0]) == "0.0"
+    assert round_pose((-0.0001, 0.0, -0.00001)) == (0.0, 0.0, 0.0)  # no "-0.0"
+    assert str(round_pose((-0.0001, 0.0, -0.00001))[0]) == "0.0"
 
 
 def test_the_nav2_warning_appears_only_for_a_rotated_origin() -> None:
@@ -161,7 +161,7 @@ def test_legends_carry_the_drawn_colours() -> None:
     html = legend.candidates_legend()
     low, high = scene.probability_colour(0.0), scene.probability_colour(1.0)
     assert f"rgb{low}".replace(" ", "") in html.replace(" ", "") and f"rgb{high}".replace(" ", "") in html
-    assert "rgb(0,160,255)" in html  # the scan's blue
+    assert "rgb(0,114,178)" in html  # the scan's blue
     assert "0 m" in legend.distance_legend() and "2 m or more" in legend.distance_legend()
     prompt = legend.prompt("Click <here> & there")
     assert "cursor:crosshair" in prompt and "&lt;here&gt; &amp; there" in prompt

@@ -32,23 +32,40 @@ def test_a_trusted_result_says_so_in_one_green_line() -> None:
     assert v.lines() == ["**✓ One clear answer:** no other place fits nearly as well."]
 
 
-def test_a_moving_stack_names_its_scans_by_their_index_in_the_file() -> None:
+def test_a_moving_stack_names_its_scans_by_their_number_in_the_file() -> None:
     stack = StackCheck(True, 0.61, math.radians(3.0), ((0.0, 0.0, 0.0),) * 4, (1.0, 1.0, 0.3, 0.2), (2, 3))
     hyps = Hypotheses([cand()], False, moved=True, stack=stack)
     v = verdicts.Verdict.of(hyps, first_scan=10)
     assert v.moved and v.moved_scans == (12, 13) and v.first_scan == 10 and not v.trusted
     assert v.title() == "The robot moved"
     (line,) = v.lines()
-    assert "scans 12, 13 sit up to 0.61 m and 3.0° from scan 10, the first one used" in line
+    assert "scans 13, 14 sit up to 0.61 m and 3.0° from scan 11." in line  # 1-based, as --span
 
 
 def test_not_this_map_and_ambiguous_come_worst_first() -> None:
-    hyps = Hypotheses([cand()], True, "x", ambiguity_reasons=(Reason("runner_up", "candidate #2 is 90% as likely"),),
+    hyps = Hypotheses([cand(inliers=0.2)], True, "x",
+                      ambiguity_reasons=(Reason("runner_up", "candidate #2 is 90% as likely"),),
                       consistent=False, consistency_reasons=(Reason("few_inliers", "only 20% fits"),))
     v = verdicts.Verdict.of(hyps)
     assert v.title() == "Not this map?"
-    assert v.lines() == ["**⚠ Does this scan belong to this map?** Only 20% fits.",
-                         "**⚠ Ambiguous:** Candidate #2 is 90% as likely."]
+    assert v.lines() == ["**⚠ Does this scan belong to this map?** At the best pose only 20% of the scan's "
+                         "points lie on a wall. Check that this is the right map and the lidar is mounted as set.",
+                         "**⚠ Ambiguous:** Another place fits about as well as #1: compare the candidates "
+                         "before you choose."]
+    assert v.reasons() == ["Only 20% fits.", "Candidate #2 is 90% as likely."]  # the library's words, for the fold
+
+
+def test_the_longest_verdict_says_each_thing_once_in_plain_words() -> None:
+    stack = StackCheck(True, 0.61, math.radians(3.0), ((0.0, 0.0, 0.0),) * 4, (1.0, 1.0, 0.3, 0.2), (2, 3))
+    reasons = tuple(Reason(c, f"{c}: misfit 1.40, above 1.15: is this the right map, and the lidar mounted as set?")
+                    for c in ("few_inliers", "loose_fit", "sees_through_walls"))
+    hyps = Hypotheses([cand(inliers=0.3, beams=(30, 60, 10, 0))], True, "x", moved=True, stack=stack,
+                      ambiguity_reasons=(Reason("runner_up", "r"), Reason("flat", "f")),
+                      consistent=False, consistency_reasons=reasons)
+    text = " ".join(verdicts.Verdict.of(hyps).lines())
+    assert "misfit" not in text and "above 1.15" not in text
+    assert text.count("right map") == 1 and text.count("mounted") == 1
+    assert "30% of the scan's points lie on a wall" in text and "60% of its beams" in text
 
 
 @pytest.mark.parametrize(("candidate", "word"), [

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shlex
 import subprocess
 import sys
@@ -296,12 +297,38 @@ def _candidate(covariance: Any, ok: bool, note: str = "") -> Candidate:
 
 def test_candidate_pose_yaml_is_the_message_of_its_pose_and_covariance() -> None:
     cand = _candidate(COV, True)
-    assert candidate_pose_yaml(cand) == pose_with_covariance_yaml(cand.pose, COV, "map", None)
+    assert candidate_pose_yaml(cand) == pose_with_covariance_yaml(cand.pose, COV, "map", None, rounded=True)
     text = candidate_pose_yaml(cand, "candidate #2", frame_id="world", stamp=(17, 42))
-    assert text == pose_with_covariance_yaml(cand.pose, COV, frame_id="world", stamp=(17, 42))
+    assert text == pose_with_covariance_yaml(cand.pose, COV, frame_id="world", stamp=(17, 42), rounded=True)
     doc = yaml.safe_load(text)
     assert doc["header"]["frame_id"] == "world"
     assert doc["pose"]["covariance"][35] == COV[2, 2]
+
+
+def test_a_candidate_exports_without_float_noise() -> None:
+    """What a search gives (``4.743270000000001``) is written to 1 mm, 0.0001 rad, 3 digits."""
+    cov = np.array([[2.0000000000000004e-05, 3.3333333333e-07, 1.0000000001e-07],
+                    [3.3333333333e-07, 1.6000000000000003e-05, -5.55555555e-08],
+                    [1.0000000001e-07, -5.55555555e-08, 3.0461741978670857e-06]])
+    cand = Candidate(pose=(4.743270000000001, -0.39028399999999997, 2.9012345678), cost=1.0, probability=1.0,
+                     inlier_fraction=0.9, covariance=cov, covariance_ok=True)
+    text = candidate_pose_yaml(cand)
+    for line in (text, ros2_pub_command(text)):
+        for number in re.findall(r"-?\d+\.\d+(?:e[-+]\d+)?", line):
+            mantissa = number.split("e")[0].lstrip("-")
+            assert len(mantissa.replace(".", "").lstrip("0")) <= 7, number  # no 15-digit noise
+    doc = yaml.safe_load(text)
+    pos, q = doc["pose"]["pose"]["position"], doc["pose"]["pose"]["orientation"]
+    assert (pos["x"], pos["y"]) == (4.743, -0.39)
+    assert _angle_diff(quaternion_to_yaw(q["x"], q["y"], q["z"], q["w"]), 2.9012) < 1e-5
+    assert doc["pose"]["covariance"][0] == 2e-05 and doc["pose"]["covariance"][35] == 3.05e-06
+    np.linalg.cholesky(np.reshape(doc["pose"]["covariance"], (6, 6))[np.ix_([0, 1, 5], [0, 1, 5])])
+
+
+def test_rounding_keeps_a_strongly_correlated_covariance_positive_definite() -> None:
+    a = 1.0 / 3.0
+    cov = np.array([[a, a * 0.99999, 0.0], [a * 0.99999, a, 0.0], [0.0, 0.0, 1e-4]])
+    np.linalg.cholesky(export.round_covariance(cov))
 
 
 @pytest.mark.parametrize(

@@ -21,7 +21,7 @@ from localizer import LocalizerError, Pose, Settings, refine_pose, scan_endpoint
 from localizer.api import beam_fit
 from localizer.geometry import transform_points
 
-from .. import layout, legend, verdicts
+from .. import guard, layout, legend, verdicts
 from .. import scene as draw
 from ..messages import from_error, merged
 from .host import ORDER, Host, set_value
@@ -49,6 +49,9 @@ class CandidatesPanel:
         self.scale = 1.0
         with gui.add_folder("Candidates", order=ORDER["candidates"]):
             self.md_warn = gui.add_markdown("", visible=False)
+            self.fold_why = gui.add_folder("Why: the search's own figures", expand_by_default=False, visible=False)
+            with self.fold_why:
+                self.md_why = gui.add_markdown("")
             self.btn_first = gui.add_button("Use only the first scan", color="yellow", visible=False,
                                             hint="search again with the first scan used alone")
             self.dd_cand = gui.add_dropdown("Candidate", ("-",), visible=False,
@@ -81,9 +84,12 @@ class CandidatesPanel:
             verdict = state.verdict
             self.md_warn.content = "\n\n".join(verdict.lines()) if verdict is not None else ""
             self.md_warn.visible = verdict is not None
+            why = verdict.reasons() if verdict is not None else []
+            self.md_why.content = "\n\n".join(guard.md(t) for t in why)
+            self.fold_why.visible = bool(why)
             moved = verdict is not None and verdict.moved
             if moved and verdict is not None:
-                self.btn_first.label = f"Use only scan {verdict.first_scan}"
+                self.btn_first.label = f"Use only scan {verdict.first_scan + 1}"
             self.btn_first.visible = moved
             self.draw_candidates()
             self._update_table()
@@ -187,12 +193,16 @@ class CandidatesPanel:
         for k, (c, word) in enumerate(zip(state.candidates, words, strict=True)):
             sig = c.sigmas or (float("nan"),) * 3
             mark = f"**▶#{k + 1}**" if k == state.selected else f"#{k + 1}"
+            p = "-" if word.startswith("✗") else _fmt(c.probability, 2)  # no "p 1.00" beside "✗ walls"
             rows.append(
                 f"| {mark} | {_fmt(c.pose[0], 2)} | {_fmt(c.pose[1], 2)} | "
                 f"{_fmt(math.degrees(c.pose[2]), 1)} | {_fmt(100 * sig[0], 1)} | {_fmt(100 * sig[1], 1)} | "
-                f"{_fmt(math.degrees(sig[2]), 1)} | {_fmt(c.probability, 2)} | {word.replace(' ', '&nbsp;')} |"
+                f"{_fmt(math.degrees(sig[2]), 1)} | {p} | {word.replace(' ', '&nbsp;')} |"
             )
-        self.md_table.content = ("\n".join(rows) + "\n\nx, y in m; σx, σy in cm; p: probability; "
+        doubted = any(w.startswith("✗") for w in words)
+        p_meaning = ("p: how likely, among the poses that fit (- for one that does not); " if doubted
+                     else "p: probability; ")
+        self.md_table.content = ("\n".join(rows) + "\n\nx, y in m; σx, σy in cm; " + p_meaning
                                  + verdicts.fit_legend(words))
 
     # ------------------------------------------------------------------ callbacks

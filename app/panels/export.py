@@ -3,7 +3,8 @@
 The YAML comes from `localizer.export` (through `AppState.export_yaml`) and is written
 exactly; the folder shows the pose in short, a warning when nav2's AMCL would misread
 the map (an origin yaw other than 0), and in a closed **Details** fold the
-``ros2 topic pub`` command and the nav2 AMCL parameters (rounded to 1 mm and 0.001 rad).
+``ros2 topic pub`` command and the nav2 AMCL parameters, all rounded as the YAML is
+(`localizer.export.round_pose`: 1 mm and 0.0001 rad).
 A **Send to robot** button will sit next to **Export pose** here.
 """
 
@@ -15,26 +16,16 @@ from typing import Any
 
 import viser
 
-from localizer import ExportError, LocalizerError, Pose
+from localizer import ExportError, LocalizerError
 from localizer.errors import format_error
-from localizer.export import amcl_initial_pose_yaml, ros2_pub_command, write_pose_yaml
+from localizer.export import amcl_initial_pose_yaml, ros2_pub_command, round_pose, write_pose_yaml
 
-from .. import guard
-from ..messages import Message, from_error, no_covariance
+from .. import compat, guard, verdicts
+from ..messages import Message, from_error, no_covariance, plain_text
 from .copy import copy_block
 from .host import ORDER, Host
 
 EXPORT_NAME = "initialpose.yaml"
-
-
-def rounded_pose(pose: Pose) -> Pose:
-    """``(x, y, yaw)`` rounded to 1 mm and 0.001 rad, for parameters a person reads.
-
-    >>> rounded_pose((4.743270000000001, -0.39028399999999997, -0.03856868))
-    (4.743, -0.39, -0.039)
-    """
-    x, y, yaw = (float(v) for v in pose)
-    return (round(x, 3) + 0.0, round(y, 3) + 0.0, round(yaw, 3) + 0.0)
 
 
 def origin_yaw_warning(origin_yaw: float) -> str:
@@ -59,7 +50,10 @@ class ExportPanel:
 
     def __init__(self, host: Host, gui: viser.GuiApi, out: Path | None = None) -> None:
         self.host = host
+        self.gui = gui
         self.out = out
+        #: The confirmation open now (a doubted pose), if any.
+        self.modal: compat.GuiModalHandle | None = None
         with gui.add_folder("Export", order=ORDER["export"]):
             # The row where "Send to robot" will go, next to Export pose.
             self.btn_export = gui.add_button("Export pose", color="blue",
@@ -97,7 +91,7 @@ class ExportPanel:
         x, y, yaw = cand.pose
         self.md_summary.content = (f"Candidate #{k + 1}: x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f}° "
                                    f"→ `{EXPORT_NAME}`.")
-        snippet = amcl_initial_pose_yaml(rounded_pose(cand.pose))
+        snippet = amcl_initial_pose_yaml(round_pose(cand.pose))
         self.html_copy.content = (copy_block("Copy ros2 topic pub command", ros2_pub_command(text))
                                   + copy_block("Copy nav2 AMCL snippet", snippet))
         self.md_export.content = (  # fenced so that no frame id or text in them can end the block
@@ -105,6 +99,27 @@ class ExportPanel:
             f"or start nav2 AMCL there (`nav2_params.yaml`):\n\n"
             f"{guard.md_code(snippet.rstrip(), 'yaml')}"
         )
+
+    def _confirm(self, why: str, client: viser.ClientHandle) -> None:
+        """Ask in the page before exporting a doubted pose: Export anyway, or Cancel."""
+        if self.modal is not None and not self.modal.closed:
+            return
+        k = self.host.state.selected
+        modal = self.gui.add_modal("Export a pose the search doubts?")
+        with modal:
+            self.gui.add_markdown(f"{guard.md(why, 1200)}\n\nExport candidate #{(k or 0) + 1} anyway?")
+            yes = self.gui.add_button("Export anyway", color="yellow")
+            no = self.gui.add_button("Cancel")
+        self.modal = modal
+
+        def answer(ok: bool) -> None:
+            if not modal.closed:
+                modal.close()
+            if ok:
+                self.export(client, confirmed=True)
+
+        yes.on_click(self.host.guard(lambda _: answer(True)))
+        no.on_click(self.host.guard(lambda _: answer(False)))
 
     def _refusal(self, err: ExportError) -> Message:
         """Why the selection cannot be exported, in plain words (no covariance, mostly)."""
@@ -119,10 +134,39 @@ class ExportPanel:
     def _on_export(self, ev: viser.GuiEvent[Any]) -> None:
         self.export(ev.client)
 
-    def export(self, client: viser.ClientHandle | None) -> None:
-        """What **Export pose** (or Enter) does: download the YAML (and save it to ``out``)."""
+    def doubt(self) -> str:
+        """Why the tool itself doubts the selected pose ("" when it does not).
+
+        The search's verdict (not this map, ambiguous), for a candidate of that search; the
+        fit word, for a pose set by hand.
+        """
+        state = self.host.state
+        k, verdict = state.selected, state.verdict
+        if k is None or not 0 <= k < len(state.candidates):
+            return ""
+        cand = state.candidates[k]
+        if not math.isfinite(cand.probability):  # set by hand: its own fit
+            try:
+                word = verdicts.fit_word(cand, state.settings().hypotheses)
+            except LocalizerError:
+                return ""
+            return f"the scan fits badly at this pose ({word})" if word.startswith("✗") else ""
+        if verdict is None or not (verdict.consistency or verdict.ambiguity):
+            return ""
+        return "; ".join(plain_text(line) for line in verdict.lines() if line.startswith("**⚠"))
+
+    def export(self, client: viser.ClientHandle | None, confirmed: bool = False) -> None:
+        """What **Export pose** (or Enter) does: download the YAML (and save it to ``out``).
+
+        A pose the tool itself doubts (`doubt`) is exported only once the user confirms it
+        in the page, as the CLI's ``--out`` prints its warning in the hint's line.
+        """
         state = self.host.state
         with state.lock:
+            why = "" if confirmed else self.doubt()
+            if why and client is not None:
+                self._confirm(why, client)
+                return
             try:
                 k, _, text = state.export_yaml()
                 if self.out is not None:

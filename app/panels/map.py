@@ -3,11 +3,12 @@
 A map comes as two uploads (a map_server YAML and its image) that may arrive in either
 order and on two threads; `app.state.AppState.offer_map_yaml` and ``offer_map_image``
 hand the pair to exactly one of them, which loads the map through the `Host`. Once a map
-is loaded the folder closes (`app.panels.section`); its title names the map.
+is loaded its title names it; the folder stays as the user left it (`app.panels.section`).
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ import viser
 
 from localizer import LocalizerError, decode_image, map_from_bytes, parse_map_yaml
 
-from .. import guard, legend
+from .. import guard, layout, legend
 from .. import scene as draw
 from ..messages import Message, from_error
 from .host import ORDER, Host, set_value
@@ -29,7 +30,9 @@ class MapPanel:
         self.host = host
         self.gui = gui
         self.layout = draw.map_layout(host.state.grid)
-        self._occ_image: viser.ImageHandle | None = None
+        #: The occupancy images drawn, by cells per texel (`app.mapview.pool_factor`); one is shown.
+        self._occ_images: dict[int, viser.ImageHandle] = {}
+        self._pool = 1
         self._edt_image: viser.ImageHandle | None = None
         self.section = Section(gui, ORDER["map"], self._label(), self._build, expanded=False)
 
@@ -74,7 +77,8 @@ class MapPanel:
             g = state.grid
             self.host.scene.remove_by_name("/map")
             self.layout = draw.map_layout(g)
-            self._occ_image = draw.add_map_image(self.host.scene, g)
+            self._pool = self._pool_at(state.m_per_px)
+            self._occ_images = {self._pool: draw.add_map_image(self.host.scene, g, self._pool)}
             self._edt_image = None
             self.toggle_edt()
             self.host.on_map_drawn()
@@ -82,10 +86,31 @@ class MapPanel:
             self.section.label = self._label()
             self.host.reset_camera()
 
+    def _pool_at(self, m_per_px: float | None) -> int:
+        """Cells per texel for a view of ``m_per_px`` (the whole-map view before a page reports)."""
+        g = self.host.state.grid
+        if m_per_px is None:
+            (_, _, h), _ = draw.top_down_camera(self.layout)
+            m_per_px = layout.metres_per_pixel(h, math.radians(75.0), 800)
+        return draw.pool_factor(m_per_px, g.resolution, max(g.shape))
+
+    def show_zoom(self, m_per_px: float | None) -> None:
+        """Show the occupancy image whose texels span a screen pixel at this zoom (walls stay drawn)."""
+        state = self.host.state
+        with state.lock:
+            pool = self._pool_at(m_per_px)
+            if pool == self._pool:
+                return
+            self._pool = pool
+            if pool not in self._occ_images:
+                self._occ_images[pool] = draw.add_occupancy_image(self.host.scene, state.grid, pool)
+                self.host.on_map_drawn()
+            self.toggle_edt()
+
     @property
     def drag_targets(self) -> list[viser.ImageHandle]:
         """The map images drawn now: what takes the left-drags (`app.gestures`)."""
-        return [h for h in (self._occ_image, self._edt_image) if h is not None]
+        return [*self._occ_images.values(), *([self._edt_image] if self._edt_image is not None else [])]
 
     def toggle_edt(self) -> None:
         """Show the distance field or the occupancy image, as the state says."""
@@ -97,8 +122,8 @@ class MapPanel:
                 self.host.on_map_drawn()
             if self._edt_image is not None:
                 self._edt_image.visible = show
-            if self._occ_image is not None:
-                self._occ_image.visible = not show
+            for pool, image in self._occ_images.items():
+                image.visible = not show and pool == self._pool
             self.html_edt.visible = show
             if bool(self.cb_edt.value) != show:
                 set_value(self.cb_edt, show)
@@ -159,8 +184,6 @@ class MapPanel:
         except LocalizerError as err:
             self.host.tell(client, from_error("Map rejected", err))
             return
-        with self.host.state.lock:
-            self.section.collapse()  # set: close the folder; its title names the map
         g = self.host.state.grid
         self.host.notify(client, "Map loaded", f"{Path(g.source).name}: {g.size_m[0]:.1f} × {g.size_m[1]:.1f} m, "
                          f"{g.resolution:g} m/cell.", color="green")

@@ -2,7 +2,8 @@
 
 Scans are read with `localizer.scans.read_scans`; what the reader warns about (doubtful
 but usable input) is shown as a yellow notification. The mount says where it came from
-(the file, or typed in). Once scans are loaded the folder closes; its title names them.
+(the file, or typed in). The folder stays open or closed as the user left it; its title
+names the scans.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from typing import Any
 
 import viser
 
-from localizer import LocalizerError, check_lidar_pose
+from localizer import DriveConfig, LaserScan, LocalizerError, check_lidar_pose
 from localizer.drive import odometry_distance, shows_motion
 from localizer.scans import ScanRead, Upload, list_scan_topics, read_scans
 
@@ -46,9 +47,11 @@ class ScansPanel:
         self.up_scan = gui.add_upload_button(
             "Upload scans", hint="ros2 topic echo YAML, ROS 1/2 bag (.bag/.db3/.mcap), CARMEN log")
         self.dd_topic = gui.add_dropdown("Topic", ("-",), visible=False, hint="LaserScan topic of the bag")
-        self.num_first = gui.add_number("First scan", 0, min=0, step=1, hint="index of the first scan used")
-        self.num_last = gui.add_number("Last scan", 0, min=0, step=1,
-                                       hint="index of the last scan used (inclusive)")
+        self.num_first = gui.add_number("First scan", 1, min=1, step=1,
+                                        hint="number of the first scan used, 1-based like the CLI's --span")
+        self.num_last = gui.add_number("Last scan", 1, min=1, step=1,
+                                       hint="number of the last scan used (inclusive), 1-based like --span")
+        self.md_range = gui.add_markdown("")
         self.num_lx = gui.add_number("Lidar x [m]", 0.0, step=0.01, hint="lidar mount in the base frame")
         self.num_ly = gui.add_number("Lidar y [m]", 0.0, step=0.01)
         self.num_lyaw = gui.add_number("Lidar yaw [°]", 0.0, step=0.1)
@@ -73,7 +76,7 @@ class ScansPanel:
         state = self.host.state
         with state.lock:
             for handle in (self.num_first, self.num_last):
-                handle.max = max(len(state.scans) - 1, 0)
+                handle.max = max(len(state.scans), 1)
             mx, my, myaw = state.mount
             set_value(self.num_lx, round(mx, 4))
             set_value(self.num_ly, round(my, 4))
@@ -92,10 +95,11 @@ class ScansPanel:
     def _show_range(self, redraw: bool = True) -> None:
         state = self.host.state
         with state.lock:
-            lo, hi = state.first, state.last
+            lo, hi = state.first + 1, state.last + 1  # shown 1-based, as the CLI's --span
             set_value(self.num_first, lo)
             set_value(self.num_last, hi)
             n = len(state.scans)
+            self.md_range.content = f"Scans are numbered **1..{n}**, as in `--span {lo}..{hi}`." if n else ""
             if n == 0:
                 self.md_scans.content = "No scans: upload a scan file."
             else:
@@ -103,15 +107,29 @@ class ScansPanel:
                 beams = sum(int(s.valid.sum()) for s in used)
                 drive = ""
                 if shows_motion(used):
-                    drive = (f" Their odometry ({guard.md(used[-1].odom_source)}) shows a drive of "
-                             f"{odometry_distance(used):.1f} m: they are searched as one, for the pose at scan {hi}.")
+                    drive = " " + self._drive_text(used, hi)
                 self.md_scans.content = (f"**{guard.md(state.scan_name)}**: {n} scan(s); "
                                          f"using {lo}..{hi} ({beams} valid beams).{drive}")
             if redraw:
                 self.host.redraw_scan()
 
+    def _drive_text(self, used: list[LaserScan], hi: int) -> str:
+        """What a drive's span means, and, before Run, why the search would refuse it."""
+        state = self.host.state
+        distance = odometry_distance(used)
+        try:
+            limit = state.settings().drive.max_distance_m
+        except LocalizerError:
+            limit = DriveConfig().max_distance_m
+        source = guard.md(used[-1].odom_source)
+        if distance > limit:
+            return (f"**⚠ Their odometry ({source}) spans {distance:.1f} m, more than the {limit:g} m it is "
+                    "trusted over: the search will refuse it. Pick a shorter span (First/Last scan).**")
+        return (f"Their odometry ({source}) shows a drive of {distance:.1f} m: they are searched as one, "
+                f"for the pose at scan {hi}.")
+
     def set_range(self, first: int, last: int) -> None:
-        """Use scans ``first..last`` (inclusive, clamped to what is loaded)."""
+        """Use scans ``first..last`` (0-based file indices, inclusive, clamped to what is loaded)."""
         with self.host.state.lock:
             self.host.state.set_scan_range(first, last)
             self._show_range()
@@ -119,9 +137,9 @@ class ScansPanel:
     # ------------------------------------------------------------------ callbacks
     def _on_range_edit(self, ev: viser.GuiEvent[Any]) -> None:
         if ev.client is not None:  # set from Python: the state has it already
-            top = max(len(self.host.state.scans) - 1, 0)
-            self.set_range(guard.bounded_int(self.num_first.value, 0, top, 0),
-                           guard.bounded_int(self.num_last.value, 0, top, 0))
+            n = max(len(self.host.state.scans), 1)  # the fields are 1-based
+            self.set_range(guard.bounded_int(self.num_first.value, 1, n, 1) - 1,
+                           guard.bounded_int(self.num_last.value, 1, n, 1) - 1)
 
     def _on_mount_edit(self, ev: viser.GuiEvent[Any]) -> None:
         if ev.client is None:
@@ -161,12 +179,10 @@ class ScansPanel:
             state.scan_upload = upload
             self._topics = tuple(topics)
             self._use(read, f"{name} {topics[0]}" if topics else name)
-            if self.section is not None:
-                self.section.collapse()  # set: close the folder; its title names the scans
             if topics:
                 set_value(self.dd_topic, topics[0])
         self.host.notify(client, "Scans loaded", f"{name}: {len(state.scans)} scan(s), using "
-                         f"{state.first}..{state.last}.", color="green")
+                         f"{state.first + 1}..{state.last + 1}.", color="green")
         self._warn(read, client)
 
     def choose_topic(self, topic: str, client: viser.ClientHandle | None) -> None:

@@ -12,6 +12,8 @@ first, the model and grid settings in a closed **Advanced** fold.
 
 from __future__ import annotations
 
+import threading
+import time
 from typing import Any
 
 import viser
@@ -27,6 +29,22 @@ from .host import ORDER, Host, set_value
 
 #: The stage a search reports while it waits for the kernels.
 WAITING = "waiting for the kernels"
+#: The status line of an idle page whose search is ready to run.
+READY = "Ready: press **Run search**."
+
+
+def done_text(waited: float, searched: float, n: int) -> str:
+    """The status after a search: what the user waited (click to result), and the search's own part.
+
+    >>> done_text(23.4, 0.27, 5)
+    'Done in 23.4 s (the search 0.27 s; the rest prepared the kernels, once): 5 candidates.'
+    >>> done_text(0.31, 0.27, 5)
+    'Done in 0.31 s: 5 candidates.'
+    """
+    if waited - searched > 1.0:
+        return (f"Done in {waited:.1f} s (the search {searched:.2f} s; the rest prepared the kernels, once): "
+                f"{n} candidates.")
+    return f"Done in {waited:.2f} s: {n} candidates."
 
 
 class SearchPanel:
@@ -38,7 +56,7 @@ class SearchPanel:
             self.btn_run = gui.add_button("Run search", color="green", hint="search the whole map (or the box)")
             self.btn_cancel = gui.add_button("Cancel", color="red", visible=False)
             self.progress = gui.add_progress_bar(0.0, visible=False)
-            self.md_status = gui.add_markdown("Ready: press **Run search**.")
+            self.md_status = gui.add_markdown(READY)
         i = host.state.inputs
         self.folder = gui.add_folder(self._label(), order=ORDER["search"], expand_by_default=False)
         with self.folder:
@@ -73,6 +91,28 @@ class SearchPanel:
         if host.worker.running:  # a page that came back during its tab's search
             self.show_running()
             self.md_status.content = "Searching…"
+        elif not warmup.KERNELS_WARM.is_set():
+            self._announce_warm_up()
+
+    def _announce_warm_up(self) -> None:
+        """Say, before any click, that the kernels are still being prepared, and when it ends.
+
+        A thread of this page updates the line every second until the warm-up ends (or a
+        search starts, which then says it itself) and then says Ready.
+        """
+        def watch() -> None:
+            while not warmup.KERNELS_WARM.wait(1.0):
+                if self.host.worker.running or self._started:
+                    return
+                self.md_status.content = warmup.preparing_text(warmup.seconds_so_far())
+            if not (self.host.worker.running or self._started):
+                self.md_status.content = READY
+
+        self.md_status.content = warmup.preparing_text(warmup.seconds_so_far())
+        threading.Thread(target=self.host.guard(watch), name="globloc-warm-up-status", daemon=True).start()
+
+    #: Whether this page started a search (its status line is then the search's).
+    _started = False
 
     def _label(self) -> str:
         state = self.host.state
@@ -147,6 +187,8 @@ class SearchPanel:
         a page that reconnects during the search gets new panels, and the result.
         """
         host = self.host
+        clicked = time.monotonic()  # "Done in" counts what the user waited, kernels included
+        self._started = True
 
         def work(progress: Progress) -> Hypotheses:
             host.search_panel.show_running()
@@ -165,16 +207,15 @@ class SearchPanel:
                     return
                 state.set_result(hyps, job.first)
                 host.refresh_candidates()
-                t = hyps.timing.get("total_s", float("nan"))
-                host.search_panel.show_ended(f"Done in {t:.2f} s: {len(hyps.candidates)} candidates.")
+                host.search_panel.show_ended(done_text(time.monotonic() - clicked, hyps.timing.get("total_s", 0.0),
+                                                       len(hyps.candidates)))
                 verdict = state.verdict
             if verdict is not None and verdict.title():
                 host.notify(None, verdict.title(), verdict.lines()[0], color="yellow")
 
-        def on_error(message: str) -> None:
-            host.search_panel.show_ended("Search failed: see the message below.")
-            host.tell(None, Message("Search failed", "The search stopped with an error; "
-                                    "the page keeps what it had.", message))
+        def on_error(message: str) -> None:  # the reason in the main line, as the CLI prints it
+            host.search_panel.show_ended(f"⚠ **Search failed:** {guard.md(message)}.")
+            host.notify(None, "Search failed", f"{message[:1].upper()}{message[1:]}. The page keeps what it had.")
 
         def on_cancelled() -> None:
             host.search_panel.show_ended("Search cancelled.", 0.0)

@@ -1,11 +1,12 @@
-"""A folder of the page that the app can collapse once what it sets is set.
+"""A top-level folder of the page whose title says what is set in it.
 
 viser 1.1.1 opens or closes a folder only in the browser: ``expand_by_default`` is read
-once, when the folder mounts in a page (``Folder.tsx``: ``useDisclosure(expand_by_default)``),
-and setting it later changes only pages loaded afterwards. So `Section.collapse` builds
-the folder again, closed: its widgets are removed and made anew by the panel's
-``build`` function, which reads their values from the state. The folder keeps its place
-(a fixed ``order``) and its label says what is set, so a closed folder still tells it.
+once, when the folder mounts in a page (``Folder.tsx``: ``useDisclosure(expand_by_default)``).
+The app never closes a folder the user opened: building it again (the only way to close
+it from Python) would also remove its upload button while the browser still tracks that
+upload, and viser's "Uploading ..." notification then never finishes (issue 20). So a
+folder starts open or closed (closed once what it sets is set, at page load) and stays as
+the user leaves it; its label names what is set, so a closed folder still tells it.
 """
 
 from __future__ import annotations
@@ -55,7 +56,3 @@ class Section:
         with self.folder:
             self._build()
         self.builds += 1
-
-    def collapse(self) -> None:
-        """Close the folder on every page (by building it again, closed)."""
-        self.build(False)
