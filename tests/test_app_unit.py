@@ -119,12 +119,12 @@ def test_yaw_wedge_spans_two_sigma() -> None:
     assert math.isclose(angles[far].min(), 0.3) and math.isclose(angles[far].max(), 0.7)
 
 
-def test_probability_colour_is_red_for_likely_blue_for_unlikely() -> None:
+def test_probability_colour_is_deep_for_likely_pale_for_unlikely() -> None:
     def cand(p: float) -> Candidate:
         return Candidate((0.0, 0.0, 0.0), 0.0, p, 1.0, None, False)
 
-    assert scene.probability_rgb(cand(1.0))[0] > 200
-    assert scene.probability_rgb(cand(1e-9))[2] > 200
+    assert sum(scene.probability_rgb(cand(1.0))) < 300  # dark: likely
+    assert min(scene.probability_rgb(cand(1e-9))) > 190  # pale: unlikely
     assert scene.probability_rgb(cand(float("nan"))) == scene.MANUAL_RGB
 
 
@@ -268,9 +268,23 @@ def test_edt_toggle_swaps_the_images(app: Session) -> None:
     panel = app.map_panel
     panel.cb_edt.value = True
     assert panel._edt_image is not None and panel._edt_image.visible
-    assert panel._occ_image is not None and not panel._occ_image.visible
+    assert panel._occ_images and not any(image.visible for image in panel._occ_images.values())
     panel.cb_edt.value = False
-    assert panel._occ_image.visible and not panel._edt_image.visible
+    assert [image.visible for image in panel._occ_images.values()].count(True) == 1 and not panel._edt_image.visible
+
+
+def test_the_occupancy_image_shown_keeps_a_wall_at_every_zoom(app: Session) -> None:
+    """Zoomed out, the image shown is min-pooled so that a one-cell wall is still black."""
+    panel, res = app.map_panel, app.state.grid.resolution
+    panel.show_zoom(res / 2)  # zoomed in: the map's own cells
+    assert panel._pool == 1
+    panel.show_zoom(res * 3)  # a cell under a third of a pixel
+    assert panel._pool == 4 and panel._occ_images[4].visible and not panel._occ_images[1].visible
+    data = np.zeros((9, 9), np.int8)
+    data[4, :] = 100  # a wall one cell thick
+    pooled = scene.occupancy_rgb(OccupancyMap(data, 0.05, (0.0, 0.0, 0.0)), 4)
+    assert pooled.shape == (3, 3, 3) and (pooled[1, :, 0] == 0).all() and (pooled[0, :, 0] == 255).all()
+    panel.show_zoom(None)
 
 
 def test_run_is_guarded_and_cancel_stops_the_search(
@@ -516,8 +530,9 @@ def test_carmen_upload_starts_with_one_scan_and_takes_a_range(app: Session) -> N
     assert [s.stamp for s in state.used_scans] == [3.5, 4.5, 5.5, 6.5, 7.5]
     app.scans_panel.set_range(20, 99)
     assert len(state.used_scans) == 5
-    assert "25 scan(s); using 20..24" in app.scans_panel.md_scans.content
-    assert (app.scans_panel.num_first.value, app.scans_panel.num_last.value) == (20, 24)
+    assert "25 scan(s); using 21..25" in app.scans_panel.md_scans.content  # shown 1-based, as --span
+    assert (app.scans_panel.num_first.value, app.scans_panel.num_last.value) == (21, 25)
+    assert "numbered **1..25**" in app.scans_panel.md_range.content
 
 
 def test_bag_upload_lists_topics_and_reads_the_chosen_one(app: Session, tmp_path: Path) -> None:

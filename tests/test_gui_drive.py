@@ -62,9 +62,9 @@ def test_the_span_is_picked_and_the_page_says_it_is_a_drive(app: Session, page, 
     assert (app.state.first, app.state.last) == (0, 0)  # a long file starts with its first scan only
     page.get_by_text("Scans ·").first.click()  # open the folder (closed: the scans came with the server)
     last = page.get_by_label("Last scan")
-    last.fill("20")
+    last.fill("21")  # 1-based, as the CLI's --span 1..21
     last.press("Tab")
-    wait_until(lambda: app.state.last == 20, what="the span 0..20")
+    wait_until(lambda: app.state.last == 20, what="the span 1..21")
     page.get_by_text("shows a drive of 10.0 m").wait_for(timeout=10000)
 
 

@@ -199,19 +199,19 @@ def test_the_first_search_says_the_kernels_are_loading(app: Session, page, monke
     page.get_by_text("▶#1").wait_for(timeout=10000)
 
 
-def test_export_numbers_are_rounded_and_the_file_is_exact(app: Session, page) -> None:
+def test_export_numbers_are_rounded_in_the_page_and_the_file(app: Session, page) -> None:
     open_folder(page, "Details: ros2 command")
     amcl = page.locator("code:visible, pre:visible").filter(has_text="initial_pose:").first  # not a Copy button's
     amcl.wait_for(timeout=10000)
     text = amcl.inner_text()
     numbers = re.findall(r"(?:x|y|yaw): (-?\d+\.\d+)", text)
-    assert len(numbers) == 3 and all(len(n.split(".")[1]) <= 3 for n in numbers), text
+    assert len(numbers) == 3 and all(len(n.split(".")[1]) <= 4 for n in numbers), text
     x = app.state.candidates[0].pose[0]
     assert f"x: {round(x, 3)}" in text
     assert not page.get_by_text("ignores the map origin's yaw", exact=False).is_visible()
     with page.expect_download(timeout=30000) as info:
         page.get_by_role("button", name="Export pose").click()
-    assert yaml.safe_load(Path(info.value.path()).read_text())["pose"]["pose"]["position"]["x"] == x
+    assert yaml.safe_load(Path(info.value.path()).read_text())["pose"]["pose"]["position"]["x"] == round(x, 3)
 
 
 def test_a_refused_export_says_why_in_plain_words(app: Session, page) -> None:

@@ -107,7 +107,7 @@ def test_two_clicks_from_page_load_to_initialpose_without_scrolling(app: Session
     assert download.suggested_filename == "initialpose.yaml"
     doc = yaml.safe_load(Path(download.path()).read_text())
     x, y, _ = app.state.candidates[0].pose
-    assert (doc["pose"]["pose"]["position"]["x"], doc["pose"]["pose"]["position"]["y"]) == (x, y)
+    assert (doc["pose"]["pose"]["position"]["x"], doc["pose"]["pose"]["position"]["y"]) == (round(x, 3), round(y, 3))
     assert doc["header"]["frame_id"] == "map" and len(doc["pose"]["covariance"]) == 36
     assert clicks == ["Run search", "Export pose"]
     assert panel_scrolled(page) == 0.0

@@ -178,6 +178,8 @@ class ScansPanel:
         with state.lock:
             state.scan_upload = upload
             self._topics = tuple(topics)
+            self.dd_topic.options = self._topics or ("-",)  # set: `_on_topic` ignores it (no client)
+            self.dd_topic.visible = bool(topics)
             self._use(read, f"{name} {topics[0]}" if topics else name)
             if topics:
                 set_value(self.dd_topic, topics[0])
