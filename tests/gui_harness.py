@@ -107,11 +107,11 @@ def settle(page: Any, frames: int = 3) -> None:
     """Wait until the canvas has drawn ``frames`` more frames (the latest scene changes).
 
     Software WebGL on a busy machine draws a frame in 50-500 ms, so this waits for frames
-    rather than for a frame rate.
+    rather than for a frame rate, or for a time: two frames more than asked, so that what
+    the last of them drew has reached the screen (no fixed sleep, issue 20).
     """
     page.evaluate("""n => new Promise(done => { let k = 0;
-        const f = () => (++k >= n) ? done(k) : requestAnimationFrame(f); requestAnimationFrame(f); })""", frames)
-    page.wait_for_timeout(100)
+        const f = () => (++k >= n) ? done(k) : requestAnimationFrame(f); requestAnimationFrame(f); })""", frames + 2)
 
 
 def open_folder(page: Any, title: str, exact: bool = False) -> None:

@@ -277,7 +277,8 @@ def test_a_later_page_shows_no_ghost_upload(app: Session, context) -> None:
     try:
         later.goto(f"http://127.0.0.1:{app.server.get_port()}")
         later.get_by_role("button", name="Run search").wait_for(timeout=30000)
-        later.wait_for_timeout(2500)
+        later.get_by_text("Map · ", exact=False).first.wait_for(timeout=30000)  # the page's state has come
+        settle(later, frames=10)  # and is drawn: a ghost notice would be up by now
         assert later.get_by_text("Uploading", exact=False).count() == 0
     finally:
         later.close()

@@ -273,7 +273,7 @@ def test_keys_select_export_and_leave_the_click_mode(app: Session, page) -> None
     with page.expect_download(timeout=30000) as info:
         page.keyboard.press("Enter")
     doc = yaml.safe_load(Path(info.value.path()).read_text())
-    assert doc["pose"]["pose"]["position"]["x"] == app.state.candidates[1].pose[0]
+    assert doc["pose"]["pose"]["position"]["x"] == round(app.state.candidates[1].pose[0], 3)
     assert app.state.mode == "select"
 
 
