@@ -120,8 +120,8 @@ def test_export_downloads_candidate_two(app: Session, page) -> None:
     doc = yaml.safe_load(Path(info.value.path()).read_text())
     x, y, yaw = app.state.candidates[1].pose
     pos, q = doc["pose"]["pose"]["position"], doc["pose"]["pose"]["orientation"]
-    assert (pos["x"], pos["y"]) == (x, y)
-    assert math.isclose(2 * math.atan2(q["z"], q["w"]), yaw, abs_tol=1e-12)
+    assert (pos["x"], pos["y"]) == (round(x, 3), round(y, 3))  # to 1 mm: no float noise (issue 20)
+    assert math.isclose(2 * math.atan2(q["z"], q["w"]), yaw, abs_tol=2e-4)
     assert doc["header"]["frame_id"] == "map"
     assert len(doc["pose"]["covariance"]) == 36
     assert app.export_panel.out is not None and yaml.safe_load(app.export_panel.out.read_text()) == doc

@@ -252,7 +252,7 @@ def test_a_new_map_leaves_no_stale_drawings(app: Session, page, tmp_path: Path) 
     loaded.wait_for(timeout=20000)
     assert "**" not in loaded.inner_text() and "room.yaml" in loaded.inner_text()  # no raw markdown
     page.get_by_text("Map · room.yaml", exact=False).wait_for(timeout=10000)
-    assert not page.get_by_role("button", name="Upload map YAML").is_visible()  # set: the folder closed
+    assert page.get_by_role("button", name="Upload map YAML").is_visible()  # the folder stays open (issue 20)
     assert page.get_by_text("ignores the map origin's yaw", exact=False).is_visible()  # yaw 0.3
     assert not app.state.candidates
     close_notices(page)

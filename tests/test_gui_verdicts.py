@@ -105,8 +105,8 @@ def test_a_moving_stack_names_the_scans_and_offers_the_first_alone(app: Session,
     moved = page.get_by_text("The robot moved", exact=False).last
     moved.wait_for(timeout=60000)
     line = page.locator("p", has_text="while these scans were taken").first.inner_text()
-    assert "scans 2, 3 sit up to" in line and "from scan 0, the first one used" in line
-    button = page.get_by_role("button", name="Use only scan 0")
+    assert "scans 3, 4 sit up to" in line and "from scan 1." in line  # 1-based, as the CLI's --span
+    button = page.get_by_role("button", name="Use only scan 1")
     assert button.is_visible() and in_view(page, button)
     button.click()
     page.get_by_text("One clear answer", exact=False).wait_for(timeout=60000)
