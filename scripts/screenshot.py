@@ -1,14 +1,18 @@
-"""Screenshot of the browser tool on the bundled demo, and its serve-to-candidates time.
+"""Screenshots of the browser tool, and its serve-to-candidates time on the bundled demo.
 
 1. Times ``globloc serve`` (a subprocess, as a user starts it) until the candidates are
    on screen in headless Chromium: start, page load, **Run search**, table shown.
 2. Starts the app in-process, runs the search, selects candidate #1 and saves
    ``docs/screenshot.png`` (ellipses and wedges at the page's automatic scale, which it
    states under the table).
+3. With ``--all``, also ``docs/screenshot_unseen.png`` (a 30 x 90 m building the project
+   never saw, walls one cell thick: the test's `tests.test_gui_newcomer.unseen_building`)
+   and ``docs/screenshot_drive.png`` (a 10 m drive along the door corridor of
+   `tests.test_drive`, its span picked in the Scans folder).
 
 Needs Debian's chromium at ``/usr/bin/chromium``. Run: ``.venv/bin/python scripts/screenshot.py``;
 ``--size 1366x768 --out /tmp/shot.png --no-timing`` takes only a screenshot, of another size
-and elsewhere.
+and elsewhere. Every wait is for what the page shows (no fixed sleeps).
 """
 
 from __future__ import annotations
@@ -92,27 +96,63 @@ def time_serve_to_candidates() -> dict[str, float]:
     return {"url_s": t_url, "page_s": t_page, "candidates_s": t_cands}
 
 
-def save_screenshot(out: Path = OUT, width: int = VIEW_W, height: int = VIEW_H) -> None:
-    """Run the demo in-process and save a ``width`` × ``height`` screenshot to ``out``."""
-    app = start(DEMO_MAP, [DEMO_SCAN], port=0)
+def _settle(page: Page, frames: int = 10) -> None:
+    """Wait until the canvas has drawn ``frames`` more frames (the latest scene changes)."""
+    page.evaluate("""n => new Promise(done => { let k = 0;
+        const f = () => (++k >= n) ? done(k) : requestAnimationFrame(f); requestAnimationFrame(f); })""", frames)
+
+
+def save_screenshot(out: Path = OUT, width: int = VIEW_W, height: int = VIEW_H, map_path: Path = DEMO_MAP,
+                    scans: Path = DEMO_SCAN, last_scan: int | None = None) -> None:
+    """Serve ``map_path`` and ``scans`` in-process, search, and save a ``width`` × ``height`` shot to ``out``.
+
+    ``last_scan`` (1-based, as the page's field): the span's last scan, typed in the Scans folder.
+    """
+    app = start(map_path, [scans], port=0)
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": width, "height": height})
             page.goto(f"http://127.0.0.1:{app.server.get_port()}")
             _dismiss_webgl_notice(page)
-            _run_search_and_wait(page)
-            deadline = time.monotonic() + 30.0
-            while app.state.m_per_px is None and time.monotonic() < deadline:
-                time.sleep(0.1)  # the page has reported its camera: the view is fitted
-            time.sleep(3.0)
+            if last_scan is not None:
+                page.get_by_text("Scans · ").first.click()
+                field = page.get_by_label("Last scan")
+                field.fill(str(last_scan))
+                field.press("Tab")
+                page.get_by_text(f"using 1..{last_scan}", exact=False).wait_for(timeout=60_000)
+                page.get_by_text("Scans · ").first.click()  # closed again: the result in view
+            _run_search_and_wait(page, timeout_ms=600_000)
+            page.wait_for_function("() => document.body.innerText.includes('Done in')", timeout=60_000)
             _close_notices(page)
-            time.sleep(1.0)
+            _settle(page)
             out.parent.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(out))
             browser.close()
     finally:
         app.server.stop()
+
+
+def save_other_screenshots(folder: Path = OUT.parent) -> None:
+    """The unseen building and the drive, at 1366 x 768 (`save_screenshot`)."""
+    import tempfile
+
+    from localizer.maps import save_map
+    from localizer.scans import to_echo_yaml
+    from tests.synth import raycast
+    from tests.test_drive import door_corridor, drive_scans, robotlaser_log
+    from tests.test_gui_newcomer import unseen_building
+
+    tmp = Path(tempfile.mkdtemp(prefix="globloc-shots-"))
+    grid, _ = unseen_building()
+    scan = tmp / "scan.yaml"
+    scan.write_text(to_echo_yaml(raycast(grid, (22.0, 47.0, 0.4), n_beams=360, range_max=20.0)))
+    save_screenshot(folder / "screenshot_unseen.png", map_path=save_map(grid, tmp / "unseen.yaml"), scans=scan)
+    corridor = door_corridor()
+    log = tmp / "drive.log"
+    log.write_text(robotlaser_log(drive_scans(corridor, 2.0, 10.0)))
+    save_screenshot(folder / "screenshot_drive.png", map_path=save_map(corridor, tmp / "corridor.yaml"), scans=log,
+                    last_scan=21)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -128,12 +168,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--size", type=_size, default=(VIEW_W, VIEW_H), help="viewport WIDTHxHEIGHT")
     parser.add_argument("--out", type=Path, default=OUT, help="where to save the screenshot")
     parser.add_argument("--no-timing", action="store_true", help="skip timing globloc serve")
+    parser.add_argument("--all", action="store_true", help="also the unseen building and the drive (docs/)")
     args = parser.parse_args(argv)
     if not args.no_timing:
         timing = time_serve_to_candidates()
         print(", ".join(f"{k} {v:.1f}" for k, v in timing.items()), "(seconds from globloc serve)")
     save_screenshot(args.out, *args.size)
     print(f"saved {args.out}")
+    if args.all:
+        save_other_screenshots()
+        print(f"saved {OUT.parent / 'screenshot_unseen.png'} and {OUT.parent / 'screenshot_drive.png'}")
 
 
 if __name__ == "__main__":
