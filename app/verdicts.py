@@ -130,8 +130,8 @@ class Verdict:
                 f"from scan {self.first_scan + 1}. The candidates use only the scans that agree with it."
             )
         if self.consistency:
-            out.append(f"**⚠ Does this scan belong to this map?** At the best pose {self._misfit()}. "
-                       "Check that this is the right map and the lidar is mounted as set.")
+            out.append(f"**⚠ Does this scan belong to this map?** At the best pose {self._misfit()}: "
+                       "check the map and the lidar mount.")
         if self.ambiguity:
             out.append(f"**⚠ Ambiguous:** {self._ambiguity()}")
         if not out:
@@ -149,12 +149,12 @@ class Verdict:
         parts = []
         if "few_inliers" in self.consistency_codes:
             share = f"only {self.inliers:.0%}" if math.isfinite(self.inliers) else "few"
-            parts.append(f"{share} of the scan's points lie on a wall")
+            parts.append(f"{share} of its points lie on a wall")
         if "loose_fit" in self.consistency_codes:
-            parts.append("the scan's points lie near walls but not on them")
+            parts.append("its points lie near walls, not on them")
         if "sees_through_walls" in self.consistency_codes:
             share = f"{self.through:.0%}" if math.isfinite(self.through) else "many"
-            parts.append(f"{share} of its beams would pass through walls")
+            parts.append(f"{share} of its beams pass through walls")
         return " and ".join(parts) or "the scan does not fit the map well"
 
     def _ambiguity(self) -> str:

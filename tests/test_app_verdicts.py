@@ -48,8 +48,8 @@ def test_not_this_map_and_ambiguous_come_worst_first() -> None:
                       consistent=False, consistency_reasons=(Reason("few_inliers", "only 20% fits"),))
     v = verdicts.Verdict.of(hyps)
     assert v.title() == "Not this map?"
-    assert v.lines() == ["**⚠ Does this scan belong to this map?** At the best pose only 20% of the scan's "
-                         "points lie on a wall. Check that this is the right map and the lidar is mounted as set.",
+    assert v.lines() == ["**⚠ Does this scan belong to this map?** At the best pose only 20% of its "
+                         "points lie on a wall: check the map and the lidar mount.",
                          "**⚠ Ambiguous:** Another place fits about as well as #1: compare the candidates "
                          "before you choose."]
     assert v.reasons() == ["Only 20% fits.", "Candidate #2 is 90% as likely."]  # the library's words, for the fold
@@ -64,8 +64,8 @@ def test_the_longest_verdict_says_each_thing_once_in_plain_words() -> None:
                       consistent=False, consistency_reasons=reasons)
     text = " ".join(verdicts.Verdict.of(hyps).lines())
     assert "misfit" not in text and "above 1.15" not in text
-    assert text.count("right map") == 1 and text.count("mounted") == 1
-    assert "30% of the scan's points lie on a wall" in text and "60% of its beams" in text
+    assert text.count("check the map") == 1 and text.count("lidar") == 1
+    assert "30% of its points lie on a wall" in text and "60% of its beams" in text
 
 
 @pytest.mark.parametrize(("candidate", "word"), [

@@ -10,6 +10,7 @@ map at whole-map view (its own server). Every wait is for a state, never for a t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import threading
@@ -238,6 +239,8 @@ def _doubted(app: Session, longest: bool) -> None:
                  "ambiguity_reasons": (Reason("runner_up", "candidate #2 is 90% as likely as #1"),
                                        Reason("poorly_constrained", "loosely pinned down (1σ 0.30 m)"),
                                        Reason("flat", "many places fit the scan about equally"))}
+    if longest:  # every candidate "✗ walls", as a scan from another building gets: the longest table legend
+        good = [dataclasses.replace(c, beams=(30, 60, 10, 0)) for c in good]
     with app.state.lock:
         app.state.set_result(Hypotheses(good, longest, "x", consistent=False,
                                         consistency_reasons=worst if longest else worst[:1], **extra))
@@ -268,7 +271,7 @@ def test_the_longest_verdict_is_said_once_in_plain_words_and_export_stays_in_vie
     settle(page)
     text = page.locator(".mantine-ScrollArea-viewport").first.inner_text()
     assert "misfit" not in text and "above 1.15" not in text
-    assert text.count("right map") == 1, text
+    assert text.count("check the map") == 1 and "right map" not in text, text
     assert not re.search(r"\b1\.00\b[^\n]*✗", text)  # no "p 1.00" beside "✗ walls"
     export = page.get_by_role("button", name="Export pose")
     assert in_view(page, export), "Export pose is below the fold at 1366 x 768"
@@ -276,7 +279,7 @@ def test_the_longest_verdict_is_said_once_in_plain_words_and_export_stays_in_vie
     page.get_by_text("misfit 1.40", exact=False).first.wait_for(timeout=10000)  # the figures, on request
     page.get_by_text("Why: the search's own figures").click()
     with app.state.lock:
-        app.state.set_result(Hypotheses(list(app.state.candidates), False))
+        app.state.set_result(Hypotheses([dataclasses.replace(c, beams=None) for c in app.state.candidates], False))
         app.refresh_candidates()
 
 

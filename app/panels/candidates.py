@@ -200,8 +200,7 @@ class CandidatesPanel:
                 f"{_fmt(math.degrees(sig[2]), 1)} | {p} | {word.replace(' ', '&nbsp;')} |"
             )
         doubted = any(w.startswith("✗") for w in words)
-        p_meaning = ("p: how likely, among the poses that fit (- for one that does not); " if doubted
-                     else "p: probability; ")
+        p_meaning = "p: probability (- where the scan does not fit); " if doubted else "p: probability; "
         self.md_table.content = ("\n".join(rows) + "\n\nx, y in m; σx, σy in cm; " + p_meaning
                                  + verdicts.fit_legend(words))
 
