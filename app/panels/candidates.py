@@ -1,6 +1,6 @@
-"""The **Candidates** folder: the ambiguity warning, the list and table, the drawn scale,
-the legend, **Set pose** (a manual guess, refined with `localizer.refine_pose`) and the
-view buttons.
+"""The **Candidates** folder: the verdict, the list and table, **Set pose** (a manual
+guess, refined with `localizer.refine_pose`) and the view buttons; and, below **Export**,
+the **Legend** folder: the drawn scale and what the colours mean.
 
 It draws the candidates with their labels laid out clear of each other and of the
 markers (`app.layout.layout_labels`, at the zoom the page reports), the uncertainty at
@@ -57,13 +57,16 @@ class CandidatesPanel:
             self.dd_cand = gui.add_dropdown("Candidate", ("-",), visible=False,
                                             hint="keys 1-9, or click one in the map")
             self.md_table = gui.add_markdown(NO_CANDIDATES)
+            self.btn_manual = gui.add_button("Set pose (2 clicks)", hint="like RViz's 2D Pose Estimate, then refined")
+            self.html_prompt = gui.add_html("", visible=False)
+            self.bg_view = gui.add_button_group("View", (ZOOM, WHOLE), hint="key Z zooms to the selected candidate")
+        # Below Export: what the drawing means, so that Export stays in view under the longest verdict.
+        self.fold_legend = gui.add_folder("Legend: colours and scale", order=ORDER["legend"], visible=False)
+        with self.fold_legend:
             self.md_scale = gui.add_markdown("", visible=False)
             self.cb_true = gui.add_checkbox("True size", host.state.true_size, visible=False,
                                             hint="draw the ellipses and wedges at their real size")
             self.html_legend = gui.add_html(legend.candidates_legend(), visible=False)
-            self.btn_manual = gui.add_button("Set pose (2 clicks)", hint="like RViz's 2D Pose Estimate, then refined")
-            self.html_prompt = gui.add_html("", visible=False)
-            self.bg_view = gui.add_button_group("View", (ZOOM, WHOLE), hint="key Z zooms to the selected candidate")
         g = host.guard
         self.dd_cand.on_update(g(self._on_choice))
         self.btn_first.on_click(g(lambda ev: self.host.use_only_first_scan(ev.client)))
@@ -79,7 +82,7 @@ class CandidatesPanel:
             labels = tuple(draw.candidate_label(k, c) for k, c in enumerate(state.candidates))
             self.dd_cand.options = labels or ("-",)
             has = bool(state.candidates)
-            for handle in (self.dd_cand, self.md_scale, self.cb_true, self.html_legend):
+            for handle in (self.dd_cand, self.md_scale, self.cb_true, self.html_legend, self.fold_legend):
                 handle.visible = has
             verdict = state.verdict
             self.md_warn.content = "\n\n".join(verdict.lines()) if verdict is not None else ""
