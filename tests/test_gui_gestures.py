@@ -79,6 +79,7 @@ def test_set_pose_prompts_next_to_its_button_and_in_the_scene(app: Session, page
     first.wait_for(timeout=10000)
     _below(page, first, "Set pose (2 clicks)")
     assert _cursor(page) == "crosshair"
+    wait_until(lambda: app.state.m_per_px is not None, what="the page's zoom (the map image for it drawn)")
     settle(page)
     page.mouse.click(*_px(page, app, 4.74, -0.39))  # the demo scan's pose, facing +x
     second = _prompt(page, PROMPTS["pose"][1])

@@ -141,9 +141,9 @@ def test_live_scans_search_and_send_to_robot(hub: GloblocApp, page, robot, capsy
     msg = fake.received[0]
     assert msg.header.frame_id == "map"
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    assert (p.x, p.y) == pytest.approx(cand.pose[:2])
-    assert quaternion_to_yaw(q.x, q.y, q.z, q.w) == pytest.approx(cand.pose[2])
-    assert list(msg.pose.covariance) == pytest.approx(covariance_6x6(cand.covariance))
+    assert (p.x, p.y) == pytest.approx(cand.pose[:2], abs=5e-4)  # the export's 1 mm (issue 20)
+    assert quaternion_to_yaw(q.x, q.y, q.z, q.w) == pytest.approx(cand.pose[2], abs=1e-4)
+    assert list(msg.pose.covariance) == pytest.approx(covariance_6x6(cand.covariance), rel=5e-3)
     time.sleep(0.3)
     assert len(fake.received) == 1  # one click, one message
 
