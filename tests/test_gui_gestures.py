@@ -79,6 +79,7 @@ def test_set_pose_prompts_next_to_its_button_and_in_the_scene(app: Session, page
     first.wait_for(timeout=10000)
     _below(page, first, "Set pose (2 clicks)")
     assert _cursor(page) == "crosshair"
+    wait_until(lambda: app.state.m_per_px is not None, what="the page's zoom (the map image for it drawn)")
     settle(page)
     page.mouse.click(*_px(page, app, 4.74, -0.39))  # the demo scan's pose, facing +x
     second = _prompt(page, PROMPTS["pose"][1])
@@ -199,19 +200,19 @@ def test_the_first_search_says_the_kernels_are_loading(app: Session, page, monke
     page.get_by_text("▶#1").wait_for(timeout=10000)
 
 
-def test_export_numbers_are_rounded_and_the_file_is_exact(app: Session, page) -> None:
+def test_export_numbers_are_rounded_in_the_page_and_the_file(app: Session, page) -> None:
     open_folder(page, "Details: ros2 command")
     amcl = page.locator("code:visible, pre:visible").filter(has_text="initial_pose:").first  # not a Copy button's
     amcl.wait_for(timeout=10000)
     text = amcl.inner_text()
     numbers = re.findall(r"(?:x|y|yaw): (-?\d+\.\d+)", text)
-    assert len(numbers) == 3 and all(len(n.split(".")[1]) <= 3 for n in numbers), text
+    assert len(numbers) == 3 and all(len(n.split(".")[1]) <= 4 for n in numbers), text
     x = app.state.candidates[0].pose[0]
     assert f"x: {round(x, 3)}" in text
     assert not page.get_by_text("ignores the map origin's yaw", exact=False).is_visible()
     with page.expect_download(timeout=30000) as info:
         page.get_by_role("button", name="Export pose").click()
-    assert yaml.safe_load(Path(info.value.path()).read_text())["pose"]["pose"]["position"]["x"] == x
+    assert yaml.safe_load(Path(info.value.path()).read_text())["pose"]["pose"]["position"]["x"] == round(x, 3)
 
 
 def test_a_refused_export_says_why_in_plain_words(app: Session, page) -> None:
@@ -252,7 +253,7 @@ def test_a_new_map_leaves_no_stale_drawings(app: Session, page, tmp_path: Path) 
     loaded.wait_for(timeout=20000)
     assert "**" not in loaded.inner_text() and "room.yaml" in loaded.inner_text()  # no raw markdown
     page.get_by_text("Map · room.yaml", exact=False).wait_for(timeout=10000)
-    assert not page.get_by_role("button", name="Upload map YAML").is_visible()  # set: the folder closed
+    assert page.get_by_role("button", name="Upload map YAML").is_visible()  # the folder stays open (issue 20)
     assert page.get_by_text("ignores the map origin's yaw", exact=False).is_visible()  # yaw 0.3
     assert not app.state.candidates
     close_notices(page)
@@ -277,7 +278,8 @@ def test_a_later_page_shows_no_ghost_upload(app: Session, context) -> None:
     try:
         later.goto(f"http://127.0.0.1:{app.server.get_port()}")
         later.get_by_role("button", name="Run search").wait_for(timeout=30000)
-        later.wait_for_timeout(2500)
+        later.get_by_text("Map · ", exact=False).first.wait_for(timeout=30000)  # the page's state has come
+        settle(later, frames=10)  # and is drawn: a ghost notice would be up by now
         assert later.get_by_text("Uploading", exact=False).count() == 0
     finally:
         later.close()

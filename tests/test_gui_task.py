@@ -107,7 +107,7 @@ def test_two_clicks_from_page_load_to_initialpose_without_scrolling(app: Session
     assert download.suggested_filename == "initialpose.yaml"
     doc = yaml.safe_load(Path(download.path()).read_text())
     x, y, _ = app.state.candidates[0].pose
-    assert (doc["pose"]["pose"]["position"]["x"], doc["pose"]["pose"]["position"]["y"]) == (x, y)
+    assert (doc["pose"]["pose"]["position"]["x"], doc["pose"]["pose"]["position"]["y"]) == (round(x, 3), round(y, 3))
     assert doc["header"]["frame_id"] == "map" and len(doc["pose"]["covariance"]) == 36
     assert clicks == ["Run search", "Export pose"]
     assert panel_scrolled(page) == 0.0
@@ -273,7 +273,7 @@ def test_keys_select_export_and_leave_the_click_mode(app: Session, page) -> None
     with page.expect_download(timeout=30000) as info:
         page.keyboard.press("Enter")
     doc = yaml.safe_load(Path(info.value.path()).read_text())
-    assert doc["pose"]["pose"]["position"]["x"] == app.state.candidates[1].pose[0]
+    assert doc["pose"]["pose"]["position"]["x"] == round(app.state.candidates[1].pose[0], 3)
     assert app.state.mode == "select"
 
 

@@ -1,6 +1,6 @@
-"""The **Candidates** folder: the ambiguity warning, the list and table, the drawn scale,
-the legend, **Set pose** (a manual guess, refined with `localizer.refine_pose`) and the
-view buttons.
+"""The **Candidates** folder: the verdict, the list and table, **Set pose** (a manual
+guess, refined with `localizer.refine_pose`) and the view buttons; and, below **Export**,
+the **Legend** folder: the drawn scale and what the colours mean.
 
 It draws the candidates with their labels laid out clear of each other and of the
 markers (`app.layout.layout_labels`, at the zoom the page reports), the uncertainty at
@@ -21,7 +21,7 @@ from localizer import LocalizerError, Pose, Settings, refine_pose, scan_endpoint
 from localizer.api import beam_fit
 from localizer.geometry import transform_points
 
-from .. import layout, legend, verdicts
+from .. import guard, layout, legend, verdicts
 from .. import scene as draw
 from ..messages import from_error, merged
 from .host import ORDER, Host, set_value
@@ -49,18 +49,24 @@ class CandidatesPanel:
         self.scale = 1.0
         with gui.add_folder("Candidates", order=ORDER["candidates"]):
             self.md_warn = gui.add_markdown("", visible=False)
+            self.fold_why = gui.add_folder("Why: the search's own figures", expand_by_default=False, visible=False)
+            with self.fold_why:
+                self.md_why = gui.add_markdown("")
             self.btn_first = gui.add_button("Use only the first scan", color="yellow", visible=False,
                                             hint="search again with the first scan used alone")
             self.dd_cand = gui.add_dropdown("Candidate", ("-",), visible=False,
                                             hint="keys 1-9, or click one in the map")
             self.md_table = gui.add_markdown(NO_CANDIDATES)
+            self.btn_manual = gui.add_button("Set pose (2 clicks)", hint="like RViz's 2D Pose Estimate, then refined")
+            self.html_prompt = gui.add_html("", visible=False)
+            self.bg_view = gui.add_button_group("View", (ZOOM, WHOLE), hint="key Z zooms to the selected candidate")
+        # Below Export: what the drawing means, so that Export stays in view under the longest verdict.
+        self.fold_legend = gui.add_folder("Legend: colours and scale", order=ORDER["legend"], visible=False)
+        with self.fold_legend:
             self.md_scale = gui.add_markdown("", visible=False)
             self.cb_true = gui.add_checkbox("True size", host.state.true_size, visible=False,
                                             hint="draw the ellipses and wedges at their real size")
             self.html_legend = gui.add_html(legend.candidates_legend(), visible=False)
-            self.btn_manual = gui.add_button("Set pose (2 clicks)", hint="like RViz's 2D Pose Estimate, then refined")
-            self.html_prompt = gui.add_html("", visible=False)
-            self.bg_view = gui.add_button_group("View", (ZOOM, WHOLE), hint="key Z zooms to the selected candidate")
         g = host.guard
         self.dd_cand.on_update(g(self._on_choice))
         self.btn_first.on_click(g(lambda ev: self.host.use_only_first_scan(ev.client)))
@@ -76,14 +82,17 @@ class CandidatesPanel:
             labels = tuple(draw.candidate_label(k, c) for k, c in enumerate(state.candidates))
             self.dd_cand.options = labels or ("-",)
             has = bool(state.candidates)
-            for handle in (self.dd_cand, self.md_scale, self.cb_true, self.html_legend):
+            for handle in (self.dd_cand, self.md_scale, self.cb_true, self.html_legend, self.fold_legend):
                 handle.visible = has
             verdict = state.verdict
             self.md_warn.content = "\n\n".join(verdict.lines()) if verdict is not None else ""
             self.md_warn.visible = verdict is not None
+            why = verdict.reasons() if verdict is not None else []
+            self.md_why.content = "\n\n".join(guard.md(t) for t in why)
+            self.fold_why.visible = bool(why)
             moved = verdict is not None and verdict.moved
             if moved and verdict is not None:
-                self.btn_first.label = f"Use only scan {verdict.first_scan}"
+                self.btn_first.label = f"Use only scan {verdict.first_scan + 1}"
             self.btn_first.visible = moved
             self.draw_candidates()
             self._update_table()
@@ -187,12 +196,15 @@ class CandidatesPanel:
         for k, (c, word) in enumerate(zip(state.candidates, words, strict=True)):
             sig = c.sigmas or (float("nan"),) * 3
             mark = f"**▶#{k + 1}**" if k == state.selected else f"#{k + 1}"
+            p = "-" if word.startswith("✗") else _fmt(c.probability, 2)  # no "p 1.00" beside "✗ walls"
             rows.append(
                 f"| {mark} | {_fmt(c.pose[0], 2)} | {_fmt(c.pose[1], 2)} | "
                 f"{_fmt(math.degrees(c.pose[2]), 1)} | {_fmt(100 * sig[0], 1)} | {_fmt(100 * sig[1], 1)} | "
-                f"{_fmt(math.degrees(sig[2]), 1)} | {_fmt(c.probability, 2)} | {word.replace(' ', '&nbsp;')} |"
+                f"{_fmt(math.degrees(sig[2]), 1)} | {p} | {word.replace(' ', '&nbsp;')} |"
             )
-        self.md_table.content = ("\n".join(rows) + "\n\nx, y in m; σx, σy in cm; p: probability; "
+        doubted = any(w.startswith("✗") for w in words)
+        p_meaning = "p: probability (- where the scan does not fit); " if doubted else "p: probability; "
+        self.md_table.content = ("\n".join(rows) + "\n\nx, y in m; σx, σy in cm; " + p_meaning
                                  + verdicts.fit_legend(words))
 
     # ------------------------------------------------------------------ callbacks
