@@ -191,8 +191,7 @@ def _calibration(
     """The profile `localize` uses: the one given, none, or the one found by the map."""
     from .calibrate_io import Calibration, find_profile
 
-    source = prepared.grid.source
-    map_path = source if source.endswith((".yaml", ".yml")) else ""
+    map_path = prepared.grid.yaml_path
     if profile == "auto":
         return find_profile(prepared, cache)
     if profile is not None and profile.map_hash != prepared.content_hash:

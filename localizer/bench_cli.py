@@ -126,18 +126,20 @@ def _json_target(args: argparse.Namespace, logs: Sequence[Path], sim_maps: Seque
     return check_target(args.json, guard=Guard(is_bench_json, "bench JSON", _inputs(logs, sim_maps), args.force))
 
 
-def check_out_dir(out_dir: Path, logs: Sequence[Path], sim_maps: Sequence[Path], force: bool) -> None:
+def check_out_dir(out_dir: Path, logs: Sequence[Path], sim_maps: Sequence[Path], force: bool,
+                  suffixes: Sequence[str] = ("",)) -> None:
     """Raise `OutputError` when saving a log's map under ``out_dir`` would replace a user's file.
 
     The YAML may be replaced when `localizer.maps.save_map` wrote it, the PGM when that
     YAML names it (a PGM alone says nothing of who wrote it); see `localizer.fileio.Guard`.
+    ``suffixes``: the maps are named ``NAME{suffix}.yaml`` (``bench --against``: one per split).
     """
     from .bench import building_name
     from .fileio import Guard, check_target, is_saved_map_yaml, open_regular
 
     inputs = _inputs(logs, sim_maps)
-    for log in logs:
-        name = building_name(Path(log))
+    for log, suffix in ((log, suffix) for log in logs for suffix in suffixes):
+        name = building_name(Path(log)) + suffix
         yaml_path, pgm_path = out_dir / f"{name}.yaml", out_dir / f"{name}.pgm"
         check_target(yaml_path, guard=Guard(is_saved_map_yaml, "map YAML", inputs, force))
         try:
@@ -192,10 +194,10 @@ def _bench_variants(args: argparse.Namespace, logs: Sequence[Path]) -> int:
 def _bench_against(args: argparse.Namespace, logs: Sequence[Path]) -> int:
     """``globloc bench --against OLD``: both checkouts on the same cases (`localizer.bench.compare`)."""
     from .bench.compare import run_compare
-    from .fileio import check_target
 
-    target = check_target(args.json) if args.json else None
     splits = tuple(v.strip() for v in args.split.split(",") if v.strip())
+    check_out_dir(args.out_dir, logs, [], args.force, suffixes=[f"-{split}" for split in splits])
+    target = _json_target(args, logs, [])
     text, doc = run_compare(args.against, list(logs), args.out_dir, args.cases, args.seed, splits, args.threads)
     _OUT.print(text)
     if target is not None:
@@ -221,9 +223,8 @@ def _bench_drives(args: argparse.Namespace, logs: Sequence[Path]) -> int:
 def _bench_calibrated(args: argparse.Namespace, logs: Sequence[Path]) -> int:
     """``globloc bench --calibrated``: the verdicts before and after each map's calibration."""
     from .bench.calibrated import run_calibrated
-    from .fileio import check_target
 
-    target = check_target(args.json) if args.json else None
+    target = _json_target(args, logs, [])
     text, doc = run_calibrated(logs, args.cases, max(2, args.cases // 2), args.seed, _settings(args))
     _OUT.print(text)
     if target is not None:

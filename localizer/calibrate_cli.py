@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from .errors import ConfigError, LocalizerError
@@ -93,5 +92,5 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if cache is not None and cache.problem():  # after the work, as localize says it
         _warn(f"prepared-map cache: {cache.problem()}")
     if not kept:
-        print("globloc: warning: the profile was kept nowhere; localize will not find it", file=sys.stderr)
+        _warn("the profile was kept nowhere; localize will not find it")
     return 0

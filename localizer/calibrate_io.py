@@ -25,7 +25,7 @@ import yaml
 
 from ._yaml import load_document
 from .cache import MapCache
-from .calibrate import PROFILE_VERSION, MapProfile, Quantiles
+from .calibrate import MARGIN, PROFILE_VERSION, MapProfile, Quantiles
 from .errors import LocalizerError
 from .fileio import Guard, atomic_write, is_file, read_limited
 from .prepared import PreparedMap
@@ -149,6 +149,7 @@ def profile_from_dict(doc: Any, where: str) -> MapProfile:
                     for k, v in value.items()):
                 raise ProfileError(f"{where}: {name} must map reasons to counts")
             out[name] = dict(value)
+    out.setdefault("margin", MARGIN)  # a profile written before the margin was kept: the global one
     if not (0.0 < out["kappa_scale"] < 1e6 and 0.0 < out["effective_points"] < 1e6 and 0.0 <= out["margin"] < 100):
         raise ProfileError(f"{where}: kappa_scale, effective_points or margin out of range")
     return MapProfile(**out)
@@ -201,7 +202,7 @@ def load_from_cache(cache: MapCache, prepared: PreparedMap) -> MapProfile | None
         return None
     try:
         return profile_from_dict(json.loads(bytes(stored["json"]).decode()), "cache")
-    except (ProfileError, ValueError):
+    except (ProfileError, ValueError, KeyError, TypeError):  # not one: as if none was kept
         return None
 
 
@@ -210,8 +211,7 @@ def find_profile(prepared: PreparedMap, cache: MapCache | None = None) -> Calibr
 
     A profile beside the map learned on other map content is not used (the note says so).
     """
-    source = prepared.grid.source
-    map_path = source if source.endswith((".yaml", ".yml")) else ""
+    map_path = prepared.grid.yaml_path  # only a map read from a file here has a folder to look in (not an upload)
     note = ""
     if map_path:
         path = beside(map_path)

@@ -188,17 +188,20 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         for warning in read.warnings:
             _warn(warning)
         scans += list(read)
+    first_number = 1  # the file's number of the first scan used, as the GUI and --span number them
     if args.span or args.last_seconds is not None:
         from .drive import select_span
 
         first, last = args.span or (None, None)
+        n_read = len(scans)
         scans = select_span(scans, first, last, args.last_seconds)
+        first_number = (n_read if last is None else last) - len(scans) + 1
     cache = None if args.no_cache else _quiet_cache()
     hyps = localize(_prepared_for(grid, settings), scans, settings, T_base_lidar=lidar, cache=cache)
     if args.json:
         _OUT.print(json.dumps(hyps.to_dict(), allow_nan=False))
     else:
-        _print_human(hyps, settings.hypotheses)
+        _print_human(hyps, settings.hypotheses, first_number)
     if args.out:
         text = candidate_pose_yaml(hyps.best, f"not writing {args.out}: candidate #1", grid.frame_id)
         check_target(args.out, guard=guard)  # again: a file may have appeared there during the search

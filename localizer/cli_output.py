@@ -99,7 +99,8 @@ def fit_word(candidate: Candidate, rule: HypothesisConfig, profile: MapProfile |
     return next((word for code, word in FIT_WORDS if code in codes), "good")
 
 
-def _print_human(hyps: Hypotheses, rule: HypothesisConfig) -> None:
+def _print_human(hyps: Hypotheses, rule: HypothesisConfig, first_number: int = 1) -> None:
+    """The table, its legend and the verdicts; ``first_number``: the file's number of the first scan used."""
     out = _OUT.print
     profile = None if hyps.calibration is None else hyps.calibration.profile
     out(f"{'#':>2} {'x':>9} {'y':>9} {'yaw°':>7} {'σx':>7} {'σy':>7} {'σyaw°':>6} {'prob':>6} {'inl':>5} {'fit':>5}")
@@ -116,7 +117,7 @@ def _print_human(hyps: Hypotheses, rule: HypothesisConfig) -> None:
     for reason in hyps.consistency_reasons:
         out(f"NOT CONSISTENT WITH THIS MAP ({reason.code}): {reason.text}")
     if hyps.moved and hyps.stack is not None:
-        out(f"MOVED: {hyps.stack.note}")
+        out(f"MOVED: {hyps.stack.describe(first_number)}")
     if hyps.motion is not None:
         out(f"drive: {hyps.motion.note}; the poses are the last scan's")
     if hyps.trusted:

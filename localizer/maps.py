@@ -70,6 +70,9 @@ class OccupancyMap:
     source: str = "<memory>"
     frame_id: str = "map"
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
+    yaml_path: str = field(default="", compare=False)
+    """The map YAML it was read from on this machine ("" for an upload, a topic or a map made in code):
+    where files that belong to the map (its calibration profile) are looked for."""
 
     def __post_init__(self) -> None:
         # a map built in code meets the same bounds as one read from a YAML (1e300 m cells
@@ -313,7 +316,7 @@ def _occupancy_band(
     return out.astype(np.int8)
 
 
-def map_from_bytes(yaml_text: str, image_bytes: bytes, source: str = "<upload>") -> OccupancyMap:
+def map_from_bytes(yaml_text: str, image_bytes: bytes, source: str = "<upload>", yaml_path: str = "") -> OccupancyMap:
     """Build a map from a YAML document and the bytes of its image (used by uploads)."""
     fields = parse_map_yaml(yaml_text, source)
     img = decode_image(image_bytes, f"{source}: image '{fields['image']}'")
@@ -329,6 +332,7 @@ def map_from_bytes(yaml_text: str, image_bytes: bytes, source: str = "<upload>")
         free_thresh=fields["free_thresh"],
         mode=fields["mode"],
         source=source,
+        yaml_path=yaml_path,
         extra=fields["extra"],
     )
 
@@ -350,7 +354,7 @@ def load_map(yaml_path: str | os.PathLike[str]) -> OccupancyMap:
     if not is_file(image_path, "image", MapError):
         raise MapError(f"{path}: image '{fields['image']}' not found at {image_path}")
     content = read_limited(image_path, "image", "image_bytes", MapError)
-    return map_from_bytes(text, content, source=str(path))
+    return map_from_bytes(text, content, source=str(path), yaml_path=str(path))
 
 
 def save_map(grid: OccupancyMap, yaml_path: str | os.PathLike[str]) -> Path:

@@ -84,16 +84,23 @@ class StackCheck:
 
     @property
     def note(self) -> str:
-        """The verdict in words, for the user."""
+        """The verdict in words, for the user (scans numbered from 1, the first one checked)."""
+        return self.describe()
+
+    def describe(self, first: int = 1) -> str:
+        """The verdict in words, the scans numbered as the user numbers them: the first checked is ``first``.
+
+        The CLI passes its ``--span`` start, so that its numbers are the GUI's (the file's, from 1).
+        """
         if not self.moved:
             return ""
-        which = ", ".join(f"#{k + 1}" for k in self.moved_scans)
+        which = ", ".join(f"#{k + first}" for k in self.moved_scans)
         verb = "sits" if len(self.moved_scans) == 1 else "sit"
         return (
             f"the robot moved while the scans were taken: scan {which} {verb} up to "
-            f"{self.spread_m:.2f} m and {math.degrees(self.spread_yaw):.1f}° from scan #1 "
+            f"{self.spread_m:.2f} m and {math.degrees(self.spread_yaw):.1f}° from scan #{first} "
             "(or sees little of the same); the candidates come from the scans that agree with "
-            "scan #1 only: check them, or use scans taken standing still"
+            f"scan #{first} only: check them, or use scans taken standing still"
         )
 
     def to_dict(self) -> dict[str, object]:

@@ -281,3 +281,34 @@ def test_calibrate_out_never_replaces_an_input_or_a_foreign_file(mapped, tmp_pat
         err = capsys.readouterr().err.strip()
         assert err.startswith("globloc: error:") and "\n" not in err
     assert Path(map_path).read_bytes() == before and notes.read_text() == "mine\n"
+
+
+def test_a_profile_without_its_margin_takes_the_global_one(mapped, tmp_path):
+    """A profile file (or cache item) written before the margin was kept reads, it does not crash."""
+    from localizer.calibrate import MARGIN
+
+    _, _, _, prepared, profile = mapped
+    doc = profile.to_dict()
+    del doc["margin"]
+    path = tmp_path / "old.globloc-profile.yaml"
+    path.write_text("# globloc map profile: old\n" + json.dumps(doc))
+    assert read_profile(path).margin == MARGIN
+    cache = MapCache(tmp_path / "cache")
+    blob = json.dumps({"version": doc["version"]}).encode()  # a cached item missing most fields: no profile
+    assert cache.save(prepared.key, "profile", {"json": np.frombuffer(blob, np.uint8)})
+    assert load_from_cache(cache, prepared) is None
+
+
+def test_an_uploaded_map_is_never_looked_up_beside_a_file_of_its_name(mapped, tmp_path, monkeypatch):
+    """An upload's name is the user's text, not a path here: its profile comes from the cache only."""
+    from localizer.maps import map_from_bytes
+
+    _, map_path, _, _, _ = mapped
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "room.globloc-profile.yaml").write_text("not: a profile\n")  # would be refused if read
+    text = Path(map_path).read_text()
+    image = Path(map_path).with_suffix(".pgm").read_bytes()
+    uploaded = map_from_bytes(text, image, source="room.yaml")
+    assert uploaded.yaml_path == "" and load_map(map_path).yaml_path == str(map_path)
+    calibration = find_profile(prepare(uploaded), cache=None)
+    assert not calibration.calibrated

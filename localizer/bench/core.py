@@ -207,7 +207,7 @@ def _run_case(
     scan_file.write_text(to_echo_yaml(scan))
     user_scans = list(read_scans(scan_file))
     main = settings.replace(method="bnb") if compare else settings
-    hyps = localize(prepared, user_scans, main, T_base_lidar=scan.T_base_lidar)
+    hyps = localize(prepared, user_scans, main, T_base_lidar=scan.T_base_lidar, profile=None)
     points = scan_points(user_scans, settings.model, scan.T_base_lidar).decimate(settings.search.fine_points)
     settled, _ = local_refine(prepared.field, points, settings.model, truth)
     noise = not _close(settled, truth, LABEL_NOISE_M, LABEL_NOISE_YAW)
@@ -238,7 +238,8 @@ def _compare(
     exhaustive: bool,
 ) -> dict[str, float]:
     """The grid method on the same case, and optionally every leaf of the branch and bound."""
-    other = localize(prepared, user_scans, settings.replace(method="grid"), T_base_lidar=scan.T_base_lidar)
+    other = localize(prepared, user_scans, settings.replace(method="grid"), T_base_lidar=scan.T_base_lidar,
+                     profile=None)
     grid_best, bnb_best = other.best.pose, bnb.best.pose
     tree = bnb.stats.bnb
     if tree is None:

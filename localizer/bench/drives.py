@@ -113,7 +113,7 @@ def _run(
     """The result (``None``: refused), the search's seconds and the whole call's."""
     t0 = time.perf_counter()
     try:
-        hyps = localize(prepared, scans, settings, T_base_lidar=scans[-1].T_base_lidar)
+        hyps = localize(prepared, scans, settings, T_base_lidar=scans[-1].T_base_lidar, profile=None)
     except DriveError:
         return None, math.nan, time.perf_counter() - t0
     return hyps, hyps.timing["search_s"], time.perf_counter() - t0

@@ -254,7 +254,7 @@ def run_variants(
         for bench, s in ((out, settings), (out_old, old)):
             if bench is None or s is None:
                 continue
-            hyps = localize(site.prepared, scans, s, T_base_lidar=mount)
+            hyps = localize(site.prepared, scans, s, T_base_lidar=mount, profile=None)
             case = _score(site.name, variant, index, expect, truth, noise, hyps)
             bench.cases.append(case)
             if echo is not None and bench is out:
