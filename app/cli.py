@@ -77,10 +77,12 @@ def add_serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
 def run_serve(args: argparse.Namespace) -> int:
     """Start the browser tool; with no ``--map``, on the bundled demo map and scan."""
     cli.apply_limit_args(args)
-    if args.out is not None:  # before the server starts, not at the first export
+    out_guard = None
+    if args.out is not None:  # before the server starts, and again at each export (`app.panels.export`)
         from localizer.fileio import check_target
 
-        check_target(args.out, guard=cli.pose_guard(args.map or DEMO_MAP, [*(args.scan or []), DEMO_SCAN], args.force))
+        out_guard = cli.pose_guard(args.map or DEMO_MAP, [*(args.scan or []), DEMO_SCAN], args.force)
+        check_target(args.out, guard=out_guard)
     if not check_address(args.host, args.port):
         print(f"globloc: warning: --host {args.host} is not loopback: anyone who can reach this machine on "
               f"port {args.port} can use the page (load files, run searches, export poses)",
@@ -93,7 +95,8 @@ def run_serve(args: argparse.Namespace) -> int:
     ros = start_link(args) if args.ros else None  # a missing extra: one line naming the install
     map_path = args.map or (None if ros is not None else DEMO_MAP)
     scans = args.scan if args.scan is not None else ([DEMO_SCAN] if args.map is None and ros is None else [])
-    serve(map_path, scans, topic=args.topic, host=args.host, port=args.port, out=args.out, ros=ros)
+    serve(map_path, scans, topic=args.topic, host=args.host, port=args.port, out=args.out, ros=ros,
+          out_guard=out_guard)
     return 0
 
 

@@ -42,6 +42,7 @@ from .state import AppState
 from .warmup import start_warm_up
 
 if TYPE_CHECKING:
+    from localizer.fileio import Guard
     from localizer.ros import RosLink
 
     from .panels.ros import RosPanel
@@ -84,15 +85,17 @@ class GloblocApp:
     server : the viser server to build on.
     inputs : what a new tab starts with.
     out : when set, every export of every tab is also written there atomically.
+    out_guard : what a write to ``out`` may replace (``serve --force``, its inputs).
     ros : a running node (``serve --ros``): each tab gets a Robot folder over it.
     follow_robot_map : each tab takes the maps the robot publishes.
     """
 
     def __init__(self, server: viser.ViserServer, inputs: Inputs, out: Path | None = None,
-                 ros: RosLink | None = None, follow_robot_map: bool = False) -> None:
+                 ros: RosLink | None = None, follow_robot_map: bool = False, out_guard: Guard | None = None) -> None:
         self.server = server
         self.inputs = inputs
         self.out = out
+        self.out_guard = out_guard
         self.ros = ros
         self.follow_robot_map = follow_robot_map
         self.maps = SharedMaps()
@@ -253,13 +256,20 @@ def release_memory() -> None:
 
 
 def start(map_path: Path | None, scans: Sequence[Path], topic: str | None = None, host: str = "127.0.0.1",
-          port: int = 8080, out: Path | None = None, ros: RosLink | None = None) -> GloblocApp:
+          port: int = 8080, out: Path | None = None, ros: RosLink | None = None,
+          out_guard: Guard | None = None) -> GloblocApp:
     """Load the inputs and start the server without blocking; raises `LocalizerError`.
 
     With ``ros`` (a running node) each tab gets the Robot folder; without ``map_path``
-    the tabs wait for the robot's map.
+    the tabs wait for the robot's map. Every write to ``out`` is checked by ``out_guard``
+    (default: `localizer.cli.pose_guard` of these inputs, without ``--force``).
     """
+    from localizer.cli import pose_guard
+
     from .panels.ros import waiting_map
+
+    if out is not None and out_guard is None:
+        out_guard = pose_guard(map_path, scans, False)
 
     grid: OccupancyMap = load_map(map_path) if map_path is not None else waiting_map()
     guard.check_map(grid)
@@ -269,7 +279,8 @@ def start(map_path: Path | None, scans: Sequence[Path], topic: str | None = None
                     tuple(w for r in reads for w in r.warnings))
     server = viser.ViserServer(host=host, port=port, verbose=False)
     try:
-        app = GloblocApp(server, inputs, out=out, ros=ros, follow_robot_map=ros is not None and map_path is None)
+        app = GloblocApp(server, inputs, out=out, ros=ros, follow_robot_map=ros is not None and map_path is None,
+                         out_guard=out_guard)
         app.maps = maps
         return app
     except BaseException:
@@ -278,9 +289,10 @@ def start(map_path: Path | None, scans: Sequence[Path], topic: str | None = None
 
 
 def serve(map_path: Path | None, scans: list[Path], topic: str | None = None, host: str = "127.0.0.1",
-          port: int = 8080, out: Path | None = None, ros: RosLink | None = None) -> None:
+          port: int = 8080, out: Path | None = None, ros: RosLink | None = None,
+          out_guard: Guard | None = None) -> None:
     """Run the browser tool until Ctrl-C; prints the URL with the port actually bound."""
-    app = start(map_path, scans, topic, host, port, out, ros)
+    app = start(map_path, scans, topic, host, port, out, ros, out_guard)
     for warning in app.inputs.scan_warnings:
         print(f"globloc: warning: {guard.one_line(warning)}", file=sys.stderr, flush=True)
     print(f"globloc: open http://{host}:{app.server.get_port()} (Ctrl-C to stop)", flush=True)

@@ -43,6 +43,7 @@ from .state import AppState
 from .worker import SearchWorker
 
 if TYPE_CHECKING:
+    from localizer.fileio import Guard
     from localizer.ros import RosLink
 
     from .maps import SharedMaps
@@ -57,6 +58,7 @@ class Hub(Protocol):
 
     server: viser.ViserServer
     out: Path | None
+    out_guard: Guard | None
     maps: SharedMaps
     ros: RosLink | None
     follow_robot_map: bool
@@ -110,7 +112,7 @@ class Session:
             self.search_panel = SearchPanel(self, gui)
             self.messages = MessageArea(gui)
             self.candidates_panel = CandidatesPanel(self, gui)
-            self.export_panel = ExportPanel(self, gui, self.hub.out)
+            self.export_panel = ExportPanel(self, gui, self.hub.out, self.hub.out_guard)
             self.map_panel = MapPanel(self, gui)
             self.scans_panel = ScansPanel(self, gui)
             self.keys = Keys(self, gui, self.export_panel.export)

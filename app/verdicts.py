@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from localizer import Candidate, Hypotheses, HypothesisConfig
+from localizer.calibrate import MapProfile
 from localizer.rank import BEAM_FREE, BEAM_INLIER, BEAM_THROUGH, BEAM_UNKNOWN
 from localizer.verdicts import consistency_reasons
 
@@ -66,6 +67,9 @@ class Verdict:
         through walls (NaN when not known).
     spread_m, spread_deg : how far the farthest of them sits from the first [m, °].
     drive : the drive the scans were taken on, in words ("" for a robot standing still).
+    profile : the map's calibration profile the verdicts used (``None``: the global defaults);
+        the table's **fit** words use it too, as the CLI's do.
+    calibration : the map's calibration state in one line (`localizer.calibrate_io.Calibration.line`).
     """
 
     ambiguity: tuple[str, ...] = ()
@@ -79,6 +83,8 @@ class Verdict:
     ambiguity_codes: tuple[str, ...] = ()
     inliers: float = math.nan
     through: float = math.nan
+    profile: MapProfile | None = None
+    calibration: str = ""
 
     @classmethod
     def of(cls, hyps: Hypotheses, first_scan: int = 0) -> Verdict:
@@ -101,6 +107,8 @@ class Verdict:
             spread_m=stack.spread_m if stack is not None and moved else 0.0,
             spread_deg=math.degrees(stack.spread_yaw) if stack is not None and moved else 0.0,
             drive=hyps.motion.note if hyps.motion is not None else "",
+            profile=hyps.calibration.profile if hyps.calibration is not None else None,
+            calibration=hyps.calibration.line() if hyps.calibration is not None else "",
         )
 
     @property
@@ -164,6 +172,8 @@ class Verdict:
             "no_covariance": "the best pose is not pinned down in some direction, as in a long corridor.",
             "poorly_constrained": "the best pose is only loosely pinned down, as in a corridor.",
             "flat": "many places fit about equally: the right one may not be among the candidates.",
+            "low_probability": "the calibrated probability of the best pose is low: compare the "
+                               "candidates before you choose.",
         }
         said = [words[c] for c in dict.fromkeys(self.ambiguity_codes) if c in words]
         if not said:  # reasons the page has no words for: the library's own
@@ -187,11 +197,15 @@ def _sentence(text: str) -> str:
     return (text[0].upper() + text[1:] + ("" if text.endswith((".", "?", "!")) else ".")) if text else ""
 
 
-def fit_word(candidate: Candidate, rule: HypothesisConfig) -> str:
-    """The table's **fit** word for ``candidate``: the library's consistency rule, applied to it."""
+def fit_word(candidate: Candidate, rule: HypothesisConfig, profile: MapProfile | None = None) -> str:
+    """The table's **fit** word for ``candidate``: the library's consistency rule, applied to it.
+
+    ``profile``: the map's own yardstick when it is calibrated (`Verdict.profile`), so that
+    the word agrees with the verdict and with the CLI's table.
+    """
     if candidate.beams is None and not math.isfinite(candidate.inlier_rms):
         return "-"
-    codes = {r.code for r in consistency_reasons(candidate, rule)}
+    codes = {r.code for r in consistency_reasons(candidate, rule, profile)}
     return next((word for code, word in FIT_WORDS if code in codes), GOOD_FIT)
 
 

@@ -4,14 +4,13 @@ The first search in a process pays for loading the Numba kernels from their cach
 for compiling them once after an install or a library change. `start_warm_up` runs
 `localizer.warm_up` once per process in a daemon thread and sets `KERNELS_WARM` when it
 ends, well or not; a search waits for it rather than compete for the CPU, and says how
-long the wait is likely to be (`waiting_text`).
-
-Measured on the 2-core development machine: loading from the cache takes about 2 s,
-compiling about 2 minutes.
+long the wait is likely to be (`preparing_text`, `waiting_text`), by the library's own
+estimate (`localizer.warm_up_estimate_s`: a load from the cache, or a compile).
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import threading
@@ -19,8 +18,9 @@ import time
 
 import numpy as np
 
-from localizer import LaserScan, OccupancyMap, warm_up
+from localizer import LaserScan, OccupancyMap, warm_up, warm_up_estimate_s
 from localizer.api import beam_fit
+from localizer.kernel_cache import LOAD_S
 
 #: Set once the background warm-up has ended (successfully or not).
 KERNELS_WARM = threading.Event()
@@ -29,9 +29,16 @@ _warm_up_started = threading.Lock()
 #: ``time.monotonic()`` when the warm-up started and ended (``None`` until then).
 _times: dict[str, float | None] = {"start": None, "end": None}
 
-#: Seconds to load the kernels from the Numba cache, and to compile them (measured).
-LOAD_S = 2.0
-COMPILE_S = 120.0
+
+
+@functools.cache
+def expected_s() -> float:
+    """How long the warm-up should take, by the library's estimate, asked once per process.
+
+    Asked before the warm-up runs (`warm_up_kernels`): once the kernels are loaded, the
+    cache says "loaded" and the estimate would shrink to a load while a compile goes on.
+    """
+    return warm_up_estimate_s()
 
 
 def _warm_up_beam_fit() -> None:
@@ -49,6 +56,7 @@ def warm_up_kernels() -> None:
     if _times["start"] is None:
         _times["start"] = time.monotonic()
     try:
+        expected_s()  # before the kernels load (see there)
         if warm_up():
             try:
                 _warm_up_beam_fit()
@@ -74,33 +82,46 @@ def seconds_so_far() -> float:
     return (end if end is not None else time.monotonic()) - start
 
 
-def preparing_text(elapsed: float) -> str:
+def _compiling(estimate: float) -> bool:
+    """Whether ``estimate`` is a compile (more than twice a load from the cache)."""
+    return estimate > 2.0 * LOAD_S
+
+
+def preparing_text(elapsed: float, estimate: float | None = None) -> str:
     """The status line before any click while the kernels load: what it waits for, and how long.
 
-    >>> print(preparing_text(0.5))  # doctest: +NORMALIZE_WHITESPACE
-    ⏳ Preparing the search (about 2 s; once after an install, about 2 min). You can press
-    **Run search** now: it starts when ready.
+    ``estimate``: the warm-up's expected seconds (default `expected_s`, the library's).
+
+    >>> print(preparing_text(0.5, 2.0))  # doctest: +NORMALIZE_WHITESPACE
+    ⏳ Preparing the search (about 2 s). You can press **Run search** now: it starts when ready.
+    >>> print(preparing_text(30.0, 77.0))  # doctest: +NORMALIZE_WHITESPACE
+    ⏳ Preparing the search (compiling the search kernels, once after an install: about 47 s to go).
+    You can press **Run search** now: it starts when ready.
     """
-    if elapsed < 2.0 * LOAD_S + 1.0:
-        eta = f"about {LOAD_S:.0f} s; once after an install, about {COMPILE_S / 60:.0f} min"
-    elif elapsed < COMPILE_S:
-        eta = f"compiling the search kernels, once after an install: about {COMPILE_S - elapsed:.0f} s to go"
+    estimate = expected_s() if estimate is None else estimate
+    what = "compiling the search kernels, once after an install" if _compiling(estimate) else "loading"
+    if elapsed >= estimate + LOAD_S + 1.0:
+        eta = f"{what}: {elapsed:.0f} s so far (a busy machine?)"
+    elif _compiling(estimate):
+        eta = f"{what}: about {max(estimate - elapsed, 1.0):.0f} s to go"
     else:
-        eta = f"compiling the search kernels, once after an install: {elapsed:.0f} s so far (a busy machine?)"
+        eta = f"about {estimate:.0f} s"
     return f"⏳ Preparing the search ({eta}). You can press **Run search** now: it starts when ready."
 
 
-def waiting_text(elapsed: float) -> str:
+def waiting_text(elapsed: float, estimate: float | None = None) -> str:
     """What a search waiting for the kernels tells the user after ``elapsed`` seconds.
 
-    Honest about both cases: a few seconds from the cache, about two minutes when they
-    compile (once after an install); past the cached time it says it is compiling.
+    Honest about both cases, by the library's estimate (``estimate``, default
+    `expected_s`): a few seconds from the cache, longer when they compile (once after an
+    install); past the estimate it says so.
     """
-    if elapsed < 2.0 * LOAD_S + 1.0:
-        return (f"Loading the search kernels (about {LOAD_S:.0f} s; the first run after an install "
-                f"compiles them, about {COMPILE_S / 60:.0f} min). The search starts by itself.")
-    if elapsed < COMPILE_S:
-        return (f"Compiling the search kernels, once after an install: {elapsed:.0f} s so far, "
-                f"about {COMPILE_S - elapsed:.0f} s to go. The search starts by itself.")
-    return (f"Compiling the search kernels, once after an install: {elapsed:.0f} s so far, longer "
-            "than usual (a busy machine?). The search starts by itself.")
+    estimate = expected_s() if estimate is None else estimate
+    what = ("Compiling the search kernels, once after an install" if _compiling(estimate)
+            else "Loading the search kernels")
+    if elapsed >= estimate + LOAD_S + 1.0:
+        return f"{what}: {elapsed:.0f} s so far, longer than usual (a busy machine?). The search starts by itself."
+    if _compiling(estimate):
+        return (f"{what}: {elapsed:.0f} s so far, about {max(estimate - elapsed, 1.0):.0f} s to go. "
+                "The search starts by itself.")
+    return f"{what} (about {estimate:.0f} s). The search starts by itself."

@@ -152,9 +152,9 @@ def test_the_nav2_warning_appears_only_for_a_rotated_origin() -> None:
 
 
 def test_the_wait_for_the_kernels_says_how_long() -> None:
-    assert "about 2 s" in warmup.waiting_text(0.5) and "about 2 min" in warmup.waiting_text(0.5)
-    assert "30 s so far, about 90 s to go" in warmup.waiting_text(30.0)
-    assert "longer than usual" in warmup.waiting_text(500.0)
+    assert "Loading the search kernels (about 2 s)" in warmup.waiting_text(0.5, 2.0)
+    assert "30 s so far, about 47 s to go" in warmup.waiting_text(30.0, 77.0)
+    assert "longer than usual" in warmup.waiting_text(500.0, 77.0)
 
 
 def test_legends_carry_the_drawn_colours() -> None:

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import html
 import logging
 import math
@@ -19,6 +20,7 @@ import yaml
 from viser import transforms as tf
 
 from app import scene, warmup
+from app.cli import main as cli_main
 from app.panels import map as map_panel_module
 from app.server import start
 from app.session import Session
@@ -33,9 +35,12 @@ from localizer import (
     OccupancyMap,
     SearchCancelled,
     cell_to_world,
+    kernel_cache,
     save_map,
+    warm_up_estimate_s,
     world_to_cell,
 )
+from localizer.fileio import Guard
 from localizer.scans import to_echo_yaml
 
 
@@ -437,6 +442,7 @@ def test_run_waits_for_the_warm_up_and_can_be_cancelled_meanwhile(
     fresh: Session, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(warmup, "KERNELS_WARM", threading.Event())  # a warm-up still running
+    monkeypatch.setattr(warmup, "expected_s", lambda: 2.0)  # the library says: a load from the cache
     calls = []
     monkeypatch.setattr("app.panels.search.localize", lambda *a, **k: calls.append(1))
     status = fresh.search_panel.md_status
@@ -613,3 +619,72 @@ def test_map_upload_with_another_image_name_and_yaw(app: Session) -> None:
     assert app.state.grid.origin[2] == pytest.approx(3.14)
     assert app.state.candidates == [] and app.state.region is None
     assert "origin [25.900, 48.500, 3.140]" in panel.md_map.content
+
+
+def _export_to(app: Session, out: Path, monkeypatch: pytest.MonkeyPatch,
+               force: bool = False) -> list[tuple[str, str, str]]:
+    """Export the selected pose with ``serve --out out`` (and ``--force``): what the page says."""
+    if not app.state.candidates:
+        app.search_panel.run(None)
+        app.worker.join(60.0)
+    app.state.selected = 0
+    guard = app.hub.out_guard  # serve's own guard of its inputs (`localizer.cli.pose_guard`)
+    assert guard is not None and not guard.force
+    monkeypatch.setattr(app.export_panel, "out", out)
+    monkeypatch.setattr(app.export_panel, "out_guard", dataclasses.replace(guard, force=force))
+    shown = _notifications(app, monkeypatch)
+    app.export_panel.export(None, confirmed=True)
+    return shown
+
+
+def test_a_guarded_export_refuses_a_foreign_file_in_one_line(
+    app: Session, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    foreign = tmp_path / "notes.txt"
+    foreign.write_text("my notes\n")
+    ((title, body, colour),) = _export_to(app, foreign, monkeypatch)
+    assert foreign.read_text() == "my notes\n"
+    assert title == "Pose not saved" and colour == "red" and "\n" not in body
+    assert body.startswith(f"Could not write {foreign}: exists and is not a pose file") and "--force" in body
+    assert "Select a candidate" not in body
+    ((title, _, colour),) = _export_to(app, foreign, monkeypatch, force=True)  # serve --force
+    assert title == "Pose exported" and colour == "green" and "pose:" in foreign.read_text()
+    ((title, _, _),) = _export_to(app, foreign, monkeypatch)  # now globloc's own pose file: replaced
+    assert title == "Pose exported"
+
+
+def test_an_export_never_replaces_an_input_of_serve(app: Session, monkeypatch: pytest.MonkeyPatch) -> None:
+    guard = app.hub.out_guard
+    assert guard is not None
+    for flag, path in guard.inputs:  # the map YAML, its image and the scan
+        before = Path(path).read_bytes()
+        ((title, body, _),) = _export_to(app, Path(path), monkeypatch, force=True)
+        assert title == "Pose not saved" and f"is an input of this command ({flag} {path})" in body
+        assert Path(path).read_bytes() == before
+
+
+def test_serve_threads_force_to_every_export(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    map_path, scan_path = synthetic_inputs(tmp_path)
+    seen: dict[str, object] = {}
+    monkeypatch.setattr("app.server.serve", lambda *a, **k: seen.update(k))
+    monkeypatch.setattr("app.warmup.start_warm_up", lambda: None)
+    out = tmp_path / "notes.txt"
+    out.write_text("mine\n")
+    assert cli_main(["serve", "--map", str(map_path), "--scan", str(scan_path), "--port", "0",
+                     "--out", str(out), "--force"]) == 0
+    guard = seen["out_guard"]
+    assert isinstance(guard, Guard) and guard.force and seen["out"] == out
+    assert ("--map", map_path) in guard.inputs and ("--scan", scan_path) in guard.inputs
+
+
+def test_the_page_says_the_library_s_warm_up_estimate(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(kernel_cache, "cached_fraction", lambda: 0.0)
+    estimate = warm_up_estimate_s()
+    assert estimate == kernel_cache.LOAD_S + kernel_cache.COMPILE_S
+    assert not hasattr(warmup, "COMPILE_S")  # one estimate: the library's
+    monkeypatch.setattr(warmup, "expected_s", warm_up_estimate_s)
+    assert f"about {estimate - 10.0:.0f} s to go" in warmup.preparing_text(10.0)
+    assert f"about {estimate - 10.0:.0f} s to go" in warmup.waiting_text(10.0)
+    monkeypatch.setattr(kernel_cache, "cached_fraction", lambda: 1.0)
+    assert f"Preparing the search (about {kernel_cache.LOAD_S:.0f} s)" in warmup.preparing_text(0.5)
+    assert "busy machine" in warmup.preparing_text(60.0)

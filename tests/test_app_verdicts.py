@@ -14,6 +14,9 @@ import pytest
 from app import legend, verdicts
 from localizer import Candidate, Hypotheses, HypothesisConfig
 from localizer.api import beam_fit
+from localizer.calibrate import MapProfile, Quantiles
+from localizer.calibrate_io import Calibration
+from localizer.cli_output import fit_word as cli_fit_word
 from localizer.hypotheses import Reason
 from localizer.rank import BEAM_FREE, BEAM_INLIER, BEAM_THROUGH, BEAM_UNKNOWN
 from localizer.stack import StackCheck
@@ -113,3 +116,35 @@ def test_beam_fit_at_the_true_pose_and_beside_it() -> None:
     moved = (pose[0] + 1.5, pose[1], pose[2])  # the points behind the robot now end beyond a wall
     _, off = beam_fit(grid, [scan], moved)
     assert np.mean(off == BEAM_THROUGH) > 0.1 and np.mean(off == BEAM_INLIER) < 0.8
+
+
+def _tight_profile() -> MapProfile:
+    """A map whose own scans fit tightly (misfit about 0.3): a misfit of 0.9 is loose there."""
+    q = Quantiles((0.005, 0.5, 0.995), (0.2, 0.3, 0.5))
+    return MapProfile(map_hash="x", source="log.yaml", n_log=10, n_used=10, left_out={}, misfit=q,
+                      inliers=Quantiles((0.005, 0.5, 0.995), (0.9, 0.98, 1.0)),
+                      see_through=Quantiles((0.005, 0.5, 0.995), (0.0, 0.01, 0.03)),
+                      sigma_xy=Quantiles((0.5,), (0.01,)), sigma_yaw=Quantiles((0.5,), (0.001,)), kappa_scale=1.0,
+                      nees=Quantiles((0.5,), (1.0,)), in95=1.0, effective_points=30.0, n_global=0, global_right=0,
+                      margin=2.4)
+
+
+def test_the_fit_word_uses_the_map_s_calibration_as_the_cli_does() -> None:
+    profile = _tight_profile()
+    loose = cand(inliers=0.97, rms=0.9, beams=(97, 1, 2, 0))
+    assert verdicts.fit_word(loose, RULE) == "✓ good"  # the global rule passes it
+    assert verdicts.fit_word(loose, RULE, profile) == "~ loose" == f"~ {cli_fit_word(loose, RULE, profile)}"
+    hyps = Hypotheses([loose], False, calibration=Calibration(profile, where="given"))
+    v = verdicts.Verdict.of(hyps)
+    assert v.profile is profile and v.calibration == "map: calibrated from log.yaml (given)"
+    plain = verdicts.Verdict.of(Hypotheses([loose], False, calibration=Calibration(None, map_path="m.yaml")))
+    assert plain.profile is None and "calibrate it with: globloc calibrate --map m.yaml" in plain.calibration
+    assert verdicts.Verdict.of(Hypotheses([loose], False)).calibration == ""
+
+
+def test_a_low_calibrated_probability_has_plain_words() -> None:
+    hyps = Hypotheses([cand()], True, "x", ambiguity_reasons=(
+        Reason("low_probability", "candidate #1 has p 0.40 by this map's calibrated probabilities, below 0.5"),))
+    (line,) = verdicts.Verdict.of(hyps).lines()
+    assert line == ("**⚠ Ambiguous:** The calibrated probability of the best pose is low: compare the "
+                    "candidates before you choose.")

@@ -88,6 +88,8 @@ class CandidatesPanel:
             self.md_warn.content = "\n\n".join(verdict.lines()) if verdict is not None else ""
             self.md_warn.visible = verdict is not None
             why = verdict.reasons() if verdict is not None else []
+            if verdict is not None and verdict.calibration:  # the map's calibration, in the closed fold
+                why = [*why, verdict.calibration]
             self.md_why.content = "\n\n".join(guard.md(t) for t in why)
             self.fold_why.visible = bool(why)
             moved = verdict is not None and verdict.moved
@@ -191,8 +193,9 @@ class CandidatesPanel:
             self.md_table.content = NO_CANDIDATES
             return
         rule = self._settings().hypotheses
+        profile = state.verdict.profile if state.verdict is not None else None  # as the CLI's table
         rows = ["| | x | y | yaw° | σx | σy | σyaw° | p | fit |", "|" + "---|" * 9]
-        words = [verdicts.fit_word(c, rule) for c in state.candidates]
+        words = [verdicts.fit_word(c, rule, profile) for c in state.candidates]
         for k, (c, word) in enumerate(zip(state.candidates, words, strict=True)):
             sig = c.sigmas or (float("nan"),) * 3
             mark = f"**▶#{k + 1}**" if k == state.selected else f"#{k + 1}"

@@ -16,9 +16,10 @@ from typing import Any
 
 import viser
 
-from localizer import ExportError, LocalizerError
-from localizer.errors import format_error
+from localizer import ExportError, LocalizerError, OutputError
+from localizer.errors import format_error, one_line
 from localizer.export import amcl_initial_pose_yaml, ros2_pub_command, round_pose, write_pose_yaml
+from localizer.fileio import Guard, check_target
 
 from .. import compat, guard, verdicts
 from ..messages import Message, from_error, no_covariance, plain_text
@@ -46,12 +47,15 @@ class ExportPanel:
     host : the app.
     gui : where the widgets go.
     out : when set, every export is also written there atomically.
+    out_guard : what that write may replace (``serve``'s inputs never; a foreign file only
+        with ``--force``), checked at each export as ``serve`` checked it at startup.
     """
 
-    def __init__(self, host: Host, gui: viser.GuiApi, out: Path | None = None) -> None:
+    def __init__(self, host: Host, gui: viser.GuiApi, out: Path | None = None, out_guard: Guard | None = None) -> None:
         self.host = host
         self.gui = gui
         self.out = out
+        self.out_guard = out_guard
         #: The confirmation open now (a doubted pose), if any.
         self.modal: compat.GuiModalHandle | None = None
         with gui.add_folder("Export", order=ORDER["export"]):
@@ -147,7 +151,8 @@ class ExportPanel:
         cand = state.candidates[k]
         if not math.isfinite(cand.probability):  # set by hand: its own fit
             try:
-                word = verdicts.fit_word(cand, state.settings().hypotheses)
+                profile = verdict.profile if verdict is not None else None
+                word = verdicts.fit_word(cand, state.settings().hypotheses, profile)
             except LocalizerError:
                 return ""
             return f"the scan fits badly at this pose ({word})" if word.startswith("✗") else ""
@@ -169,8 +174,12 @@ class ExportPanel:
                 return
             try:
                 k, _, text = state.export_yaml()
-                if self.out is not None:
+                if self.out is not None:  # the file may have changed since startup: check it again
+                    check_target(self.out, guard=self.out_guard)
                     write_pose_yaml(self.out, text)
+            except OutputError as err:  # --out refused: its own line, not "nothing to export"
+                self.host.tell(client, Message("Pose not saved", f"Could not write {one_line(str(err))}"))
+                return
             except ExportError as err:
                 self.host.tell(client, self._refusal(err))
                 return
