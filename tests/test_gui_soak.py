@@ -130,7 +130,7 @@ def test_closed_tabs_give_their_memory_and_threads_back() -> None:
             t0 = time.monotonic()
             # Measured on the demo: a tab holds about 3 MB, 12 closed tabs kept 36 MB for 10 minutes
             # before issue 19; now RSS comes back to within 1 MB of one tab's within 40 s.
-            slack = 5.0
+            slack = 10.0  # main kept +15 MB for 6 tabs; malloc fragmentation moves a few MB either way
             # Released: back near where one tab left it (a closed tab's session is forgotten
             # after 45 s, its memory returned; idle callback threads end after 10 s).
             while True:
