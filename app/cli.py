@@ -101,7 +101,17 @@ def run_serve(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``globloc`` console script."""
+    """Entry point of the ``globloc`` console script.
+
+    Run as the script (``argv`` None), a ``localize`` goes to this user's resident worker
+    when one runs (`localizer.worker`); the command runs here when none answers.
+    """
+    if argv is None:
+        from localizer import worker
+
+        answer = worker.forward(sys.argv[1:])
+        if answer is not None:
+            return worker.print_answer(answer)
     return cli.main(argv, {"serve": (add_serve_parser, run_serve)})
 
 

@@ -95,6 +95,9 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     from .calibrate_cli import add_calibrate_parser
 
     add_calibrate_parser(sub)
+    from .worker import add_worker_parser
+
+    add_worker_parser(sub)
 
     for add_parser, _ in extra_commands.values():
         add_parser(sub)
@@ -269,6 +272,12 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return cmd_calibrate(args)
 
 
+def _cmd_worker(args: argparse.Namespace) -> int:
+    from .worker import cmd_worker
+
+    return cmd_worker(args, main)
+
+
 def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCommand] | None = None) -> int:
     """Run ``globloc``; ``extra_commands`` maps a name to ``(add_parser, handler)``.
 
@@ -281,6 +290,7 @@ def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCo
         "bench": _cmd_bench,
         "prepare": _cmd_prepare,
         "calibrate": _cmd_calibrate,
+        "worker": _cmd_worker,
         **{name: handler for name, (_, handler) in extra_commands.items()},
     }
     previous = limits.active()
