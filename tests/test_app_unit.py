@@ -205,6 +205,8 @@ def test_search_finds_the_scan_pose_and_exports_it(app: Session) -> None:
     assert doc["pose"]["pose"]["position"]["x"] == x
     assert "ros2 topic pub --once /initialpose" in app.export_panel.md_export.content
     assert "▶#1" in app.candidates_panel.md_table.content
+    why = app.candidates_panel.md_why.content  # the map's calibration state, in the closed Why fold
+    assert app.candidates_panel.fold_why.visible and why.splitlines()[-1].startswith("map: ") and "calibrat" in why
 
 
 def test_click_reads_map_metres_and_selects_nearest(app: Session) -> None:
