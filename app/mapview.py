@@ -90,25 +90,36 @@ def pool_factor(m_per_px: float, resolution: float, cells: int = 1) -> int:
     return 1 if ratio <= 1.0 else 2 ** math.ceil(math.log2(ratio))
 
 
+#: The gray of an unknown cell, as map_saver writes it.
+UNKNOWN_GRAY = 205
+
+
 def _min_pool(gray: np.ndarray, k: int) -> np.ndarray:
-    """The darkest cell of each ``k`` x ``k`` block (the last blocks padded with their edge)."""
+    """Each ``k`` x ``k`` block as one texel: walls first, then free space, then unknown.
+
+    The darkest cell wins when the block holds an occupied cell (darker than unknown
+    gray), so a one-cell wall stays black; otherwise the lightest, so a narrow free
+    corridor between unknown areas stays white (the last blocks padded with their edge).
+    """
     if k <= 1:
         return gray
     rows, cols = gray.shape
     R, C = -(-rows // k) * k, -(-cols // k) * k
-    padded = np.pad(gray, ((0, R - rows), (0, C - cols)), mode="edge")
-    out: np.ndarray = padded.reshape(R // k, k, C // k, k).min(axis=(1, 3))
+    blocks = np.pad(gray, ((0, R - rows), (0, C - cols)), mode="edge").reshape(R // k, k, C // k, k)
+    darkest, lightest = blocks.min(axis=(1, 3)), blocks.max(axis=(1, 3))
+    out: np.ndarray = np.where(darkest < UNKNOWN_GRAY, darkest, lightest)
     return out
 
 
 def occupancy_rgb(grid: OccupancyMap, pool: int = 1) -> np.ndarray:
     """The map as map_saver draws it: free white, occupied black, unknown gray.
 
-    With ``pool`` > 1 each texel is the darkest of ``pool`` x ``pool`` cells, so that an
-    occupied cell stays black when the image is drawn smaller than its cells (`pool_factor`).
+    With ``pool`` > 1 each texel stands for ``pool`` x ``pool`` cells, an occupied one
+    first, so that a wall stays black when the image is drawn smaller than its cells
+    (`pool_factor`, `_min_pool`).
     """
     occ = grid.data.astype(np.float64)
-    gray = np.where(occ < 0, 205.0, 255.0 - 2.55 * np.clip(occ, 0, 100)).astype(np.uint8)
+    gray = np.where(occ < 0, float(UNKNOWN_GRAY), 255.0 - 2.55 * np.clip(occ, 0, 100)).astype(np.uint8)
     return np.ascontiguousarray(np.repeat(_min_pool(gray, pool)[:, :, None], 3, axis=2))
 
 

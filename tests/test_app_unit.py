@@ -291,6 +291,10 @@ def test_the_occupancy_image_shown_keeps_a_wall_at_every_zoom(app: Session) -> N
     data[4, :] = 100  # a wall one cell thick
     pooled = scene.occupancy_rgb(OccupancyMap(data, 0.05, (0.0, 0.0, 0.0)), 4)
     assert pooled.shape == (3, 3, 3) and (pooled[1, :, 0] == 0).all() and (pooled[0, :, 0] == 255).all()
+    corridor = np.full((8, 8), -1, np.int8)
+    corridor[:, 3] = 0  # a free corridor one cell wide through unknown space stays white
+    assert (scene.occupancy_rgb(OccupancyMap(corridor, 0.05, (0.0, 0.0, 0.0)), 4)[:, 0, 0] == 255).all()
+    assert (scene.occupancy_rgb(OccupancyMap(np.full((8, 8), -1, np.int8), 0.05, (0.0, 0.0, 0.0)), 4) == 205).all()
     panel.show_zoom(None)
 
 

@@ -192,6 +192,7 @@ def test_the_first_search_says_the_kernels_are_loading(app: Session, page, monke
     loading = threading.Event()
     monkeypatch.setattr(warmup, "KERNELS_WARM", loading)
     monkeypatch.setattr(warmup, "_times", {"start": None, "end": None})
+    monkeypatch.setattr(warmup, "expected_s", lambda: 2.0)  # the library's estimate, as a cached load gives it
     page.get_by_role("button", name="Run search").click()
     page.get_by_text("Loading the search kernels (about 2 s", exact=False).wait_for(timeout=10000)
     assert page.get_by_role("progressbar").is_visible()

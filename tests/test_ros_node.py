@@ -94,9 +94,9 @@ def test_map_and_scans_arrive_the_search_finds_the_pose_and_send_publishes_it(ro
     msg = fake.received[0]
     assert msg.header.frame_id == "map" and msg.header.stamp.sec > 0
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    assert (p.x, p.y) == pytest.approx(hyps.best.pose[:2])
-    assert quaternion_to_yaw(q.x, q.y, q.z, q.w) == pytest.approx(hyps.best.pose[2])
-    assert list(msg.pose.covariance) == pytest.approx(covariance_6x6(hyps.best.covariance))
+    assert (p.x, p.y) == pytest.approx(hyps.best.pose[:2], abs=5e-4)  # the export's 1 mm (issue 20)
+    assert quaternion_to_yaw(q.x, q.y, q.z, q.w) == pytest.approx(hyps.best.pose[2], abs=1e-4)
+    assert list(msg.pose.covariance) == pytest.approx(covariance_6x6(hyps.best.covariance), rel=5e-3)
     assert candidate_pose_yaml(hyps.best)  # the same candidate exports as a file
     time.sleep(0.2)
     assert len(fake.received) == 1
