@@ -128,18 +128,8 @@ def forward(argv: Sequence[str]) -> tuple[int, str, str] | None:
         return None
     if os.environ.get("GLOBLOC_NO_WORKER", "").strip().lower() in ("1", "true", "yes", "on"):
         return None
-    path = socket_path()
-    if not _private_folder(path.parent, create=False):
-        return None
-    try:
-        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as conn:
-            conn.settimeout(0.5)
-            conn.connect(str(path))
-            conn.settimeout(None)  # a search may take a while; the worker answers or closes
-            _send(conn, {"protocol": PROTOCOL, "code": code_id(), "argv": list(argv), "cwd": os.getcwd(),
-                         "env": _env_subset()})
-            answer = _receive(conn, MAX_ANSWER_BYTES)
-    except (OSError, ValueError, ConnectionError):
+    answer = _ask({"argv": list(argv), "cwd": os.getcwd(), "env": _env_subset()}, None, MAX_ANSWER_BYTES)
+    if answer is None:
         return None
     rc, out, err = answer.get("rc"), answer.get("stdout"), answer.get("stderr")
     if not isinstance(rc, int) or not isinstance(out, str) or not isinstance(err, str):
@@ -158,17 +148,27 @@ def status() -> bool:
 
 
 def _control(what: str) -> bool:
+    answer = _ask({"control": what}, 5.0, MAX_REQUEST_BYTES)
+    return answer is not None and answer.get("ok") is True
+
+
+def _ask(doc: dict[str, object], answer_s: float | None, most: int) -> dict[str, object] | None:
+    """The answer of this user's worker to ``doc`` (``None``: no worker, or it failed).
+
+    ``answer_s``: how long to wait for the answer (``None``: as long as a search takes).
+    """
     path = socket_path()
     if not _private_folder(path.parent, create=False):
-        return False
+        return None
     try:
         with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as conn:
-            conn.settimeout(5.0)
+            conn.settimeout(0.5)
             conn.connect(str(path))
-            _send(conn, {"protocol": PROTOCOL, "code": code_id(), "control": what})
-            return _receive(conn, MAX_REQUEST_BYTES).get("ok") is True
+            conn.settimeout(answer_s)
+            _send(conn, {"protocol": PROTOCOL, "code": code_id(), **doc})
+            return _receive(conn, most)
     except (OSError, ValueError, ConnectionError):
-        return False
+        return None
 
 
 # ------------------------------------------------------------------------------- the worker
