@@ -18,9 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -30,8 +27,8 @@ pytestmark = pytest.mark.e2e
 
 from app.server import DETACHED_S  # noqa: E402
 from tests.gui_harness import ARGS, CHROMIUM, sync_api  # noqa: E402
+from tests.serve_process import start_serve  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
 SEARCHES = int(os.environ.get("GLOBLOC_SOAK_SEARCHES", "10"))
 OUT = Path(os.environ.get("GLOBLOC_SOAK_JSON", "/tmp/globloc_soak.json"))
 TABS = int(os.environ.get("GLOBLOC_SOAK_TABS", "6"))
@@ -46,22 +43,8 @@ def proc_status(pid: int) -> tuple[float, int]:
     return int(fields["VmRSS"].split()[0]) / 1024.0, int(fields["Threads"])
 
 
-def serve() -> tuple[subprocess.Popen[str], int]:
-    """``globloc serve`` on the demo, as a user starts it, and its port."""
-    proc = subprocess.Popen([sys.executable, "-c", "import sys; from app.cli import main; sys.exit(main())",
-                             "serve", "--port", "0"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert proc.stdout is not None
-    for line in proc.stdout:
-        found = re.search(r"globloc: open http://[\w.]+:(\d+)", line)
-        if found:
-            return proc, int(found.group(1))
-    proc.kill()
-    raise AssertionError("globloc serve printed no URL")
-
-
 def test_rss_and_threads_stay_flat_over_many_searches() -> None:
-    proc, port = serve()
+    proc, port = start_serve()
     samples: list[tuple[int, float, int, float]] = []
     try:
         with sync_api.sync_playwright() as p:
@@ -103,7 +86,7 @@ def test_rss_and_threads_stay_flat_over_many_searches() -> None:
 
 
 def test_closed_tabs_give_their_memory_and_threads_back() -> None:
-    proc, port = serve()
+    proc, port = start_serve()
     try:
         with sync_api.sync_playwright() as p:
             browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)

@@ -14,12 +14,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
-import re
 import subprocess
-import sys
 import threading
 import urllib.request
-from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -28,10 +25,8 @@ import pytest
 from app import wire
 from app.pool import Pool
 from localizer import limits
+from tests.serve_process import start_serve
 from tests.wait import wait_until
-
-ROOT = Path(__file__).resolve().parent.parent
-SERVE = [sys.executable, "-c", "import sys; from app.cli import main; sys.exit(main())", "serve", "--port", "0"]
 
 
 # ---------------------------------------------------------------------- the pool
@@ -54,18 +49,6 @@ def test_pool_threads_end_when_idle_and_results_come_back() -> None:
 
 
 # ---------------------------------------------------------------------- garbage frames
-def _serve() -> tuple[subprocess.Popen[str], int]:
-    proc = subprocess.Popen(SERVE, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert proc.stdout is not None
-    for line in proc.stdout:
-        found = re.search(r"globloc: open http://[\w.]+:(\d+)", line)
-        if found:
-            return proc, int(found.group(1))
-    proc.kill()
-    raise AssertionError(f"globloc serve printed no URL: {proc.communicate(timeout=20)}")
-
-
 GARBAGE: dict[str, list[bytes | str]] = {
     "bytes": [b"\x00garbage", b"\xff" * 64, os.urandom(4096)],
     "text": ["not msgpack", "{}"],
@@ -128,7 +111,7 @@ async def _send_bad_values(port: int) -> int:
 
 
 def test_garbage_frames_cost_one_line_per_connection_and_the_server_goes_on() -> None:
-    proc, port = _serve()
+    proc, port = start_serve(stderr=subprocess.PIPE)
     try:
         connections = asyncio.run(_send_garbage(port)) + asyncio.run(_send_bad_values(port))
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=30) as page:  # still serves the page
