@@ -26,7 +26,7 @@ import numpy as np
 from localizer import Candidate, Hypotheses, HypothesisConfig
 from localizer.calibrate import MapProfile
 from localizer.rank import BEAM_FREE, BEAM_INLIER, BEAM_THROUGH, BEAM_UNKNOWN
-from localizer.verdicts import consistency_reasons
+from localizer.verdicts import fit_code
 
 #: Scan point colours by fit (Okabe-Ito's colour-blind-safe set; the candidates use another
 #: set, `app.scene.probability_colour`): on a wall (the scan colour), through a wall, unexplained.
@@ -35,8 +35,9 @@ INLIER_RGB = (0, 114, 178)
 THROUGH_RGB = (213, 94, 0)
 UNEXPLAINED_RGB = (40, 40, 40)
 #: The table's word for each of the library's consistency reason codes, worst first.
-FIT_WORDS = (("sees_through_walls", "✗ walls"), ("few_inliers", "✗ poor"), ("loose_fit", "~ loose"))
 GOOD_FIT = "✓ good"
+#: The table's **fit** word for each of `localizer.verdicts.fit_code`'s answers.
+FIT_WORDS = {"sees_through_walls": "✗ walls", "few_inliers": "✗ poor", "loose_fit": "~ loose", "": GOOD_FIT}
 #: What each word means, said under the table when the table shows it.
 FIT_MEANING = {
     GOOD_FIT: "the scan fits the map there",
@@ -203,10 +204,8 @@ def fit_word(candidate: Candidate, rule: HypothesisConfig, profile: MapProfile |
     ``profile``: the map's own yardstick when it is calibrated (`Verdict.profile`), so that
     the word agrees with the verdict and with the CLI's table.
     """
-    if candidate.beams is None and not math.isfinite(candidate.inlier_rms):
-        return "-"
-    codes = {r.code for r in consistency_reasons(candidate, rule, profile)}
-    return next((word for code, word in FIT_WORDS if code in codes), GOOD_FIT)
+    code = fit_code(candidate, rule, profile)
+    return "-" if code is None else FIT_WORDS[code]
 
 
 def fit_colours(classes: np.ndarray) -> np.ndarray:

@@ -79,24 +79,19 @@ def _warn(text: str) -> None:
     _err(f"globloc: warning: {one_line(text)}")
 
 
-#: The table's **fit** word for each consistency reason code, worst first (the GUI's, in ASCII).
-FIT_WORDS = (("sees_through_walls", "walls"), ("few_inliers", "poor"), ("loose_fit", "loose"))
+#: The table's **fit** word for each of `localizer.verdicts.fit_code`'s answers (the GUI's, in ASCII).
+FIT_WORDS = {"sees_through_walls": "walls", "few_inliers": "poor", "loose_fit": "loose", "": "good"}
 TABLE_LEGEND = ("inl: share of the scan's points on a wall; σ: 1-sigma, '-' when the pose is not pinned "
                 "down (no covariance, not exportable); fit: good, loose (on walls, loosely), poor (few points "
                 "on a wall), walls (beams pass through walls)")
 
 
 def fit_word(candidate: Candidate, rule: HypothesisConfig, profile: MapProfile | None = None) -> str:
-    """The table's **fit** for ``candidate``: the library's consistency rule applied to it ("-": not scored).
+    """The table's **fit** for ``candidate`` ("-": not scored); ``profile``: the map's own, when calibrated."""
+    from .verdicts import fit_code
 
-    ``profile``: the map's own yardstick, when it is calibrated (the verdicts use the same).
-    """
-    from .verdicts import consistency_reasons
-
-    if candidate.beams is None and not math.isfinite(candidate.inlier_rms):
-        return "-"
-    codes = {r.code for r in consistency_reasons(candidate, rule, profile)}
-    return next((word for code, word in FIT_WORDS if code in codes), "good")
+    code = fit_code(candidate, rule, profile)
+    return "-" if code is None else FIT_WORDS[code]
 
 
 def _print_human(hyps: Hypotheses, rule: HypothesisConfig, first_number: int = 1) -> None:

@@ -91,6 +91,22 @@ def ambiguity_reasons(
     return reasons
 
 
+FIT_CODES = ("sees_through_walls", "few_inliers", "loose_fit")
+"""The consistency reasons a candidate's **fit** is named after, worst first."""
+
+
+def fit_code(candidate: Candidate, config: HypothesisConfig, profile: MapProfile | None = None) -> str | None:
+    """The worst of `FIT_CODES` that the consistency rule finds at ``candidate``.
+
+    ``""``: it fits; ``None``: it was not scored (no beams, no inlier rms). The CLI's and
+    the page's **fit** column name this code in their own words.
+    """
+    if candidate.beams is None and not math.isfinite(candidate.inlier_rms):
+        return None
+    codes = {r.code for r in consistency_reasons(candidate, config, profile)}
+    return next((code for code in FIT_CODES if code in codes), "")
+
+
 def consistency_reasons(
     best: Candidate, config: HypothesisConfig, profile: MapProfile | None = None
 ) -> list[Reason]:
