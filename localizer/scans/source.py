@@ -28,6 +28,7 @@ from typing import BinaryIO, TypeAlias, cast
 
 from .. import limits
 from ..errors import ScanError, summarize
+from ..fileio import open_regular
 
 MAX_FILE_BYTES = limits.DEFAULTS.file_bytes
 """The default limit on a scan file (or bag folder); in force: ``limits.active().file_bytes``."""
@@ -351,11 +352,13 @@ class ScanBudget:
 
 
 def _open_binary(path: Path, label: str) -> BinaryIO:
-    """Open ``path`` for binary reading, as a `ScanError` on failure."""
+    """Open ``path`` for binary reading, a regular file only (`localizer.fileio.open_regular`:
+    a FIFO swapped in after `_check_file` is refused, never waited on), as a `ScanError` on failure.
+    """
     try:
-        return path.open("rb")
-    except OSError as err:
-        raise ScanError(f"{label}: cannot open ({err.strerror or err})") from err
+        return open_regular(path)
+    except (OSError, ValueError) as err:
+        raise ScanError(f"{label}: cannot open ({getattr(err, 'strerror', None) or err})") from err
 
 
 def _maybe_gunzip(raw: BinaryIO) -> tuple[BinaryIO, bool]:
