@@ -239,12 +239,20 @@ def measure_at(
     """
     settings = settings or Settings()
     prepared = _prepared(map_)
-    points = scan_points(scans, settings.model, T_base_lidar).decimate(settings.search.fine_points)
-    pose, cost = local_refine(prepared.field, points, settings.model, guess, settings.grid)
+    points, pose, cost = _refined(prepared, scans, guess, settings, T_base_lidar, None)
     grid_pose = frames.poses_map_to_grid(prepared.frame, np.asarray(pose, dtype=np.float64)[None, :])
     beams = tuple(int(v) for v in RayRanker(prepared, settings.model, settings.rank).counts(points, grid_pose)[0])
-    return _candidate(prepared, points, settings, (float(pose[0]), float(pose[1]), float(pose[2])), cost,
-                      math.nan, "manual", beams=beams)  # type: ignore[arg-type]
+    return _candidate(prepared, points, settings, pose, cost, math.nan, "manual", beams=beams)  # type: ignore[arg-type]
+
+
+def _refined(
+    prepared: PreparedMap, scans: Sequence[LaserScan], guess: Pose, settings: Settings,
+    T_base_lidar: Pose | None, base_poses: Sequence[Pose] | None,
+) -> tuple[ScanPoints, Pose, float]:
+    """The scan's points and the pose a local refinement from ``guess`` settles at, with its cost."""
+    points = scan_points(scans, settings.model, T_base_lidar, base_poses).decimate(settings.search.fine_points)
+    pose, cost = local_refine(prepared.field, points, settings.model, guess, settings.grid)
+    return points, (float(pose[0]), float(pose[1]), float(pose[2])), float(cost)
 
 
 def refine_pose(
@@ -262,11 +270,8 @@ def refine_pose(
     """
     settings = settings or Settings()
     prepared = _prepared(map_)
-    points = scan_points(scans, settings.model, T_base_lidar, base_poses).decimate(settings.search.fine_points)
-    pose, cost = local_refine(prepared.field, points, settings.model, guess, settings.grid)
-    return _candidate(
-        prepared, points, settings, (float(pose[0]), float(pose[1]), float(pose[2])), cost, float("nan"), "manual"
-    )
+    points, pose, cost = _refined(prepared, scans, guess, settings, T_base_lidar, base_poses)
+    return _candidate(prepared, points, settings, pose, cost, float("nan"), "manual")
 
 
 def scan_endpoints_in_map(
