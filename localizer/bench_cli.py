@@ -66,7 +66,8 @@ def add_bench_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
                             "first and last scans alone, with clean and perturbed odometry; --cases spans per log")
     bench.add_argument("--calibrated", action="store_true",
                        help="calibrate each map from its even scans and score the verdicts on the odd ones, "
-                            "before and after (default logs: the four shared ones and CSAIL ROBOTLASER1)")
+                            "before and after (default logs: the four shared ones and CSAIL ROBOTLASER1); "
+                            "with --drives also --cases/2 held-out drives per log")
     bench.add_argument("--json", type=Path, default=None, metavar="FILE",
                        help="write every case and the summary rows to FILE as JSON, for scripts")
     _add_model_args(bench)
@@ -94,10 +95,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _bench_against(args, logs)
     if args.variants is not None:
         return _bench_variants(args, logs)
+    if args.calibrated:  # before --drives: with it, the calibrated bench adds held-out drives
+        return _bench_calibrated(args, logs if args.log or args.no_logs else [*logs, CSAIL_ROBOTLASER])
     if args.drives:
         return _bench_drives(args, logs)
-    if args.calibrated:
-        return _bench_calibrated(args, logs if args.log or args.no_logs else [*logs, CSAIL_ROBOTLASER])
     if args.before:
         raise ConfigError("--before goes with --variants")
     check_out_dir(args.out_dir, logs, sim_maps, args.force)
@@ -225,7 +226,8 @@ def _bench_calibrated(args: argparse.Namespace, logs: Sequence[Path]) -> int:
     from .bench.calibrated import run_calibrated
 
     target = _json_target(args, logs, [])
-    text, doc = run_calibrated(logs, args.cases, max(2, args.cases // 2), args.seed, _settings(args))
+    text, doc = run_calibrated(logs, args.cases, max(2, args.cases // 2), args.seed, _settings(args),
+                               n_drives=max(2, args.cases // 2) if args.drives else 0)
     _OUT.print(text)
     if target is not None:
         _write_json(args.json, {"command": sys.argv, **doc})

@@ -19,8 +19,9 @@ fit it. `calibrate_map` measures, on a few hundred scans spread over the log:
 
 The verdicts then compare a result against these: `MapProfile.score` sums how far the
 best pose's misfit, see-through share and inlier share lie beyond the median of the
-map's own scans, each in units of that measure's own spread (median to 99th percentile);
-past `MARGIN` the scan is not consistent with the map. A sum, because a scan from another
+map's own scans, each in units of that measure's own spread (median to the 95th
+percentile, scaled to where a normal tail puts the 99th: `SPREAD_TAIL`); past `MARGIN`
+the scan is not consistent with the map. A sum, because a scan from another
 building is usually a little worse on all three, while a right answer on a hard spot is
 worse on one (measured: `globloc bench --calibrated`, docs/calibration.md). The profile is kept in the prepared-map
 cache under the map's key, and as a small YAML beside the map (`localizer.calibrate_io`).
@@ -43,8 +44,9 @@ from .prepared import PreparedMap
 from .scans import LaserScan
 from .settings import Settings
 
-#: Profile format version, bumped when its fields change meaning.
-PROFILE_VERSION = 1
+#: Profile format version, bumped when its fields change meaning (2: the spread from the
+#: 95th percentile, `min_p1` kept; a version-1 file is read with today's margin and p1 floor).
+PROFILE_VERSION = 2
 #: Scans measured at their true pose (spread evenly over the log).
 DEFAULT_SCANS = 200
 #: Scans of those localized globally, for the probability temper.
@@ -57,12 +59,16 @@ LABEL_SIGMA = (0.02, 0.02, math.radians(0.2))
 CHI2_3_95 = 7.814727903251178
 #: Quantile levels kept of each measure.
 LEVELS = (0.005, 0.01, 0.05, 0.1, 0.5, 0.9, 0.95, 0.99, 0.995)
-#: The tail that sets each measure's spread (median to this quantile) and the ellipses' bound.
-TAIL = 0.99
+#: The quantile that sets each measure's spread: median to it, times `SPREAD_SCALE`, where
+#: a normal tail puts the 99th percentile. Not the 99th itself: of a few hundred scans it
+#: rests on two or three, often label noise, and a map with two stray scans lost most of
+#: its power to flag a scan from elsewhere (measured: `globloc bench --calibrated`).
+SPREAD_TAIL = 0.95
+SPREAD_SCALE = 2.3263478740408408 / 1.6448536269514722  # z(0.99) / z(0.95)
 #: Not consistent when `MapProfile.score` exceeds this: the sum of the measures' excesses
 #: over the median, in spreads. One constant for every map, chosen on the shared logs and
 #: checked leave-one-building-out (`globloc bench --calibrated`).
-MARGIN = 2.4
+MARGIN = 3.0
 #: The measures the consistency score sums, and whether more is worse.
 SCORED = (("misfit", True), ("see_through", True), ("inliers", False))
 #: Least spreads, so that a map whose scans all fit alike still allows ordinary noise.
@@ -70,8 +76,11 @@ MIN_SPREAD = {"misfit": 0.08, "inliers": 0.05, "see_through": 0.02, "sigma_xy": 
 #: The most the probabilities are tempered (a share of the default effective points): a
 #: temper fitted on a few dozen global answers with one miss would otherwise flatten them.
 MIN_TEMPER = 0.2
-#: Ambiguous when the calibrated p1 is below this.
-MIN_P1 = 0.8
+#: Ambiguous when the calibrated p1 is below this: the level the verdicts promise (an
+#: unflagged answer with p1 >= 0.95 is right at least 98% of the time); a scan from another
+#: building that fits one place a little better than the next lands below it (chosen on
+#: the shared logs, checked leave-one-building-out by `globloc bench --calibrated`).
+MIN_P1 = 0.95
 #: A match of the global answer to the logged pose [m, rad] (the bench's rule).
 RIGHT_M = 0.25
 RIGHT_YAW = math.radians(3.0)
@@ -134,13 +143,16 @@ class MapProfile:
     n_global: int
     global_right: int
     margin: float = MARGIN
+    min_p1: float = MIN_P1
     version: int = PROFILE_VERSION
 
     def spread(self, name: str, worse_up: bool = True) -> float:
-        """Measure ``name``'s spread over the map's own scans: median to the `TAIL` quantile (at least `MIN_SPREAD`)."""
+        """Measure ``name``'s spread over the map's own scans: median to the `SPREAD_TAIL` quantile,
+        times `SPREAD_SCALE` (at least `MIN_SPREAD`).
+        """
         q: Quantiles = getattr(self, name)
-        tail = q.at(TAIL if worse_up else 1.0 - TAIL)
-        return max(abs(tail - q.at(0.5)), MIN_SPREAD[name])
+        tail = q.at(SPREAD_TAIL if worse_up else 1.0 - SPREAD_TAIL)
+        return max(abs(tail - q.at(0.5)) * SPREAD_SCALE, MIN_SPREAD[name])
 
     def excess(self, name: str, value: float, worse_up: bool = True) -> float:
         """How far ``value`` lies beyond the map's own median, the worse way, in spreads (>= 0)."""
@@ -174,14 +186,15 @@ class MapProfile:
             f"fit at the true pose: misfit median {m.at(0.5):.2f}, p99 {m.at(0.99):.2f}, p99.5 {m.at(0.995):.2f}; "
             f"inliers median {i.at(0.5):.2f}, p1 {i.at(0.01):.2f}; see-through median {t.at(0.5):.1%}, "
             f"p99 {t.at(0.99):.1%}",
-            f"not consistent when the excesses over the median, in spreads (median to p99 of the map's own "
-            f"scans), sum past {self.margin:g}: alone, misfit above {self.upper('misfit'):.2f}, inliers below "
+            f"not consistent when the excesses over the median, in spreads (median to p95 of the map's own "
+            f"scans, ×{SPREAD_SCALE:.2f}), sum past {self.margin:g}: alone, misfit above "
+            f"{self.upper('misfit'):.2f}, inliers below "
             f"{self.lower('inliers'):.2f}, see-through above {self.upper('see_through'):.1%}",
             f"covariance: κ × {self.kappa_scale:.2f} from the NEES against the log's poses "
             f"(median NEES {self.nees.at(0.5):.2f}, {self.in95:.0%} inside the 95% ellipsoid)",
             f"probabilities: tempered to {self.effective_points:.1f} independent points per scan "
             f"({self.global_right} of {self.n_global} scans localized globally were right); "
-            f"ambiguous below p1 {MIN_P1:g}",
+            f"ambiguous below p1 {self.min_p1:g}",
         ])
 
     def to_dict(self) -> dict[str, object]:

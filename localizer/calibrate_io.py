@@ -25,7 +25,7 @@ import yaml
 
 from ._yaml import load_document
 from .cache import MapCache
-from .calibrate import MARGIN, PROFILE_VERSION, MapProfile, Quantiles
+from .calibrate import MARGIN, MIN_P1, PROFILE_VERSION, MapProfile, Quantiles
 from .errors import LocalizerError
 from .fileio import Guard, atomic_write, is_file, read_limited
 from .prepared import PreparedMap
@@ -84,7 +84,8 @@ class Calibration:
         if p is not None:
             out.update(source=p.source, n_used=p.n_used, kappa_scale=p.kappa_scale,
                        effective_points=p.effective_points, max_misfit=p.upper("misfit"),
-                       min_inliers=p.lower("inliers"), max_see_through=p.upper("see_through"))
+                       min_inliers=p.lower("inliers"), max_see_through=p.upper("see_through"),
+                       margin=p.margin, min_p1=p.min_p1)
         return out
 
 
@@ -120,13 +121,16 @@ def profile_from_dict(doc: Any, where: str) -> MapProfile:
     """A profile from the mapping `MapProfile.to_dict` gives; every field checked."""
     if not isinstance(doc, dict):
         raise ProfileError(f"{where}: not a globloc profile (a mapping of its fields expected)")
-    if doc.get("version") != PROFILE_VERSION:
-        raise ProfileError(f"{where}: profile version {doc.get('version')!r}, this globloc reads "
+    version = doc.get("version")
+    if version not in (1, PROFILE_VERSION):
+        raise ProfileError(f"{where}: profile version {version!r}, this globloc reads "
                            f"{PROFILE_VERSION}: calibrate the map again")
+    if version == 1:  # measured alike; its margin was for the spread from the 99th percentile
+        doc = {k: v for k, v in doc.items() if k not in ("margin", "version")}
     out: dict[str, Any] = {}
     for name, spec in MapProfile.__dataclass_fields__.items():
         if name not in doc:
-            if name in ("margin", "version"):
+            if name in ("margin", "min_p1", "version"):
                 continue
             raise ProfileError(f"{where}: profile has no '{name}'")
         value = doc[name]
@@ -150,8 +154,10 @@ def profile_from_dict(doc: Any, where: str) -> MapProfile:
                 raise ProfileError(f"{where}: {name} must map reasons to counts")
             out[name] = dict(value)
     out.setdefault("margin", MARGIN)  # a profile written before the margin was kept: the global one
-    if not (0.0 < out["kappa_scale"] < 1e6 and 0.0 < out["effective_points"] < 1e6 and 0.0 <= out["margin"] < 100):
-        raise ProfileError(f"{where}: kappa_scale, effective_points or margin out of range")
+    out.setdefault("min_p1", MIN_P1)
+    if not (0.0 < out["kappa_scale"] < 1e6 and 0.0 < out["effective_points"] < 1e6 and 0.0 <= out["margin"] < 100
+            and 0.0 <= out["min_p1"] <= 1.0):
+        raise ProfileError(f"{where}: kappa_scale, effective_points, margin or min_p1 out of range")
     return MapProfile(**out)
 
 

@@ -19,7 +19,8 @@ misfit, see-through and inlier shares together lie too far beyond those of the m
 scans (`MapProfile.score`: the excesses over the median in units of the map's own spread,
 summed, against its margin); the reason is named after the worst of them; a best pose is
 poorly constrained when its 1σ exceeds both the global bound and the map's own; and the
-result is ambiguous also when its calibrated p1 is below `localizer.calibrate.MIN_P1`.
+result is ambiguous also when its calibrated p1 is below the profile's ``min_p1``
+(`localizer.calibrate.MIN_P1`).
 """
 
 from __future__ import annotations
@@ -46,16 +47,14 @@ def ambiguity_reasons(
     reasons: list[Reason] = []
     max_xy, max_yaw = config.max_sigma_xy, config.max_sigma_yaw
     if profile is not None:
-        from .calibrate import MIN_P1
-
         max_xy = max(max_xy, profile.upper("sigma_xy"))
         max_yaw = max(max_yaw, profile.upper("sigma_yaw"))
-        if len(probs) and float(probs[0]) < MIN_P1 and not (len(probs) >= 2 and
+        if len(probs) and float(probs[0]) < profile.min_p1 and not (len(probs) >= 2 and
                                                               probs[1] / probs[0] >= config.ambiguity_ratio):
             reasons.append(Reason(
                 "low_probability",
                 f"candidate #1 has p {float(probs[0]):.2f} by this map's calibrated probabilities, below "
-                f"{MIN_P1:g}: check the candidates before you choose",
+                f"{profile.min_p1:g}: check the candidates before you choose",
             ))
     if len(probs) >= 2:
         second = float(probs[1] / probs[0])

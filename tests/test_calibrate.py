@@ -125,7 +125,9 @@ def _profile(**kw) -> MapProfile:
 def test_the_verdicts_read_the_map_s_own_distribution():
     profile = _profile()
     config = HypothesisConfig()
-    spread = profile.misfit.at(0.99) - 0.3
+    from localizer.calibrate import SPREAD_SCALE, SPREAD_TAIL
+
+    spread = (profile.misfit.at(SPREAD_TAIL) - 0.3) * SPREAD_SCALE
     assert profile.upper("misfit") == pytest.approx(0.3 + profile.margin * spread)
     assert profile.score(0.3 + 2 * spread, 0.01, 0.98)["misfit"] == pytest.approx(2.0)
     assert consistency_reasons(_candidate(), config, profile) == []
@@ -284,8 +286,9 @@ def test_calibrate_out_never_replaces_an_input_or_a_foreign_file(mapped, tmp_pat
 
 
 def test_a_profile_without_its_margin_takes_the_global_one(mapped, tmp_path):
-    """A profile file (or cache item) written before the margin was kept reads, it does not crash."""
-    from localizer.calibrate import MARGIN
+    """A profile file (or cache item) written before the margin was kept reads, it does not crash;
+    a version-1 file (its margin was for the 99th-percentile spread) takes today's margin and p1 floor."""
+    from localizer.calibrate import MARGIN, MIN_P1
 
     _, _, _, prepared, profile = mapped
     doc = profile.to_dict()
@@ -293,6 +296,14 @@ def test_a_profile_without_its_margin_takes_the_global_one(mapped, tmp_path):
     path = tmp_path / "old.globloc-profile.yaml"
     path.write_text("# globloc map profile: old\n" + json.dumps(doc))
     assert read_profile(path).margin == MARGIN
+    old = {k: v for k, v in profile.to_dict().items() if k != "min_p1"} | {"version": 1, "margin": 2.4}
+    path.write_text("# globloc map profile: old\n" + json.dumps(old))
+    back = read_profile(path)
+    assert (back.margin, back.min_p1, back.version) == (MARGIN, MIN_P1, 2) and back.misfit == profile.misfit
+    bad = profile.to_dict() | {"min_p1": 1.5}
+    path.write_text(json.dumps(bad))
+    with pytest.raises(ProfileError, match="min_p1"):
+        read_profile(path)
     cache = MapCache(tmp_path / "cache")
     blob = json.dumps({"version": doc["version"]}).encode()  # a cached item missing most fields: no profile
     assert cache.save(prepared.key, "profile", {"json": np.frombuffer(blob, np.uint8)})

@@ -10,9 +10,15 @@ another log's map; they should come out ``consistent: false``.
 
 Per building: top-1, right answers flagged, confidently wrong, cross pairs flagged, the
 share of the right answers' errors inside the 95% ellipsoid, and a pooled reliability
-table (p1 in bins against the share right). The one constant still global, the margin
-(`localizer.calibrate.MARGIN`), is also chosen leave-one-building-out: for each building,
-the margin that the other buildings pick, scored on it.
+table (p1 in bins against the share right). The constants still global, the margin
+(`localizer.calibrate.MARGIN`) and the p1 floor (`localizer.calibrate.MIN_P1`), are also
+chosen leave-one-building-out: for each building, the value that the other buildings
+pick, scored on it.
+
+Held-out drives: spans of 2-5 m of consecutive odd scans (`localizer.bench.drives`),
+localized as a drive with the log's odometry and with it perturbed (2 % scale, 1°/m),
+before and after the profile: right, right but flagged not consistent (the map's own
+noise), confidently wrong.
 """
 
 from __future__ import annotations
@@ -28,7 +34,8 @@ from typing import Any
 import numpy as np
 
 from ..api import localize
-from ..calibrate import CHI2_3_95, DEFAULT_GLOBAL, LABEL_SIGMA, MapProfile, calibrate_map, rescore
+from ..calibrate import CHI2_3_95, DEFAULT_GLOBAL, LABEL_SIGMA, MARGIN, MIN_P1, MapProfile, calibrate_map, rescore
+from ..drive import DriveError
 from ..hypotheses import Hypotheses, angle_diff
 from ..model import scan_points
 from ..prepared import PreparedMap, prepare
@@ -36,11 +43,14 @@ from ..scans import LaserScan
 from ..search import local_refine
 from ..settings import Settings
 from .core import LABEL_NOISE_M, LABEL_NOISE_YAW, _close, building_name, log_scans_and_map
+from .drives import NOISE, _spans, perturb_odometry
 
 #: p1 bins of the reliability table.
 BINS = (0.0, 0.5, 0.8, 0.9, 0.95, 0.99, 1.0000001)
 #: Margins the leave-one-building-out check chooses from.
-MARGINS = (1.5, 1.8, 2.0, 2.2, 2.4, 2.6, 2.8, 3.0, 3.5)
+MARGINS = (2.0, 2.4, 2.6, 2.8, 3.0, 3.2, 3.5, 4.0)
+#: p1 floors the leave-one-building-out check chooses from.
+MIN_P1S = (0.5, 0.8, 0.9, 0.95, 0.99)
 #: The most right answers a margin may flag (the issue's target).
 MAX_RIGHT_FLAGGED = 0.04
 
@@ -131,6 +141,71 @@ def reliability(queries: Sequence[Query], judged: Sequence[Hypotheses]) -> list[
 
 
 @dataclass
+class DriveQuery:
+    """One held-out drive (``way``: ``drive`` with the log's odometry, ``noisy`` perturbed)."""
+
+    building: str
+    way: str
+    first_index: int
+    truth: tuple[float, float, float]
+    hyps: Hypotheses | None  # None: refused
+
+    def outcome(self, h: Hypotheses | None) -> str:
+        """``right``, ``right-noise`` (flagged not consistent), ``right-flagged``, ``wrong`` (trusted),
+        ``wrong-flagged`` or ``refused``.
+        """
+        if h is None:
+            return "refused"
+        if _close(h.best.pose, self.truth):
+            return "right" if h.trusted else ("right-noise" if not h.consistent else "right-flagged")
+        return "wrong" if h.trusted else "wrong-flagged"
+
+
+def drive_queries(site: Site, n_drives: int, rng: np.random.Generator, settings: Settings) -> list[DriveQuery]:
+    """``n_drives`` spans of the site's odd scans, each as a drive and with perturbed odometry."""
+    odd = site.scans[1::2]
+    out = []
+    for first, last, _ in _spans(odd, n_drives, rng):
+        span = odd[first:last + 1]
+        truth = span[-1].reference_pose
+        assert truth is not None
+        for way, these in (("drive", span), ("noisy", perturb_odometry(span, *NOISE))):
+            try:
+                hyps: Hypotheses | None = localize(site.prepared, these, settings, T_base_lidar=these[-1].T_base_lidar,
+                                                   profile=None)
+            except DriveError:
+                hyps = None
+            out.append(DriveQuery(site.name, way, 2 * first + 1, truth, hyps))
+    return out
+
+
+def drive_rows(drives: Sequence[DriveQuery], profiles: dict[str, MapProfile],
+               settings: Settings) -> list[dict[str, Any]]:
+    """Per building (and all), before and after: the drives' outcomes counted."""
+    rows = []
+    for name in [*dict.fromkeys(d.building for d in drives), "all"]:
+        mine = [d for d in drives if name in ("all", d.building)]
+        for label in ("before", "after"):
+            counts = {"drives": len(mine), "right": 0, "right-noise": 0, "right-flagged": 0, "wrong": 0,
+                      "wrong-flagged": 0, "refused": 0}
+            for d in mine:
+                h = d.hyps if label == "before" or d.hyps is None else rescore(d.hyps, profiles[d.building], settings)
+                counts[d.outcome(h)] += 1
+            rows.append({"building": name, "when": label, **counts})
+    return rows
+
+
+def format_drive_rows(rows: Sequence[dict[str, Any]]) -> str:
+    """The held-out drives' table."""
+    lines = ["| building | when | drives | right | right, flagged not consistent | right, flagged otherwise "
+             "| confidently wrong | wrong, flagged | refused |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['building']} | {r['when']} | {r['drives']} | {r['right']} | {r['right-noise']} | "
+                     f"{r['right-flagged']} | {r['wrong']} | {r['wrong-flagged']} | {r['refused']} |")
+    return "\n".join(lines)
+
+
+@dataclass
 class Site:
     """One building: its map, its profile, its queries."""
 
@@ -142,7 +217,7 @@ class Site:
 
 def run_calibrated(
     logs: Sequence[Path], n_cases: int = 20, n_cross: int = 10, seed: int = 0, settings: Settings | None = None,
-    n_calibrate: int = 200, echo: Callable[[str], object] | None = print,
+    n_calibrate: int = 200, echo: Callable[[str], object] | None = print, n_drives: int = 0,
 ) -> tuple[str, dict[str, Any]]:
     """The before/after tables of every log (see the module docstring)."""
     settings = settings or Settings()
@@ -177,6 +252,7 @@ def run_calibrated(
             scan = other.scans[1::2][int(rng.integers(len(other.scans) // 2))]
             hyps = localize(site.prepared, [scan], settings, T_base_lidar=scan.T_base_lidar, profile=None)
             queries.append(Query(site.name, "cross", k, (0.0, 0.0, 0.0), False, hyps, other.name))
+    drives = [d for site in sites for d in drive_queries(site, n_drives, rng, settings)] if n_drives else []
     profiles = {s.name: s.profile for s in sites}
     before = [q.hyps for q in queries]
     after = [rescore(q.hyps, profiles[q.building], settings) for q in queries]
@@ -190,17 +266,24 @@ def run_calibrated(
         rows.append({"building": "all", "when": label, **score(queries, judged)})
     tables = {"before": reliability(queries, before), "after": reliability(queries, after)}
     lobo = leave_one_out(sites, queries, settings)
-    text = "\n\n".join([format_rows(rows), "reliability (p1 bins, own queries):\n" + format_reliability(tables),
-                        "leave-one-building-out margin:\n" + format_lobo(lobo)])
-    doc = {"rows": rows, "reliability": tables, "lobo": lobo,
+    lobo_p1 = leave_one_out_p1(sites, queries, settings)
+    parts = [format_rows(rows), "reliability (p1 bins, own queries):\n" + format_reliability(tables),
+             "leave-one-building-out margin:\n" + format_lobo(lobo),
+             "leave-one-building-out p1 floor:\n" + format_lobo_p1(lobo_p1)]
+    d_rows = drive_rows(drives, profiles, settings)
+    if drives:
+        parts.append("held-out drives (log odometry and perturbed):\n" + format_drive_rows(d_rows))
+    text = "\n\n".join(parts)
+    doc = {"rows": rows, "reliability": tables, "lobo": lobo, "lobo_p1": lobo_p1, "drives": d_rows,
            "profiles": {s.name: s.profile.to_dict() for s in sites},
            "queries": [q.to_dict(b, a) for q, b, a in zip(queries, before, after, strict=True)]}
     return text, doc
 
 
 def _with_margin(queries: Sequence[Query], profiles: dict[str, MapProfile], margin: float,
-                 settings: Settings) -> list[Hypotheses]:
-    return [rescore(q.hyps, dataclasses.replace(profiles[q.building], margin=margin), settings) for q in queries]
+                 settings: Settings, min_p1: float = MIN_P1) -> list[Hypotheses]:
+    return [rescore(q.hyps, dataclasses.replace(profiles[q.building], margin=margin, min_p1=min_p1), settings)
+            for q in queries]
 
 
 def leave_one_out(sites: Sequence[Site], queries: Sequence[Query], settings: Settings) -> list[dict[str, Any]]:
@@ -223,6 +306,38 @@ def leave_one_out(sites: Sequence[Site], queries: Sequence[Query], settings: Set
         r = score([queries[k] for k in mine], [by_margin[chosen][k] for k in mine])
         out.append({"building": site.name, "margin": chosen, **r})
     return out
+
+
+def leave_one_out_p1(sites: Sequence[Site], queries: Sequence[Query], settings: Settings) -> list[dict[str, Any]]:
+    """For each building, the p1 floor the others choose (fewest confidently wrong with at most
+    `MAX_RIGHT_FLAGGED` right answers flagged, then the fewest right flagged), scored on it.
+    """
+    profiles = {s.name: s.profile for s in sites}
+    by_p1 = {p: _with_margin(queries, profiles, MARGIN, settings, p) for p in MIN_P1S}
+    out = []
+    for site in sites:
+        rest = [k for k, q in enumerate(queries) if q.building != site.name]
+        mine = [k for k, q in enumerate(queries) if q.building == site.name]
+
+        def rank(p: float, rest: list[int] = rest) -> tuple[bool, int, float]:
+            r = score([queries[k] for k in rest], [by_p1[p][k] for k in rest])
+            share = r["right_flagged"] / max(r["top1"], 1)
+            return (share <= MAX_RIGHT_FLAGGED, -r["confidently_wrong"], -share)
+
+        chosen = max(MIN_P1S, key=rank)
+        r = score([queries[k] for k in mine], [by_p1[chosen][k] for k in mine])
+        out.append({"building": site.name, "min_p1": chosen, **r})
+    return out
+
+
+def format_lobo_p1(rows: Sequence[dict[str, Any]]) -> str:
+    """The leave-one-building-out table of the p1 floor."""
+    lines = ["| held-out building | p1 floor chosen by the others | right flagged | confidently wrong |",
+             "|---|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['building']} | {r['min_p1']:g} | {_pct(r['right_flagged'], r['top1'])} | "
+                     f"{r['confidently_wrong']} |")
+    return "\n".join(lines)
 
 
 def _pct(n: float, d: float) -> str:
