@@ -6,6 +6,10 @@ scan from another building fits well enough to pass. Every map was built from a 
 scans with the poses SLAM gave them, and that log shows how well *this* map's own scans
 fit it. `calibrate_map` measures, on a few hundred scans spread over the log:
 
+- the walls its own scans see through (glass, doors open while it was mapped): the wall
+  cells that beams of at least `MIN_SEEN` scans at their logged poses cross before their
+  endpoint; a beam through one of them is not counted as seeing through walls
+  (`MapProfile.fit`), on the map's own scans as on a query;
 - the fit at the true pose (each scan settled from its logged pose by the same local
   refinement a clicked guess gets): misfit, inlier share, see-through share, and the
   1σ of the calibrated covariance, as quantiles (`Quantiles`);
@@ -29,18 +33,24 @@ cache under the map's key, and as a small YAML beside the map (`localizer.calibr
 
 from __future__ import annotations
 
+import base64
 import dataclasses
+import functools
 import math
+import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._types import FloatArray
+from . import frames
+from ._types import FloatArray, IntArray
 from .errors import LocalizerError
 from .geometry import Pose
-from .hypotheses import Hypotheses, angle_diff, probabilities
+from .hypotheses import Candidate, Hypotheses, angle_diff, probabilities
+from .model import scan_points
 from .prepared import PreparedMap
+from .rank import RayRanker
 from .scans import LaserScan
 from .settings import Settings
 
@@ -57,6 +67,11 @@ SETTLE_YAW = math.radians(2.5)
 #: The SLAM poses' own error, added to Σ in the NEES (as `globloc bench --variants` does).
 LABEL_SIGMA = (0.02, 0.02, math.radians(0.2))
 CHI2_3_95 = 7.814727903251178
+#: Scans of the log (spread over it) whose beams at their logged poses find the walls the
+#: map's own scans see through, and how many distinct scans must cross a wall cell for it
+#: to count: two, so that one scan with a wrong pose cannot make walls transparent.
+MASK_SCANS = 2000
+MIN_SEEN = 2
 #: Quantile levels kept of each measure.
 LEVELS = (0.005, 0.01, 0.05, 0.1, 0.5, 0.9, 0.95, 0.99, 0.995)
 #: The quantile that sets each measure's spread: median to it, times `SPREAD_SCALE`, where
@@ -124,6 +139,9 @@ class MapProfile:
     nees : the NEES quantiles after that scale; ``in95`` the share inside the 95% ellipsoid.
     effective_points : the tempered independent observations per scan, for probabilities.
     n_global, global_right : scans localized globally for the temper, and how many right.
+    margin, min_p1 : the consistency margin and the p1 floor the verdicts use.
+    transparent : the wall cells (flat indices, row-major, image order) that the map's own
+        scans see through, sorted.
     """
 
     map_hash: str
@@ -144,7 +162,18 @@ class MapProfile:
     global_right: int
     margin: float = MARGIN
     min_p1: float = MIN_P1
+    transparent: tuple[int, ...] = ()
     version: int = PROFILE_VERSION
+
+    @functools.cached_property
+    def _transparent(self) -> IntArray:
+        return np.asarray(self.transparent, dtype=np.int64)
+
+    def fit(self, candidate: Candidate) -> tuple[float, float, float]:
+        """``(misfit, see_through, inliers)`` of ``candidate`` as this map judges them: beams
+        through the walls its own scans see through (`transparent`) are not counted.
+        """
+        return seen_fit(candidate, self._transparent)
 
     def spread(self, name: str, worse_up: bool = True) -> float:
         """Measure ``name``'s spread over the map's own scans: median to the `SPREAD_TAIL` quantile,
@@ -190,6 +219,8 @@ class MapProfile:
             f"scans, ×{SPREAD_SCALE:.2f}), sum past {self.margin:g}: alone, misfit above "
             f"{self.upper('misfit'):.2f}, inliers below "
             f"{self.lower('inliers'):.2f}, see-through above {self.upper('see_through'):.1%}",
+            f"walls its own scans see through (glass, open doors): {len(self.transparent)} cells, not counted "
+            "as seeing through walls",
             f"covariance: κ × {self.kappa_scale:.2f} from the NEES against the log's poses "
             f"(median NEES {self.nees.at(0.5):.2f}, {self.in95:.0%} inside the 95% ellipsoid)",
             f"probabilities: tempered to {self.effective_points:.1f} independent points per scan "
@@ -202,9 +233,78 @@ class MapProfile:
         out: dict[str, object] = {}
         for name in self.__dataclass_fields__:
             value = getattr(self, name)
-            out[name] = {"levels": list(value.levels), "values": list(value.values)} if isinstance(
-                value, Quantiles) else value
+            if isinstance(value, Quantiles):
+                value = {"levels": list(value.levels), "values": list(value.values)}
+            elif name == "transparent":
+                value = pack_cells(self._transparent)
+            out[name] = value
         return out
+
+
+#: The most transparent wall cells a profile may hold (a few thousand on real maps).
+MAX_TRANSPARENT = 2_000_000
+
+
+def pack_cells(cells: IntArray) -> str:
+    """Sorted flat cell indices as short text: their gaps as little-endian uint32, zlib, base64."""
+    gaps = np.diff(np.concatenate([[0], np.asarray(cells, np.int64)])).astype("<u4")
+    return base64.b64encode(zlib.compress(gaps.tobytes(), 9)).decode("ascii")
+
+
+def unpack_cells(text: str) -> tuple[int, ...]:
+    """`pack_cells`'s text back, checked: at most `MAX_TRANSPARENT` strictly rising indices.
+
+    Raises ValueError (one line) on anything else, before inflating more than that.
+    """
+    if not isinstance(text, str) or len(text) > 4 * MAX_TRANSPARENT:
+        raise ValueError("transparent cells must be a short base64 text")
+    try:
+        packed = base64.b64decode(text.encode("ascii"), validate=True)
+        inflate = zlib.decompressobj()
+        raw = inflate.decompress(packed, 4 * MAX_TRANSPARENT)
+    except (ValueError, zlib.error, UnicodeEncodeError):
+        raise ValueError("transparent cells are not base64 zlib text") from None
+    if inflate.unconsumed_tail or not inflate.eof or len(raw) % 4:
+        raise ValueError(f"transparent cells: more than {MAX_TRANSPARENT} or truncated")
+    gaps = np.frombuffer(raw, "<u4").astype(np.int64)
+    if len(gaps) > 1 and not np.all(gaps[1:] > 0):
+        raise ValueError("transparent cells must rise strictly")
+    return tuple(int(c) for c in np.cumsum(gaps))
+
+
+def seen_fit(candidate: Candidate, transparent: IntArray) -> tuple[float, float, float]:
+    """``(misfit, see_through, inliers)`` of ``candidate``, its beams through the walls in
+    ``transparent`` (sorted flat cell indices) counted as not seeing through.
+    """
+    beams, cells = candidate.beams, candidate.through_cells
+    if beams is None or not sum(beams) or cells is None or not len(transparent) or not len(cells):
+        return candidate.misfit, candidate.see_through, candidate.inlier_fraction
+    at = np.searchsorted(transparent, cells)
+    known = int(np.count_nonzero(transparent[np.minimum(at, len(transparent) - 1)] == cells))
+    through = (beams[1] - known) / sum(beams)
+    return candidate.inlier_rms + 1.5 * through, through, candidate.inlier_fraction
+
+
+def transparent_walls(
+    prepared: PreparedMap, scans: Sequence[LaserScan], settings: Settings, picks: Sequence[int]
+) -> tuple[int, ...]:
+    """The wall cells that beams of at least `MIN_SEEN` of ``scans[picks]`` see through at their logged poses."""
+    ranker = RayRanker(prepared, settings.model, settings.rank)
+    found: list[IntArray] = []
+    for n, k in enumerate(picks):
+        scan = scans[k]
+        pose = frames.poses_map_to_grid(prepared.frame, np.array([scan.reference_pose], dtype=np.float64))[0]
+        try:
+            points = scan_points([scan], settings.model, scan.T_base_lidar)
+        except LocalizerError:  # a scan with no valid range says nothing
+            continue
+        cells = np.unique(ranker.through_cells(points, (float(pose[0]), float(pose[1]), float(pose[2]))))
+        found.append(np.stack([np.full(len(cells), n, np.int64), cells], axis=1))
+    if not found:
+        return ()
+    pairs = np.concatenate(found)
+    cells, seen = np.unique(pairs[:, 1], return_counts=True)  # each scan counted once per cell above
+    return tuple(int(c) for c in cells[seen >= MIN_SEEN])
 
 
 @dataclass
@@ -247,6 +347,10 @@ def calibrate_map(
             "(a CARMEN log's corrected FLASER/ROBOTLASER1 poses; a bag's /tf map -> base is not read yet)")
     left_out = {"without a pose": len(scans) - len(posed), "label noise (the map moves them)": 0,
                 "no fit": 0}
+    transparent = transparent_walls(prepared, scans, settings, [posed[i] for i in spread_picks(len(posed), MASK_SCANS)])
+    seen = np.asarray(transparent, dtype=np.int64)
+    if progress is not None:
+        progress(0.05)
     picks = [posed[i] for i in spread_picks(len(posed), n_scans)]
     got = _Measured()
     kept: list[int] = []
@@ -262,9 +366,10 @@ def calibrate_map(
             left_out["no fit"] += 1
             continue
         kept.append(k)
-        got.misfit.append(at_truth.misfit)
-        got.inliers.append(at_truth.inlier_fraction)
-        got.see_through.append(at_truth.see_through)
+        misfit, through, inliers = seen_fit(at_truth, seen)
+        got.misfit.append(misfit)
+        got.inliers.append(inliers)
+        got.see_through.append(through)
         cov = np.asarray(at_truth.covariance)
         got.sigma_xy.append(math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0)))
         got.sigma_yaw.append(math.sqrt(max(float(cov[2, 2]), 0.0)))
@@ -272,7 +377,7 @@ def calibrate_map(
         err = np.array([settled[0] - truth[0], settled[1] - truth[1], float(angle_diff(settled[2], truth[2]))])
         got.nees_parts.append((err, cov))
         if progress is not None:
-            progress(0.8 * (n + 1) / len(picks))
+            progress(0.05 + 0.75 * (n + 1) / len(picks))
     if len(kept) < 10:
         raise LocalizerError(f"{source}: only {len(kept)} scans fit the map at their logged poses "
                              "(is this the log that built this map, and the lidar mounted as set?)")
@@ -298,7 +403,7 @@ def calibrate_map(
         sigma_yaw=Quantiles.of([s * math.sqrt(scale) for s in got.sigma_yaw]),
         kappa_scale=scale, nees=Quantiles.of(nees), in95=float(np.mean([v <= CHI2_3_95 for v in nees])) if nees
         else math.nan, effective_points=neff, n_global=len(outcomes),
-        global_right=sum(r == 0 for _, r, _ in outcomes),
+        global_right=sum(r == 0 for _, r, _ in outcomes), transparent=transparent,
     )
 
 
@@ -376,7 +481,7 @@ def rescore(hyps: Hypotheses, profile: MapProfile | None, settings: Settings | N
     flat = any(r.code == "flat" for r in hyps.ambiguity_reasons)
     h = settings.hypotheses
     why = verdicts.ambiguity_reasons(candidates, probs, flat, h, profile)
-    inconsistent = verdicts.consistency_reasons(candidates[0], h, profile)
+    inconsistent = verdicts.consistency_reasons(hyps.judged or candidates[0], h, profile)
     return dataclasses.replace(
         hyps, candidates=candidates, ambiguous=bool(why), ambiguity_note=" ".join(r.text for r in why),
         ambiguity_reasons=tuple(why), consistent=not inconsistent, consistency_reasons=tuple(inconsistent),

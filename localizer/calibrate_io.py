@@ -25,7 +25,7 @@ import yaml
 
 from ._yaml import load_document
 from .cache import MapCache
-from .calibrate import MARGIN, MIN_P1, PROFILE_VERSION, MapProfile, Quantiles
+from .calibrate import MARGIN, MIN_P1, PROFILE_VERSION, MapProfile, Quantiles, unpack_cells
 from .errors import LocalizerError
 from .fileio import Guard, atomic_write, is_file, read_limited
 from .prepared import PreparedMap
@@ -85,7 +85,7 @@ class Calibration:
             out.update(source=p.source, n_used=p.n_used, kappa_scale=p.kappa_scale,
                        effective_points=p.effective_points, max_misfit=p.upper("misfit"),
                        min_inliers=p.lower("inliers"), max_see_through=p.upper("see_through"),
-                       margin=p.margin, min_p1=p.min_p1)
+                       margin=p.margin, min_p1=p.min_p1, transparent_cells=len(p.transparent))
         return out
 
 
@@ -130,7 +130,7 @@ def profile_from_dict(doc: Any, where: str) -> MapProfile:
     out: dict[str, Any] = {}
     for name, spec in MapProfile.__dataclass_fields__.items():
         if name not in doc:
-            if name in ("margin", "min_p1", "version"):
+            if name in ("margin", "min_p1", "transparent", "version"):
                 continue
             raise ProfileError(f"{where}: profile has no '{name}'")
         value = doc[name]
@@ -147,6 +147,11 @@ def profile_from_dict(doc: Any, where: str) -> MapProfile:
             out[name] = value
         elif kind == "float":
             out[name] = _number(value, f"{where}: {name}", finite=name != "in95")
+        elif name == "transparent":
+            try:
+                out[name] = unpack_cells(value)
+            except ValueError as err:
+                raise ProfileError(f"{where}: {err}") from None
         elif kind == "dict[str, int]":
             if not isinstance(value, dict) or len(value) > 20 or not all(
                     isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool) and v >= 0

@@ -124,6 +124,9 @@ class Candidate:
     beams : beams per class ``(inlier, through, free, unknown)`` at the pose (the ray
         model's classes), or ``None`` when it did not run.
     inlier_rms : RMS of dᵢ/σᵢ over the inliers: how tightly they fit (`model.fit_quality`).
+    through_cells : the first wall each see-through beam crosses, as flat cell indices of
+        the map (`localizer.rank.RayRanker.through_cells`), or ``None``; a calibrated map
+        does not count the walls its own scans see through (`MapProfile.fit`).
     """
 
     pose: Pose
@@ -137,6 +140,7 @@ class Candidate:
     ranked_cost: float = math.nan
     beams: tuple[int, int, int, int] | None = None
     inlier_rms: float = math.nan
+    through_cells: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def see_through(self) -> float:
@@ -199,6 +203,8 @@ class Hypotheses:
     moved, stack : whether stacked scans disagree (`localizer.stack.StackCheck`).
     motion : the drive the scans were taken on (`localizer.drive.Drive`), ``None`` for a
         robot standing still; the poses are then those of its last scan.
+    judged : the fit the consistency verdict read: the best candidate, or for a drive its
+        last scan alone at the best pose (`localizer.api`); ``None``: the best candidate.
     certified : whether the search proved that #1 has the least ranked cost over the whole
         map (the branch and bound's pool covered it); not a verdict: a search that cannot
         prove it is still usually right, and the grid method never proves it.
@@ -218,6 +224,7 @@ class Hypotheses:
     certified: bool = False
     motion: Drive | None = None
     calibration: Calibration | None = None
+    judged: Candidate | None = None
 
     @property
     def consistency_note(self) -> str:

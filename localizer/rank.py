@@ -35,7 +35,7 @@ import numpy as np
 from ._types import AnyArray, FloatArray, IntArray
 from ._validate import check_int_range, check_non_negative, check_positive
 from .geometry import Pose
-from .kernels.ray import BEAM_FREE, BEAM_INLIER, BEAM_THROUGH, BEAM_UNKNOWN, _beam_classes, _ray_counts
+from .kernels.ray import BEAM_FREE, BEAM_INLIER, BEAM_THROUGH, BEAM_UNKNOWN, _beam_classes, _ray_counts, _through_cells
 from .model import ModelConfig, ScanPoints
 from .prepared import PreparedMap, map_cells
 
@@ -124,3 +124,15 @@ class RayRanker:
             points.xy[:, 1].copy(), np.ascontiguousarray(far2), float(self.config.see_through_m),
         )
         return out
+
+    def through_cells(self, points: ScanPoints, pose_grid: Pose) -> IntArray:
+        """The first wall each see-through beam crosses at one grid-frame pose, as flat cell
+        indices (row-major, image order), one per such beam; the other beams give none.
+        """
+        origins = points.ray_origins
+        out: IntArray = _through_cells(
+            self._cells(), float(self.prepared.field.resolution), float(pose_grid[0]), float(pose_grid[1]),
+            float(pose_grid[2]), origins[:, 0].copy(), origins[:, 1].copy(), points.xy[:, 0].copy(),
+            points.xy[:, 1].copy(), float(self.config.see_through_m),
+        )
+        return out[out >= 0]

@@ -137,16 +137,17 @@ def consistency_reasons(
 
 def _calibrated_consistency(best: Candidate, profile: MapProfile) -> list[Reason]:
     """`consistency_reasons` against the map's own scans' fit: one reason, named by the worst measure."""
-    parts = profile.score(best.misfit, best.see_through, best.inlier_fraction)
+    misfit, through, inliers = profile.fit(best)
+    parts = profile.score(misfit, through, inliers)
     total = sum(parts.values())
     if total <= profile.margin:
         return []
     worst = max(parts, key=lambda name: parts[name])
     code = {"misfit": "loose_fit", "see_through": "sees_through_walls", "inliers": "few_inliers"}[worst]
     words = []
-    for name, value, shown in (("misfit", best.misfit, f"misfit {best.misfit:.2f}"),
-                               ("see_through", best.see_through, f"{best.see_through:.0%} of beams through walls"),
-                               ("inliers", best.inlier_fraction, f"inliers {best.inlier_fraction:.0%}")):
+    for name, value, shown in (("misfit", misfit, f"misfit {misfit:.2f}"),
+                               ("see_through", through, f"{through:.0%} of beams through walls"),
+                               ("inliers", inliers, f"inliers {inliers:.0%}")):
         if parts[name] > 0 and math.isfinite(value):
             q = getattr(profile, name)
             share = q.share_below(value) if name != "inliers" else 1.0 - q.share_below(value)

@@ -77,14 +77,16 @@ def _class_at(cells, col, k):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, inline="always")
-def _crosses_wall(cells, res, ax, ay, ex, ey, skip):  # type: ignore[no-untyped-def]
-    """Whether segment (ax, ay) → (ex, ey), less its last ``skip`` metres, meets an occupied cell."""
+def _first_wall(cells, res, ax, ay, ex, ey, skip):  # type: ignore[no-untyped-def]
+    """The first occupied cell that segment (ax, ay) → (ex, ey), less its last ``skip`` metres,
+    meets, as a flat index ``row * n_cols + col`` in image order; -1 when it meets none.
+    """
     dx = ex - ax
     dy = ey - ay
     length = math.sqrt(dx * dx + dy * dy)
     stop = length - skip
     if stop <= 0.0:
-        return False
+        return -1
     ux = dx / length
     uy = dy / length
     col = int(math.floor(ax / res))
@@ -98,9 +100,10 @@ def _crosses_wall(cells, res, ax, ay, ex, ey, skip):  # type: ignore[no-untyped-
     dt_c = res / abs(ux) if ux != 0.0 else np.inf
     dt_k = res / abs(uy) if uy != 0.0 else np.inf
     t = 0.0
+    n_rows, n_cols = cells.shape
     while t < stop:
         if _class_at(cells, col, k) == 1:
-            return True
+            return (n_rows - 1 - k) * n_cols + col
         if t_c < t_k:
             t = t_c
             t_c += dt_c
@@ -109,7 +112,13 @@ def _crosses_wall(cells, res, ax, ay, ex, ey, skip):  # type: ignore[no-untyped-
             t = t_k
             t_k += dt_k
             k += step_k
-    return False
+    return -1
+
+
+@njit(cache=True, inline="always")
+def _crosses_wall(cells, res, ax, ay, ex, ey, skip):  # type: ignore[no-untyped-def]
+    """Whether segment (ax, ay) → (ex, ey), less its last ``skip`` metres, meets an occupied cell."""
+    return _first_wall(cells, res, ax, ay, ex, ey, skip) >= 0
 
 
 @njit(cache=True, inline="always")
@@ -164,4 +173,24 @@ def _beam_classes(field, cells, x, y, th, ox, oy, px, py, far2, skip):  # type: 
         ex = x + c * px[i] - s * py[i]
         ey = y + s * px[i] + c * py[i]
         out[i] = _beam_class(field, cells, ax, ay, ex, ey, far2[i], skip)
+    return out
+
+
+@njit(cache=True)
+def _through_cells(cells, res, x, y, th, ox, oy, px, py, skip):  # type: ignore[no-untyped-def]
+    """For every beam at one grid-frame pose, the first wall it sees through (`_first_wall`); (N,) int64.
+
+    -1 for a beam that sees through none: exactly the beams `_beam_class` calls BEAM_THROUGH
+    have an index here. A map's calibration learns which walls its own scans see through
+    (glass, doors open while it was mapped), and the verdicts then do not count them.
+    """
+    c = math.cos(th)
+    s = math.sin(th)
+    out = np.empty(px.shape[0], np.int64)
+    for i in range(px.shape[0]):
+        ax = x + c * ox[i] - s * oy[i]
+        ay = y + s * ox[i] + c * oy[i]
+        ex = x + c * px[i] - s * py[i]
+        ey = y + s * px[i] + c * py[i]
+        out[i] = _first_wall(cells, res, ax, ay, ex, ey, skip)
     return out
