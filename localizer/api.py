@@ -38,6 +38,7 @@ from .stack import check_stack
 if TYPE_CHECKING:
     from .calibrate import MapProfile
     from .calibrate_io import Calibration
+    from .scans.odom import MapPoses
 
 _log = logging.getLogger(__name__)
 
@@ -207,18 +208,25 @@ def calibrate(
     source: str = "<log>",
     cache: MapCache | None = None,
     progress: Callable[[float], object] | None = None,
+    map_poses: MapPoses | None = None,
+    track: bool = False,
 ) -> MapProfile:
     """Learn the map's profile from ``scans`` with their logged poses, and keep it in the cache.
 
     The GUI's "calibrate from a log" and ``globloc calibrate`` call this; ``progress(fraction)``
     is called as it goes. Later `localize` calls on the same map (by content) find the
     profile by themselves; `localizer.calibrate_io.write_profile` also writes it beside the map.
+    The poses are ``map_poses`` (a bag's, `localizer.scans.bag.read_map_poses`), else the
+    scans' own, else (or with ``track``) tracked on the map from their odometry
+    (`localizer.calibrate_poses`); the profile's ``source`` says which.
     """
     from .calibrate import calibrate_map
     from .calibrate_io import save_to_cache
+    from .calibrate_poses import posed_scans
 
     prepared = _prepared(map_, cache)
-    profile = calibrate_map(prepared, scans, settings, source=source, progress=progress)
+    posed = posed_scans(scans, prepared, settings, map_poses=map_poses, track=track, source=source)
+    profile = calibrate_map(prepared, posed.scans, settings, source=f"{source} ({posed.how})", progress=progress)
     keep = cache if cache is not None else prepared.cache
     if keep is not None:
         save_to_cache(keep, prepared, profile)

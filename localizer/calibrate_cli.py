@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from .errors import ConfigError, LocalizerError
+from .errors import ConfigError
 
 
 def add_calibrate_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -20,7 +20,10 @@ def add_calibrate_parser(sub: argparse._SubParsersAction) -> None:  # type: igno
                                            "(scans with the poses SLAM gave them)")
     cal.add_argument("--map", type=Path, required=True, help="map_server YAML")
     cal.add_argument("--log", type=Path, required=True,
-                     help="the mapping log: a CARMEN log with corrected poses (FLASER / ROBOTLASER1)")
+                     help="the mapping log: a CARMEN log (its corrected poses), a bag with /tf map -> base_link "
+                          "or /amcl_pose, or one with odometry only (the poses are then tracked on the map)")
+    cal.add_argument("--track", action="store_true",
+                     help="ignore the poses the log has and track them on the map from its odometry")
     cal.add_argument("--topic", default=None, help="LaserScan topic, for a bag")
     cal.add_argument("--out", type=Path, default=None, metavar="PROFILE.yaml",
                      help="also write the profile as YAML here, to commit with the map")
@@ -43,13 +46,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from .cache import MapCache
     from .calibrate import DEFAULT_GLOBAL, DEFAULT_SCANS, calibrate_map
     from .calibrate_io import beside, save_to_cache, write_profile
+    from .calibrate_poses import CARMEN, LOGGED, posed_scans
     from .cli import _OUT, _settings, apply_limit_args, input_files
     from .cli_output import _warn
     from .fileio import Guard, check_target, is_profile_yaml
     from .hypotheses import json_safe
     from .maps import load_map
     from .prepared import prepare
-    from .scans import read_scans
+    from .scans import Format, read_scans
+    from .scans.bag import read_map_poses
 
     apply_limit_args(args)
     n_scans = DEFAULT_SCANS if args.scans is None else args.scans
@@ -66,15 +71,14 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     for warning in read.warnings:
         _warn(warning)
     scans = list(read)
-    if not any(s.reference_pose is not None for s in scans):
-        odometry = any(s.odom_pose is not None for s in scans)
-        raise LocalizerError(
-            f"{args.log}: its scans carry no map pose{' (only odometry)' if odometry else ''}; calibrate needs the "
-            "poses SLAM gave them: a CARMEN log with corrected poses (a bag's /tf map -> base and odometry-only "
-            "logs are not supported yet)")
+    bag = read.format in (Format.BAG1, Format.DB3, Format.MCAP, Format.BAG_DIR)
+    map_poses = read_map_poses(args.log, [s.stamp for s in scans]) if bag and not args.track else None
     cache = None if args.no_cache else MapCache.default(quiet=True)
     prepared = prepare(grid, cache=cache)
-    profile = calibrate_map(prepared, scans, settings, source=args.log.name, n_scans=n_scans, n_global=n_global)
+    posed = posed_scans(scans, prepared, settings, map_poses=map_poses, track=args.track, source=str(args.log),
+                        logged=CARMEN if read.format is Format.CARMEN else LOGGED)
+    profile = calibrate_map(prepared, posed.scans, settings, source=f"{args.log.name} ({posed.how})",
+                            n_scans=n_scans, n_global=n_global)
     kept = []
     if cache is not None and save_to_cache(cache, prepared, profile):
         kept.append(f"the cache ({cache.folder(prepared.key)})")
@@ -82,9 +86,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         write_profile(target, profile, guard)
         kept.append(str(target))
     if args.json:
-        _OUT.print(json.dumps(json_safe({**profile.to_dict(), "kept": kept}), allow_nan=False))
+        _OUT.print(json.dumps(json_safe({**profile.to_dict(), "kept": kept, "poses": posed.to_dict()}),
+                              allow_nan=False))
     else:
+        _OUT.print(posed.note())
         _OUT.print(profile.summary())
+        if posed.tracked:
+            _OUT.print("covariance: the poses were tracked on this map by the refinement calibrate measures with, "
+                       "so the NEES against them says nothing of the covariance's scale: keep κ × 1 (calibrate "
+                       "from a log with SLAM's poses to learn it)")
         _OUT.print(f"kept in: {', '.join(kept) or 'nowhere (--no-cache and no --out)'}")
         if not args.beside:
             _OUT.print(f"to commit it with the map: globloc calibrate ... --beside (writes {beside(args.map)})")

@@ -234,7 +234,7 @@ def test_the_calibrate_command_learns_keeps_and_localize_reports_it(mapped, tmp_
     assert "calibrated from room.log" in out and "kept in:" in out and beside(map_path).is_file()
     assert main(["localize", "--map", str(map_path), "--scan", str(scan_path), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["calibration"]["calibrated"] and doc["calibration"]["source"] == "room.log"
+    assert doc["calibration"]["calibrated"] and doc["calibration"]["source"] == "room.log (CARMEN corrected poses)"
     beside(map_path).unlink()
     # still found: the cache keeps it by the map's content
     assert main(["localize", "--map", str(map_path), "--scan", str(scan_path), "--json"]) == 0

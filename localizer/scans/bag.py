@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path, PurePath
 from typing import TYPE_CHECKING, Any
 
@@ -27,7 +27,7 @@ from .bagio import _call, _field, _guarded, _number, _open_bag, header_stamp
 from .cloudbag import _read_clouds
 from .common import ScanRead, _count_mismatch, _make_scan
 from .laserscan import LaserScan
-from .odom import attach_odometry, read_odometry
+from .odom import MapPoses, attach_odometry, map_poses, read_odometry
 from .pointcloud import CloudConfig
 from .source import Format, Input, ScanBudget, ScanSource, _check_file, _check_size, open_input
 from .tf import _lidar_mount, _read_static_tf
@@ -84,6 +84,15 @@ def read_bag(source: ScanSource, topic: str | None = None, cloud: CloudConfig | 
     implies gives a warning too (the ranges are trusted).
     """
     return _read_bag(open_input(source), topic)
+
+
+def read_map_poses(source: ScanSource, stamps: Sequence[float]) -> MapPoses | None:
+    """The base's pose on the map at each of ``stamps`` as the bag recorded it (``/tf`` map → base,
+    else ``/amcl_pose``), or ``None`` when it has neither (`localizer.scans.odom.map_poses`).
+    """
+    inp = open_input(source)
+    with _bag_at(inp) as bag, _open_bag(bag, inp.label) as reader:
+        return map_poses(reader, _call(inp.label, bag, getattr, reader, "topics"), inp.label, bag, stamps)
 
 
 def list_scan_topics(source: ScanSource) -> list[str]:
