@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 from pathlib import Path
@@ -44,7 +45,7 @@ def loop(n: int, laps: float = 1.0) -> list[Pose]:
 def odometry(truth: list[Pose], scale: float = 1.02, yaw_bias: float = 0.003) -> list[Pose]:
     """Odometry that drifts: each true step a little long and turned a little, from `T_ODOM_MAP`."""
     odom = [compose(T_ODOM_MAP, truth[0])]
-    for a, b in zip(truth, truth[1:], strict=False):
+    for a, b in itertools.pairwise(truth):
         dx, dy, dth = compose(invert(a), b)
         odom.append(compose(odom[-1], (dx * scale, dy * scale, dth + yaw_bias)))
     return odom
@@ -99,6 +100,18 @@ def test_an_odometry_jump_loses_the_track_and_localizes_again(room, drive, monke
     assert max(errors) < 0.1 and sum(s.reference_pose is not None for s in posed.scans[40:]) >= 5
 
 
+def test_scans_that_fit_nowhere_lose_the_track_and_it_is_found_again(room, drive, monkeypatch):
+    _, prepared = room
+    truth, scans = drive
+    monkeypatch.setattr(calibrate_poses, "SETTLE_M", 0.7)
+    boxed = [dataclasses.replace(s, ranges=np.full(len(s.ranges), 0.4)) if 30 <= k < 40 else s
+             for k, s in enumerate(scans)]  # someone stood round the lidar for ten scans
+    posed = posed_scans(boxed, prepared)
+    assert posed.counts["track lost"] >= 1 and posed.counts["left out: settle rejected"] >= 3
+    assert posed.counts["placed by a global localization"] >= 2
+    assert max(_errors(truth, posed.scans)) < 0.1 and all(s.reference_pose is None for s in posed.scans[30:40])
+
+
 def test_the_logs_own_poses_come_first_unless_told_to_track(room, drive):
     _, prepared = room
     truth, scans = drive
@@ -134,6 +147,28 @@ def test_api_calibrate_says_the_poses_were_tracked(room, drive, monkeypatch):
     profile = calibrate(prepared, scans, source="room drive")
     assert profile.source == "room drive (tracked from odometry)"
     assert profile.kappa_scale == 1.0  # a tracked pose says nothing of the covariance's scale
+
+
+def test_calibrate_cli_tracks_a_carmen_log_with_track(tmp_path, room, drive, monkeypatch, capsys):
+    grid, _ = room
+    truth, _ = drive
+    lines = []
+    for k, (p, o) in enumerate(zip(truth, odometry(truth), strict=True)):
+        ranges = raycast(grid, p, n_beams=180, fov=math.pi, range_max=12.0, noise=0.01, seed=k).ranges
+        r = " ".join(f"{v:.3f}" if math.isfinite(v) else "81.91" for v in ranges)
+        lines.append(f"FLASER 180 {r} {p[0]} {p[1]} {p[2]} {o[0]} {o[1]} {o[2]} {k}.0 host {k}.0")
+    log = tmp_path / "drive.log"
+    log.write_text("\n".join(lines) + "\n")
+    map_path = save_map(grid, tmp_path / "room.yaml")
+    args = ["calibrate", "--map", str(map_path), "--log", str(log), "--scans", "10", "--global-scans", "2",
+            "--no-cache"]
+    assert main(args) == 0
+    assert "poses CARMEN corrected poses: 72 of 72" in capsys.readouterr().out
+    monkeypatch.setattr(calibrate_poses, "SETTLE_M", 0.7)
+    assert main([*args, "--track", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["source"] == "drive.log (tracked from odometry)" and doc["poses"]["tracked"]
+    assert doc["poses"]["posed"] >= 10 and doc["kappa_scale"] == 1.0
 
 
 # --- bags -------------------------------------------------------------------------------
@@ -266,6 +301,18 @@ def test_calibrate_cli_on_a_bag_with_scans_only_is_one_line(tmp_path, room, bag_
                  "--no-cache"]) == 2
     err = capsys.readouterr().err.strip()
     assert "no map pose and no odometry" in err and "\n" not in err
+
+
+def test_calibrate_cli_on_a_bag_with_nothing_in_it_is_one_line(tmp_path, room, capsys):
+    grid, _ = room
+    map_path = save_map(grid, tmp_path / "room.yaml")
+    ts = ros2_store()
+    with Writer2(tmp_path / "empty", version=9) as writer:
+        conn = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=ts)
+        writer.write(conn, 1, ts.serialize_cdr(ts.types["std_msgs/msg/String"](data="hi"), "std_msgs/msg/String"))
+    assert main(["calibrate", "--map", str(map_path), "--log", str(tmp_path / "empty"), "--no-cache"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no sensor_msgs/msg/LaserScan topic" in err and "\n" not in err
 
 
 NAN = math.nan
