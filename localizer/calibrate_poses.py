@@ -35,7 +35,7 @@ from .errors import LocalizerError
 from .geometry import Pose, compose, invert, wrap_angle
 from .prepared import PreparedMap
 from .scans import LaserScan
-from .scans.odom import MapPoses
+from .scans.odom import MAP_BEYOND_S, MAX_GAP_S, MapPoses
 from .settings import Settings
 
 #: The profile's source for each way the poses came (a bag's /tf and /amcl_pose name their links).
@@ -65,6 +65,8 @@ JUMP_SPEED = 3.0
 #: before the log is refused: its first scans do not fit the map).
 MAX_PLACES = 40
 FIRST_TRIES = 3
+#: Where a bag's map pose is looked for around a scan's time, in words (`localizer.scans.odom.map_poses`).
+MAX_GAP_HINT = f"{MAP_BEYOND_S:g} s of a link's first or last transform, and in no gap over {MAX_GAP_S:g} s"
 
 
 @dataclass(frozen=True)
@@ -117,9 +119,9 @@ def posed_scans(
     """``scans`` with their map poses: ``map_poses`` (a bag's), else their own, else tracked.
 
     ``track``: ignore the poses the log has and track them from odometry (to check the
-    tracking against them, or when they are not of this map); ``logged`` names the scans' own
-    poses (`CARMEN` for a CARMEN log). Raises `LocalizerError`
-    with a one-line reason when there is no way to pose them.
+    tracking against them, or when they are not of this map); ``logged`` names the scans'
+    own poses (`CARMEN` for a CARMEN log). Raises `LocalizerError` with a one-line reason
+    when there is no way to pose them.
     """
     settings = settings or Settings()
     if map_poses is not None and not track:
@@ -129,7 +131,7 @@ def posed_scans(
         missing = sum(p is None for p in map_poses.poses)
         if missing == len(scans):
             raise LocalizerError(f"{source}: {map_poses.source} covers none of the scans' times "
-                                 f"(none within {MAX_GAP_HINT})")
+                                 f"(a map pose is taken within {MAX_GAP_HINT})")
         return PosedScans(posed, map_poses.source, {"left out: no map pose at its time": missing})
     if not track and any(s.reference_pose is not None for s in scans):
         missing = sum(s.reference_pose is None for s in scans)
@@ -141,10 +143,6 @@ def posed_scans(
             "them (a CARMEN log's corrected poses, a bag's /tf map -> base_link or /amcl_pose) or odometry to "
             "track them on the map from")
     return _Tracker(bare, prepared, settings, source).run()
-
-
-#: How far a map pose is looked for around a scan's time, in words (`localizer.scans.odom`).
-MAX_GAP_HINT = "0.1 s beyond a link's ends, or in a gap over 0.5 s"
 
 
 class _Tracker:
@@ -221,7 +219,8 @@ class _Tracker:
                 counts["track lost"] += 1
                 anchor = None
         if not any(p is not None for p in self.poses):
-            raise LocalizerError(f"{self.source}: could not place the first scans on the map: {self.last_reason}")
+            why = self.last_reason or "no scan has both odometry and a valid beam"
+            raise LocalizerError(f"{self.source}: could not place the first scans on the map: {why}")
         posed = tuple(dataclasses.replace(s, reference_pose=p) for s, p in zip(self.scans, self.poses, strict=True))
         return PosedScans(posed, TRACKED, {k: v for k, v in counts.items() if v})
 
@@ -238,7 +237,7 @@ class _Tracker:
         scans = [self.scans[k] for k in window]
         tried = self._places()
         try:
-            hyps = localize(self.prepared, scans, self.settings, T_base_lidar=scans[-1].T_base_lidar, profile=None)
+            hyps = localize(self.prepared, scans, self.settings, profile=None)
         except LocalizerError as err:
             return self._failed(end, tried, str(err))
         if not hyps.candidates:

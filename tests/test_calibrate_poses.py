@@ -293,6 +293,35 @@ def test_calibrate_cli_reads_the_bag_map_poses(tmp_path, room, drive, capsys):
     assert doc["poses"]["how"] == "/tf map->base_link" and doc["source"] == "run (/tf map->base_link)"
 
 
+def test_calibrate_cli_tracks_a_bag_recorded_without_a_localizer(tmp_path, room, drive, monkeypatch, capsys):
+    grid, _ = room
+    truth, scans = drive
+    ts = ros2_store()
+    odom = [odom_msg(ts, t, *compose(T_ODOM_MAP, p)) for t, p in _samples(truth, scans, 0.05)]
+    bag = write_bag(tmp_path / "run", [dataclasses.replace(s, odom_pose=None) for s in scans], odom=odom)
+    map_path = save_map(grid, tmp_path / "room.yaml")
+    monkeypatch.setattr(calibrate_poses, "SETTLE_M", 0.7)
+    assert main(["calibrate", "--map", str(map_path), "--log", str(bag), "--scans", "10", "--global-scans", "2",
+                 "--no-cache"]) == 0
+    out = capsys.readouterr().out
+    assert "poses tracked from odometry:" in out and "1 placed by a global localization" in out
+    assert "κ × 1.00" in out and "says nothing of the covariance's scale" in out
+
+
+def test_map_poses_that_cover_no_scan_are_one_line(tmp_path, room, bag_scans):
+    _, prepared = room
+    truth, scans = bag_scans
+    ts = ros2_store()
+    early = [_tf(ts, t - 100.0, "map", "base_link", p) for t, p in _samples(truth, scans)]
+    bag = write_bag(tmp_path / "run", scans, tf=early)
+    found = read_map_poses(bag, [s.stamp for s in scans])
+    assert found is not None and not any(found.poses)
+    with pytest.raises(LocalizerError) as info:
+        posed_scans(scans, prepared, map_poses=found, source="run")
+    text = format_error(info.value)
+    assert "/tf map->base_link covers none of the scans' times" in text and "\n" not in text
+
+
 def test_calibrate_cli_on_a_bag_with_scans_only_is_one_line(tmp_path, room, bag_scans, capsys):
     grid, _ = room
     _, scans = bag_scans
