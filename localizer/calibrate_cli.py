@@ -76,7 +76,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     cache = None if args.no_cache else MapCache.default(quiet=True)
     prepared = prepare(grid, cache=cache)
     posed = posed_scans(scans, prepared, settings, map_poses=map_poses, track=args.track, source=str(args.log),
-                        logged=CARMEN if read.format is Format.CARMEN else LOGGED)
+                        logged=CARMEN if read.format is Format.CARMEN else LOGGED, wanted=2 * n_scans)
     profile = calibrate_map(prepared, posed.scans, settings, source=f"{args.log.name} ({posed.how})",
                             n_scans=n_scans, n_global=n_global)
     kept = []

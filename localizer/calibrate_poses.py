@@ -8,11 +8,11 @@ without a localizer has only odometry; `posed_scans` then finds the poses itself
 1. the first scans (`START_M` of driving) are localized globally, as a drive
    (`localizer.api.localize`); the last of them is placed;
 2. each later scan's pose is predicted from the last placed one by odometry's increment,
-   and once odometry has moved `SETTLE_M` or turned `SETTLE_YAW` since, settled on the map
-   by the local refinement a clicked guess gets (`localizer.api.refine_pose`, on at most
-   `SETTLE_POINTS` points); accepted when
-   the settle is small (`ACCEPT_M` + `ACCEPT_PER_M` · the path since) and it fits
-   (`MIN_INLIERS`); a rejected scan is carried on by odometry alone;
+   and once odometry has moved or turned far enough since (the log's path over the scans
+   wanted, within `SETTLE_MIN_M` .. `SETTLE_M`), settled on the map by the local
+   refinement a clicked guess gets (`localizer.api.refine_pose`, on at most `SETTLE_POINTS`
+   points); accepted when the settle is small (`ACCEPT_M` + `ACCEPT_PER_M` · the path
+   since) and it fits (`MIN_INLIERS`); a rejected scan is carried on by odometry alone;
 3. after `LOST_AFTER` rejections in a row, or an odometry jump (`JUMP_M`), the track is
    lost and the next scans are localized globally again (at most `MAX_PLACES` searches).
 
@@ -26,6 +26,7 @@ nothing of the covariance's scale; `localizer.calibrate.kappa_scale` then keeps 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -44,9 +45,15 @@ LOGGED = "the poses logged with the scans"
 TRACKED = "tracked from odometry"
 #: Path [m] of the scans localized globally to start (or restart) the track.
 START_M = 2.0
-#: Odometry motion since the last placed scan after which a scan is settled on the map [m, rad].
+#: Odometry motion since the last placed scan after which a scan is settled on the map [m, rad],
+#: at most: a log is settled about ``wanted`` times over its path, but at least every `SETTLE_M`
+#: (odometry is trusted no further) and at most every `SETTLE_MIN_M`.
 SETTLE_M = 3.0
 SETTLE_YAW = math.radians(75.0)
+SETTLE_MIN_M = 0.5
+SETTLE_MIN_YAW = math.radians(20.0)
+#: Settled scans sought over a log by default (twice what `localizer.calibrate` samples).
+WANTED = 400
 #: Points a settle uses at most (a tracked pose needs no more; a 20 000-scan log stays cheap).
 SETTLE_POINTS = 360
 #: A settle may move the prediction this far, plus `ACCEPT_PER_M` per metre of path since [m, rad].
@@ -115,13 +122,15 @@ def posed_scans(
     track: bool = False,
     source: str = "<log>",
     logged: str = LOGGED,
+    wanted: int = WANTED,
 ) -> PosedScans:
     """``scans`` with their map poses: ``map_poses`` (a bag's), else their own, else tracked.
 
     ``track``: ignore the poses the log has and track them from odometry (to check the
     tracking against them, or when they are not of this map); ``logged`` names the scans'
-    own poses (`CARMEN` for a CARMEN log). Raises `LocalizerError` with a one-line reason
-    when there is no way to pose them.
+    own poses (`CARMEN` for a CARMEN log); ``wanted``: about how many scans to settle
+    when tracking. Raises `LocalizerError` with a one-line reason when there is no way to
+    pose them.
     """
     settings = settings or Settings()
     if map_poses is not None and not track:
@@ -142,14 +151,19 @@ def posed_scans(
             f"{source}: its scans carry no map pose and no odometry; calibrate needs the poses SLAM gave "
             "them (a CARMEN log's corrected poses, a bag's /tf map -> base_link or /amcl_pose) or odometry to "
             "track them on the map from")
-    return _Tracker(bare, prepared, settings, source).run()
+    return _Tracker(bare, prepared, settings, source, wanted).run()
 
 
 class _Tracker:
     """The odometry tracking of `posed_scans` (see the module)."""
 
-    def __init__(self, scans: list[LaserScan], prepared: PreparedMap, settings: Settings, source: str) -> None:
+    def __init__(self, scans: list[LaserScan], prepared: PreparedMap, settings: Settings, source: str,
+                 wanted: int) -> None:
         self.scans, self.prepared, self.settings, self.source = scans, prepared, settings, source
+        odometry = [s for s in scans if s.odom_pose is not None]
+        path = sum(_step_m(a, b) for a, b in itertools.pairwise(odometry) if not _jump(a, b))
+        share = min(max(path / max(wanted, 1) / SETTLE_M, SETTLE_MIN_M / SETTLE_M), 1.0)
+        self.settle_m, self.settle_yaw = SETTLE_M * share, max(SETTLE_YAW * share, SETTLE_MIN_YAW)
         self.poses: list[Pose | None] = [None] * len(scans)
         #: scans posed and left out, by why; then what happened on the way
         self.counts = {"settled on the map": 0, "placed by a global localization": 0,
@@ -200,7 +214,7 @@ class _Tracker:
             previous = scan
             i += 1
             predicted = compose(anchor[0], compose(invert(anchor[1]), odom))
-            if path < SETTLE_M and turn < SETTLE_YAW and misses == 0:
+            if path < self.settle_m and turn < self.settle_yaw and misses == 0:
                 counts["left out: between settled scans"] += 1
                 continue
             settled = refine_pose(self.prepared, [scan], predicted, light, T_base_lidar=scan.T_base_lidar)

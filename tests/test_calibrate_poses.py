@@ -15,7 +15,7 @@ import pytest
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys.store import Typestore
 
-from localizer import calibrate_poses, limits
+from localizer import limits
 from localizer.api import calibrate
 from localizer.calibrate_poses import CARMEN, TRACKED, posed_scans
 from localizer.cli import main
@@ -73,10 +73,9 @@ def _errors(truth: list[Pose], scans: tuple[LaserScan, ...]) -> list[float]:
             for p, s in zip(truth, scans, strict=True) if s.reference_pose is not None]
 
 
-def test_an_odometry_only_log_is_tracked_on_the_map(room, drive, monkeypatch):
+def test_an_odometry_only_log_is_tracked_on_the_map(room, drive):
     _, prepared = room
     truth, scans = drive
-    monkeypatch.setattr(calibrate_poses, "SETTLE_M", 0.7)  # settle often on this short drive
     posed = posed_scans(scans, prepared, source="room drive")
     assert posed.how == TRACKED and posed.tracked
     assert posed.counts["placed by a global localization"] == 1
@@ -88,10 +87,9 @@ def test_an_odometry_only_log_is_tracked_on_the_map(room, drive, monkeypatch):
     assert "tracked from odometry" in note and "settled on the map" in note and "\n" not in note
 
 
-def test_an_odometry_jump_loses_the_track_and_localizes_again(room, drive, monkeypatch):
+def test_an_odometry_jump_loses_the_track_and_localizes_again(room, drive):
     _, prepared = room
     truth, scans = drive
-    monkeypatch.setattr(calibrate_poses, "SETTLE_M", 0.7)
     jumped = [dataclasses.replace(s, odom_pose=compose((500.0, -300.0, 2.0), s.odom_pose)) if k >= 36 else s
               for k, s in enumerate(scans)]  # the odometry frame moves away half-way (a reset)
     posed = posed_scans(jumped, prepared)
@@ -100,10 +98,9 @@ def test_an_odometry_jump_loses_the_track_and_localizes_again(room, drive, monke
     assert max(errors) < 0.1 and sum(s.reference_pose is not None for s in posed.scans[40:]) >= 5
 
 
-def test_scans_that_fit_nowhere_lose_the_track_and_it_is_found_again(room, drive, monkeypatch):
+def test_scans_that_fit_nowhere_lose_the_track_and_it_is_found_again(room, drive):
     _, prepared = room
     truth, scans = drive
-    monkeypatch.setattr(calibrate_poses, "SETTLE_M", 0.7)
     boxed = [dataclasses.replace(s, ranges=np.full(len(s.ranges), 0.4)) if 30 <= k < 40 else s
              for k, s in enumerate(scans)]  # someone stood round the lidar for ten scans
     posed = posed_scans(boxed, prepared)
@@ -140,16 +137,15 @@ def test_no_pose_and_no_odometry_is_refused_in_one_line(room, drive):
         posed_scans(bare, prepared)
 
 
-def test_api_calibrate_says_the_poses_were_tracked(room, drive, monkeypatch):
+def test_api_calibrate_says_the_poses_were_tracked(room, drive):
     _, prepared = room
     _, scans = drive
-    monkeypatch.setattr(calibrate_poses, "SETTLE_M", 0.7)
     profile = calibrate(prepared, scans, source="room drive")
     assert profile.source == "room drive (tracked from odometry)"
     assert profile.kappa_scale == 1.0  # a tracked pose says nothing of the covariance's scale
 
 
-def test_calibrate_cli_tracks_a_carmen_log_with_track(tmp_path, room, drive, monkeypatch, capsys):
+def test_calibrate_cli_tracks_a_carmen_log_with_track(tmp_path, room, drive, capsys):
     grid, _ = room
     truth, _ = drive
     lines = []
@@ -164,7 +160,6 @@ def test_calibrate_cli_tracks_a_carmen_log_with_track(tmp_path, room, drive, mon
             "--no-cache"]
     assert main(args) == 0
     assert "poses CARMEN corrected poses: 72 of 72" in capsys.readouterr().out
-    monkeypatch.setattr(calibrate_poses, "SETTLE_M", 0.7)
     assert main([*args, "--track", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["source"] == "drive.log (tracked from odometry)" and doc["poses"]["tracked"]
@@ -293,14 +288,13 @@ def test_calibrate_cli_reads_the_bag_map_poses(tmp_path, room, drive, capsys):
     assert doc["poses"]["how"] == "/tf map->base_link" and doc["source"] == "run (/tf map->base_link)"
 
 
-def test_calibrate_cli_tracks_a_bag_recorded_without_a_localizer(tmp_path, room, drive, monkeypatch, capsys):
+def test_calibrate_cli_tracks_a_bag_recorded_without_a_localizer(tmp_path, room, drive, capsys):
     grid, _ = room
     truth, scans = drive
     ts = ros2_store()
     odom = [odom_msg(ts, t, *compose(T_ODOM_MAP, p)) for t, p in _samples(truth, scans, 0.05)]
     bag = write_bag(tmp_path / "run", [dataclasses.replace(s, odom_pose=None) for s in scans], odom=odom)
     map_path = save_map(grid, tmp_path / "room.yaml")
-    monkeypatch.setattr(calibrate_poses, "SETTLE_M", 0.7)
     assert main(["calibrate", "--map", str(map_path), "--log", str(bag), "--scans", "10", "--global-scans", "2",
                  "--no-cache"]) == 0
     out = capsys.readouterr().out
