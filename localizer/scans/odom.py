@@ -117,11 +117,12 @@ def read_odometry(
     if info is None or info.msgtype not in _TF_TYPES:
         return None
     bases = (base, *_BASE_FRAMES) if base else _BASE_FRAMES
-    found = _tf_messages(reader, info, label, bag)
+    found = _tf_links(reader, info, label, bag, lambda parent, _: parent == "odom", "odom")
     for child in bases:
-        samples = found.get(("odom", child))
-        if samples:
-            return odometry_track(samples, f"/tf odom -> {child}")
+        link = found.get(("odom", child))
+        track = None if link is None else link.track(f"/tf odom -> {child}")
+        if track is not None:
+            return track
     return None
 
 
@@ -146,9 +147,6 @@ def odometry_pose(msg: object, where: str) -> Pose:
     return _planar(_field(pose, "position", where), _field(pose, "orientation", where), where)
 
 
-_Samples = list[tuple[float, Pose]]
-
-
 class _Link:
     """One ``/tf`` link's samples as planar columns (t, x, y, yaw): 32 bytes a sample, not a tuple's 200."""
 
@@ -163,19 +161,9 @@ class _Link:
         for column, value in zip(self.columns, (stamp, *pose), strict=True):
             column.append(value)
 
-    def samples(self) -> _Samples:
-        t, x, y, yaw = self.columns
-        return [(t[k], (x[k], y[k], yaw[k])) for k in range(len(t))]
-
     def track(self, source: str) -> OdometryTrack | None:
         t, x, y, yaw = (np.frombuffer(c, dtype=np.float64) if len(c) else np.zeros(0) for c in self.columns)
         return _sorted_track(t, np.stack([x, y, yaw], axis=1), source)
-
-
-def _tf_messages(reader: AnyReader, info: Any, label: str, bag: Path) -> dict[tuple[str, str], _Samples]:
-    """Every ``odom`` → child transform of ``/tf``, by (parent, child)."""
-    links = _tf_links(reader, info, label, bag, lambda parent, _: parent == "odom", "odom")
-    return {key: link.samples() for key, link in links.items()}
 
 
 def _tf_links(reader: AnyReader, info: Any, label: str, bag: Path, wanted: Callable[[str, str], bool],
