@@ -250,7 +250,8 @@ def calibrate(
 
     prepared = _prepared(map_, cache)
     posed = posed_scans(scans, prepared, settings, map_poses=map_poses, track=track, source=source)
-    profile = calibrate_map(prepared, posed.scans, settings, source=f"{source} ({posed.how})", progress=progress)
+    profile = calibrate_map(prepared, posed.scans, settings, source=f"{source} ({posed.how})", progress=progress,
+                            tracked=posed.tracked)
     keep = cache if cache is not None else prepared.cache
     if keep is not None:
         save_to_cache(keep, prepared, profile)

@@ -72,6 +72,8 @@ CHI2_3_95 = 7.814727903251178
 #: to count: two, so that one scan with a wrong pose cannot make walls transparent.
 MASK_SCANS = 2000
 MIN_SEEN = 2
+#: What a profile's ``source`` ends with when its poses were tracked on the map (`localizer.calibrate_poses`).
+TRACKED_WORDS = "tracked from odometry"
 #: Quantile levels kept of each measure.
 LEVELS = (0.005, 0.01, 0.05, 0.1, 0.5, 0.9, 0.95, 0.99, 0.995)
 #: The quantile that sets each measure's spread: median to it, times `SPREAD_SCALE`, where
@@ -222,7 +224,9 @@ class MapProfile:
             f"walls its own scans see through (glass, open doors): {len(self.transparent)} cells, not counted "
             "as seeing through walls",
             f"covariance: κ × {self.kappa_scale:.2f} from the NEES against the log's poses "
-            f"(median NEES {self.nees.at(0.5):.2f}, {self.in95:.0%} inside the 95% ellipsoid)",
+            f"(median NEES {self.nees.at(0.5):.2f}, {self.in95:.0%} inside the 95% ellipsoid)" if TRACKED_WORDS not in
+            self.source else "covariance: κ × 1.00: the poses were tracked on this map, so their errors say "
+            "nothing of κ",
             f"probabilities: tempered to {self.effective_points:.1f} independent points per scan "
             f"({self.global_right} of {self.n_global} scans localized globally were right); "
             f"ambiguous below p1 {self.min_p1:g}",
@@ -335,8 +339,14 @@ def calibrate_map(
     n_scans: int = DEFAULT_SCANS,
     n_global: int = DEFAULT_GLOBAL,
     progress: Callable[[float], object] | None = None,
+    tracked: bool = False,
 ) -> MapProfile:
-    """Learn ``prepared``'s profile from ``scans`` with their logged poses (``reference_pose``)."""
+    """Learn ``prepared``'s profile from ``scans`` with their logged poses (``reference_pose``).
+
+    ``tracked``: the poses were tracked on this very map (`localizer.calibrate_poses`), so
+    each is already where the map puts it and the NEES against them says nothing of κ:
+    ``kappa_scale`` stays 1.
+    """
     from .api import localize, measure_at
 
     settings = settings or Settings()
@@ -381,7 +391,7 @@ def calibrate_map(
     if len(kept) < 10:
         raise LocalizerError(f"{source}: only {len(kept)} scans fit the map at their logged poses "
                              "(is this the log that built this map, and the lidar mounted as set?)")
-    scale = kappa_scale(got.nees_parts)
+    scale = 1.0 if tracked else kappa_scale(got.nees_parts)
     nees = [float(e @ np.linalg.solve(scale * c + np.diag(np.square(LABEL_SIGMA)), e)) for e, c in got.nees_parts]
     # the temper: a few of the kept scans localized globally
     trials = [kept[i] for i in spread_picks(len(kept), n_global)]

@@ -31,6 +31,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from .calibrate import TRACKED_WORDS
 from .drive import DriveConfig
 from .errors import LocalizerError
 from .geometry import Pose, compose, invert, wrap_angle
@@ -42,7 +43,7 @@ from .settings import Settings
 #: The profile's source for each way the poses came (a bag's /tf and /amcl_pose name their links).
 CARMEN = "CARMEN corrected poses"
 LOGGED = "the poses logged with the scans"
-TRACKED = "tracked from odometry"
+TRACKED = TRACKED_WORDS
 #: Path [m] of the scans localized globally to start (or restart) the track.
 START_M = 2.0
 #: Odometry motion since the last placed scan after which a scan is settled on the map [m, rad],
