@@ -43,10 +43,12 @@ from .state import AppState
 from .worker import SearchWorker
 
 if TYPE_CHECKING:
+    from localizer.calibrate import MapProfile
     from localizer.fileio import Guard
     from localizer.ros import RosLink
 
     from .maps import SharedMaps
+    from .panels.calibrate import CalibratePanel
     from .panels.ros import RosPanel
 
 _log = logging.getLogger(__name__)
@@ -79,6 +81,7 @@ class Session:
         self.state = state
         self.tab = tab
         self.worker: SearchWorker[Hypotheses] = SearchWorker()
+        self.calibrator: SearchWorker[MapProfile] = SearchWorker()
         self.client: viser.ClientHandle | None = None
         self._gui: viser.GuiApi | None = None
         self._scene: viser.SceneApi | None = None
@@ -140,9 +143,10 @@ class Session:
         self.client = None
 
     def forget(self) -> None:
-        """The tab is gone for good: cancel its search."""
+        """The tab is gone for good: cancel its search and its calibration."""
         self.detach()
         self.worker.cancel()
+        self.calibrator.cancel()
 
     def _first_look(self, client: viser.ClientHandle) -> None:
         self.reset_camera([client])
@@ -159,6 +163,11 @@ class Session:
         if self._scene is None:
             raise RuntimeError("the session is not attached to a page")
         return self._scene
+
+    @property
+    def calibrate_panel(self) -> CalibratePanel:
+        """The Map folder's calibration widgets (the page's of the moment)."""
+        return self.map_panel.calibrate
 
     @property
     def layout(self) -> draw.MapLayout:
@@ -234,6 +243,7 @@ class Session:
             # Under the lock, so a Run either snapshots the old map and is cancelled
             # here, or snapshots the new one (see `SearchPanel.run`).
             self.worker.cancel()
+            self.calibrator.cancel()  # a profile of the old map would be dropped anyway
             self.state.set_map(prepared)
             self.set_mode("select", None)
             self.map_panel.show_map()

@@ -33,10 +33,12 @@ from localizer import (
     Settings,
     prepare,
 )
+from localizer.calibrate_io import Calibration
 from localizer.drive import Drive, odometry_poses
 from localizer.export import candidate_pose_yaml
 from localizer.scans import Upload
 
+from .calibration import map_calibration, rejudge
 from .inputs import SearchInputs as SearchInputs
 from .inputs import SearchJob as SearchJob
 from .verdicts import Verdict
@@ -101,6 +103,8 @@ class AppState:
         self.prepared = grid if isinstance(grid, PreparedMap) else prepare(grid)
         #: Bumped by every `set_map`: a search result of an older generation is stale.
         self.generation = 0
+        #: The map's profile for the verdicts (beside its YAML, in the cache, or learned on the page).
+        self.calibration = map_calibration(self.prepared)
         self.scans: list[LaserScan] = []
         self.scan_name = ""
         self.scan_warnings: tuple[str, ...] = ()
@@ -116,6 +120,9 @@ class AppState:
         self.inputs = SearchInputs.defaults()
         self.region: Region | None = None
         self.candidates: list[Candidate] = []
+        #: The last search's result (its candidates come first in `candidates`), and its first scan.
+        self.result: Hypotheses | None = None
+        self.result_first = 0
         #: What the last search said about its result (kept while manual poses are added).
         self.verdict: Verdict | None = None
         #: The drive the last search's scans were taken on (`localizer.drive.Drive`), if any.
@@ -146,8 +153,10 @@ class AppState:
         map with `localizer.prepare` first to keep the slow part out of the lock.
         """
         prepared = grid if isinstance(grid, PreparedMap) else prepare(grid)
+        calibration = map_calibration(prepared)
         with self.lock:
             self.prepared = prepared
+            self.calibration = calibration
             self.generation += 1
             self.region = None
             self.clear_candidates()
@@ -254,9 +263,38 @@ class AppState:
         """
         with self.lock:
             self.candidates = list(hyps.candidates)
+            self.result, self.result_first = (hyps if self.candidates else None), first_scan
             self.verdict = Verdict.of(hyps, first_scan) if self.candidates else None
             self.motion = hyps.motion if self.candidates else None
             self.selected = 0 if self.candidates else None
+
+    # ------------------------------------------------------------------ calibration
+    def set_calibration(self, calibration: Calibration, generation: int) -> bool:
+        """Use a profile learned for the map of ``generation``; re-judge the result on screen.
+
+        Returns ``False`` (nothing changed) when the map was replaced since, or the profile
+        was learned on other map content. The candidates stay (the search does not read the
+        profile); their probabilities, covariances and verdict become the calibrated ones
+        (`localizer.calibrate.rescore`); manual poses added since and the selection stay.
+        """
+        with self.lock:
+            profile = calibration.profile
+            if generation != self.generation or (profile is not None and
+                                                 profile.map_hash != self.prepared.content_hash):
+                return False
+            self.calibration = calibration
+            hyps = self.result
+            if hyps is None or profile is None:
+                return True
+            try:
+                settings = self.settings()
+            except LocalizerError:  # a setting typed in since is out of range: the default verdict rules
+                settings = Settings()
+            rejudged = rejudge(hyps, calibration, settings)
+            self.result, manual = rejudged, self.candidates[len(hyps.candidates):]
+            self.candidates = [*rejudged.candidates, *manual]
+            self.verdict = Verdict.of(rejudged, self.result_first)
+            return True
 
     @property
     def ambiguous(self) -> bool:
@@ -272,6 +310,7 @@ class AppState:
         """No candidates, no selection, no verdict."""
         with self.lock:
             self.candidates, self.selected = [], None
+            self.result = None
             self.verdict = None
             self.motion = None
 

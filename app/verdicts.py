@@ -64,8 +64,8 @@ class Verdict:
     moved_scans : the scans that disagree with the first one used, by file index (0-based).
     first_scan : file index (0-based) of the first scan used.
     consistency_codes, ambiguity_codes : the library's reason codes, for the plain words.
-    inliers, through : the share of the best pose's points on a wall, and of its beams
-        through walls (NaN when not known).
+    inliers, through, misfit : the share of the best pose's points on a wall, of its beams
+        through walls, and its misfit (NaN when not known).
     spread_m, spread_deg : how far the farthest of them sits from the first [m, °].
     drive : the drive the scans were taken on, in words ("" for a robot standing still).
     profile : the map's calibration profile the verdicts used (``None``: the global defaults);
@@ -86,6 +86,7 @@ class Verdict:
     through: float = math.nan
     profile: MapProfile | None = None
     calibration: str = ""
+    misfit: float = math.nan
 
     @classmethod
     def of(cls, hyps: Hypotheses, first_scan: int = 0) -> Verdict:
@@ -103,6 +104,7 @@ class Verdict:
             ambiguity_codes=tuple(r.code for r in hyps.ambiguity_reasons),
             inliers=best.inlier_fraction if best is not None else math.nan,
             through=best.see_through if best is not None else math.nan,
+            misfit=best.misfit if best is not None else math.nan,
             moved_scans=moved,
             first_scan=first_scan,
             spread_m=stack.spread_m if stack is not None and moved else 0.0,
@@ -144,7 +146,8 @@ class Verdict:
         if self.ambiguity:
             out.append(f"**⚠ Ambiguous:** {self._ambiguity()}")
         if not out:
-            out.append("**✓ One clear answer:** no other place fits nearly as well.")
+            own = ", and the scan fits as this map's own scans do" if self.profile is not None else ""
+            out.append(f"**✓ One clear answer:** no other place fits nearly as well{own}.")
         if self.drive:
             out.append(f"**Drive:** {_sentence(self.drive)} The poses are where the robot is at the last scan.")
         return out
@@ -154,7 +157,13 @@ class Verdict:
         return [_sentence(t) for t in self.consistency + self.ambiguity]
 
     def _misfit(self) -> str:
-        """What is wrong with the best pose's fit, in words (the library's codes)."""
+        """What is wrong with the best pose's fit, in words: against this map's own scans when it
+        is calibrated (`MapProfile`), else by the library's codes.
+        """
+        if self.profile is not None:
+            own = self._against_own_scans(self.profile)
+            if own:
+                return own
         parts = []
         if "few_inliers" in self.consistency_codes:
             share = f"only {self.inliers:.0%}" if math.isfinite(self.inliers) else "few"
@@ -165,6 +174,24 @@ class Verdict:
             share = f"{self.through:.0%}" if math.isfinite(self.through) else "many"
             parts.append(f"{share} of its beams pass through walls")
         return " and ".join(parts) or "the scan does not fit the map well"
+
+    def _against_own_scans(self, profile: MapProfile) -> str:
+        """'it fits worse than 99% of this map's own scans (misfit 0.54, ...)', from the profile's
+        measures that the best pose is worse on (`MapProfile.score`); "" when none is.
+        """
+        values = {"misfit": self.misfit, "see_through": self.through, "inliers": self.inliers}
+        shown = {"misfit": f"misfit {self.misfit:.2f}", "see_through": f"{self.through:.0%} of its beams "
+                 "through walls", "inliers": f"{self.inliers:.0%} of its points on a wall"}
+        parts = profile.score(self.misfit, self.through, self.inliers)
+        worse: dict[str, float] = {}
+        for name, excess in parts.items():
+            if excess > 0 and math.isfinite(values[name]):
+                below = getattr(profile, name).share_below(values[name])
+                worse[name] = 1.0 - below if name == "inliers" else below
+        if not worse:
+            return ""
+        named = ", ".join(shown[n] for n in sorted(worse, key=lambda n: -parts[n]))
+        return f"it fits worse than {max(worse.values()):.0%} of this map's own scans ({named})"
 
     def _ambiguity(self) -> str:
         """Why another pose may be the right one, in words (the library's codes)."""

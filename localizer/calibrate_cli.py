@@ -7,9 +7,27 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .errors import ConfigError, LocalizerError
+
+if TYPE_CHECKING:
+    from .scans import LaserScan
+
+
+def check_posed(scans: Sequence[LaserScan], label: str) -> None:
+    """Raise `LocalizerError` in one line unless some of ``scans`` carry the map pose SLAM gave them.
+
+    The CLI and the GUI's "Calibrate from a log" check a log with it before any work.
+    """
+    if not any(s.reference_pose is not None for s in scans):
+        odometry = any(s.odom_pose is not None for s in scans)
+        raise LocalizerError(
+            f"{label}: its scans carry no map pose{' (only odometry)' if odometry else ''}; calibrate needs the "
+            "poses SLAM gave them: a CARMEN log with corrected poses (a bag's /tf map -> base and odometry-only "
+            "logs are not supported yet)")
 
 
 def add_calibrate_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -66,12 +84,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     for warning in read.warnings:
         _warn(warning)
     scans = list(read)
-    if not any(s.reference_pose is not None for s in scans):
-        odometry = any(s.odom_pose is not None for s in scans)
-        raise LocalizerError(
-            f"{args.log}: its scans carry no map pose{' (only odometry)' if odometry else ''}; calibrate needs the "
-            "poses SLAM gave them: a CARMEN log with corrected poses (a bag's /tf map -> base and odometry-only "
-            "logs are not supported yet)")
+    check_posed(scans, str(args.log))
     cache = None if args.no_cache else MapCache.default(quiet=True)
     prepared = prepare(grid, cache=cache)
     profile = calibrate_map(prepared, scans, settings, source=args.log.name, n_scans=n_scans, n_global=n_global)

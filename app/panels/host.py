@@ -21,6 +21,9 @@ from ..state import AppState
 from ..worker import SearchWorker
 
 if TYPE_CHECKING:
+    from localizer.calibrate import MapProfile
+
+    from .calibrate import CalibratePanel
     from .search import SearchPanel
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -37,14 +40,20 @@ class Host(Protocol):
     Attributes
     ----------
     state : the page's state; take ``state.lock`` around a change and its drawing.
-    worker : the one background search.
+    worker : the one background search; calibrator : the one background calibration.
     scene : where the panels draw (through `app.scene`).
     layout : where the current map lies in the scene.
     """
 
     state: AppState
     worker: SearchWorker[Hypotheses]
+    calibrator: SearchWorker[MapProfile]  # the one background calibration (`app.panels.calibrate`)
     search_panel: SearchPanel  # the tab's of the moment (a reconnected page gets a new one)
+
+    @property
+    def calibrate_panel(self) -> CalibratePanel:
+        """The Map folder's calibration widgets of the moment."""
+        ...
 
     @property
     def scene(self) -> viser.SceneApi:

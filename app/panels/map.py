@@ -1,4 +1,5 @@
-"""The **Map** folder: the map's summary, the map uploads, the distance field, camera tilt.
+"""The **Map** folder: the map's summary, the map uploads, the distance field, camera tilt,
+and whether the map is calibrated, with "Calibrate from a log" (`app.panels.calibrate`).
 
 A map comes as two uploads (a map_server YAML and its image) that may arrive in either
 order and on two threads; `app.state.AppState.offer_map_yaml` and ``offer_map_image``
@@ -19,6 +20,7 @@ from localizer import LocalizerError, decode_image, map_from_bytes, parse_map_ya
 from .. import guard, layout, legend
 from .. import scene as draw
 from ..messages import Message, from_error
+from .calibrate import CalibratePanel
 from .host import ORDER, Host, set_value
 from .section import Section
 
@@ -52,6 +54,7 @@ class MapPanel:
         self.cb_tilt = gui.add_checkbox("Allow camera tilt", self.host.state.allow_tilt,
                                         hint="off: the view stays top-down (drag pans, wheel zooms)")
         self.md_click = gui.add_markdown("Click the map to read map coordinates.")
+        self.calibrate = CalibratePanel(self.host, gui)
         g = self.host.guard
         self.up_yaml.on_upload(g(self._on_map_yaml))
         self.up_image.on_upload(g(self._on_map_image))
@@ -83,6 +86,7 @@ class MapPanel:
             self.toggle_edt()
             self.host.on_map_drawn()
             self.md_map.content = self.summary()
+            self.calibrate.show()
             self.section.label = self._label()
             self.host.reset_camera()
 

@@ -31,6 +31,8 @@ from .host import ORDER, Host, set_value
 WAITING = "waiting for the kernels"
 #: The status line of an idle page whose search is ready to run.
 READY = "Ready: press **Run search**."
+#: The status line while the map is calibrated (`app.panels.calibrate`): Run search waits for it.
+CALIBRATING = "Calibrating the map (Map folder): **Run search** is back once it ends."
 
 
 def done_text(waited: float, searched: float, n: int) -> str:
@@ -91,6 +93,8 @@ class SearchPanel:
         if host.worker.running:  # a page that came back during its tab's search
             self.show_running()
             self.md_status.content = "Searching…"
+        elif host.calibrator.running:
+            self.show_calibrating(True)
         elif not warmup.KERNELS_WARM.is_set():
             self._announce_warm_up()
 
@@ -174,6 +178,9 @@ class SearchPanel:
             else:
                 if not job.scans:
                     message = Message("No scans", "Upload a scan file first (Scans, below).")
+                elif self.host.calibrator.running:  # the search would not use the profile being learned
+                    message = Message("Calibrating", "Run the search once the map's calibration has ended.",
+                                      color="yellow")
                 elif self._start(job, client):
                     return
                 else:
@@ -237,6 +244,17 @@ class SearchPanel:
         set_value(self.progress, 100.0 if waiting else guard.bounded(100.0 * fraction, 0.0, 100.0, 0.0))
         self.md_status.content = (warmup.waiting_text(warmup.seconds_so_far()) if waiting
                                   else f"Searching: {stage} ({guard.bounded(fraction, 0.0, 1.0, 0.0):.0%})")
+
+    def show_calibrating(self, on: bool) -> None:
+        """Run disabled while the map is calibrated, with the status saying so; as it was after."""
+        self.btn_run.disabled = on
+        if on:
+            self._before_calibrating = self.md_status.content
+            self.md_status.content = CALIBRATING
+        elif self.md_status.content == CALIBRATING:
+            self.md_status.content = self._before_calibrating
+
+    _before_calibrating = READY
 
     def show_ended(self, status: str, progress: float | None = None) -> None:
         """Run enabled again, ``status`` said; the bar set to ``progress`` when given."""
