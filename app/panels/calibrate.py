@@ -60,6 +60,9 @@ class CalibratePanel:
             self.show_running()
         self.show()
 
+    #: Whether this page shows a calibration running (Save beside the map waits for its end).
+    _busy = False
+
     # ------------------------------------------------------------------ showing
     def show(self) -> None:
         """The line for the state's calibration, and Save beside the map where it applies."""
@@ -68,10 +71,11 @@ class CalibratePanel:
             cal, path = state.calibration, state.grid.yaml_path
             self.md_status.content = status_line(cal)
             self.btn_save.visible = bool(path) and cal.profile is not None and not cal.where.startswith(
-                "beside the map") and not self.host.calibrator.running
+                "beside the map") and not self._busy
 
     def show_running(self) -> None:
         """The bar and Cancel shown, the upload and Save disabled."""
+        self._busy = True
         self.up_log.disabled, self.btn_save.visible = True, False
         self.btn_cancel.visible, self.progress.visible, self.md_progress.visible = True, True, True
         self.show_progress(0.0, "starting")
@@ -88,6 +92,7 @@ class CalibratePanel:
 
     def show_ended(self) -> None:
         """The upload enabled again, the bar and Cancel hidden."""
+        self._busy = False
         self.up_log.disabled = False
         self.btn_cancel.visible, self.progress.visible, self.md_progress.visible = False, False, False
         self.progress.animated = False

@@ -46,6 +46,7 @@ class MapPanel:
     def _build(self) -> None:
         gui = self.gui
         self.md_map = gui.add_markdown(self.summary())
+        self.calibrate = CalibratePanel(self.host, gui)
         self.up_yaml = gui.add_upload_button("Upload map YAML", hint="map_server YAML; its 'image' name need not match")
         self.up_image = gui.add_upload_button("Upload map image", hint="PGM or PNG")
         self.cb_edt = gui.add_checkbox("Show distance field", self.host.state.show_distance,
@@ -54,7 +55,6 @@ class MapPanel:
         self.cb_tilt = gui.add_checkbox("Allow camera tilt", self.host.state.allow_tilt,
                                         hint="off: the view stays top-down (drag pans, wheel zooms)")
         self.md_click = gui.add_markdown("Click the map to read map coordinates.")
-        self.calibrate = CalibratePanel(self.host, gui)
         g = self.host.guard
         self.up_yaml.on_upload(g(self._on_map_yaml))
         self.up_image.on_upload(g(self._on_map_image))
