@@ -82,7 +82,7 @@ def test_a_profile_rejudges_the_result_and_keeps_manual_poses_and_the_selection(
     line = verdict.lines()[0]
     assert "Does this scan belong to this map?" in line
     assert "it fits worse than 100% of this map's own scans (misfit 0.90)" in line
-    assert "map: calibrated from room.log (cache)" == verdict.calibration
+    assert verdict.calibration == "map: calibrated from room.log (cache)"
 
 
 def test_a_profile_again_scales_the_covariances_once(state: AppState) -> None:
