@@ -168,7 +168,26 @@ def test_a_bad_log_is_refused_in_one_line_and_changes_nothing(app: Session, page
     assert (app.state.grid, list(app.state.candidates), app.state.verdict) == before
     assert app.state.calibration.profile is None
     assert calibration_line(page).startswith("Uncalibrated")
+    kept = page.locator("p").filter(has_text=f"{title}:").filter(has_text=says)  # in the Map folder, till the next
+    assert kept.first.is_visible()
     assert page.get_by_role("button", name="Run search").is_enabled()
+
+
+def test_a_cancelled_calibration_changes_nothing(app: Session, page, files, monkeypatch) -> None:
+    before = (list(app.state.candidates), app.state.verdict)
+    gate = hold_calibration(monkeypatch)
+    close_notices(page)
+    try:
+        upload(page, "Calibrate from a log", files[2])
+        page.get_by_role("button", name="Cancel calibration").click()
+    finally:
+        gate.set()
+    notices(page, "Calibration cancelled").first.wait_for(timeout=60000)
+    wait_until(lambda: not app.calibrator.running, timeout=60, what="the calibration's end")
+    assert app.state.calibration.profile is None and (list(app.state.candidates), app.state.verdict) == before
+    assert calibration_line(page).startswith("Uncalibrated")
+    assert page.get_by_role("button", name="Run search").is_enabled()
+    assert not page.get_by_role("button", name="Cancel calibration").is_visible()
 
 
 def test_an_upload_past_the_limit_is_refused_as_it_arrives(app: Session, page, files) -> None:
@@ -205,6 +224,7 @@ def test_calibrating_shows_a_bar_waits_the_search_and_rejudges_the_result(app: S
     assert line.startswith("Calibrated from room.log.gz") and "kept in the cache" in line
     assert run.is_enabled() and page.get_by_text("Done in", exact=False).is_visible()  # the status as it was
     assert not page.get_by_text("Calibrating: ").is_visible()
+    assert not page.locator("p").filter(has_text="Log rejected:").first.is_visible()  # the last failure's line gone
     # kept in the cache: a later search of the same map (by content) finds it by itself
     found = find_profile(prepare(load_map(map_path), cache=MapCache.default(quiet=True)))
     assert found.calibrated and found.where == "cache" and found.profile == app.state.calibration.profile

@@ -11,7 +11,8 @@ folder's line says calibrated, and a result on screen is re-judged with it
 (`AppState.set_calibration`): the verdict's words change without a new search.
 **Save beside the map** writes ``MAP.globloc-profile.yaml`` next to a map read from a
 file, never over a file that globloc did not write (`localizer.fileio.Guard`).
-Whatever fails, the map, its previous profile and the result stay as they were.
+Whatever fails, the map, its previous profile and the result stay as they were; the
+reason is a notification and one line under the folder's calibration line until the next try.
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ class CalibratePanel:
     def __init__(self, host: Host, gui: viser.GuiApi) -> None:
         self.host = host
         self.md_status = gui.add_markdown(status_line(host.state.calibration))
+        #: Why the last try failed, kept in the folder until the next one (the notification fades).
+        self.md_error = gui.add_markdown("", visible=False)
         self.up_log = gui.add_upload_button(
             "Calibrate from a log", hint="the log that built this map, with the poses SLAM gave its scans: "
                                          "a CARMEN log (.gz too)")
@@ -73,9 +76,16 @@ class CalibratePanel:
             self.btn_save.visible = bool(path) and cal.profile is not None and not cal.where.startswith(
                 "beside the map") and not self._busy
 
+    def refuse(self, client: viser.ClientHandle | None, message: Message) -> None:
+        """Notify ``message`` and keep it in one line under the folder's calibration line."""
+        self.host.notify(client, message.title, message.notice_body, message.color)
+        self.md_error.content = f"⚠ **{guard.md(message.title)}:** {guard.md(message.detail or message.text)}"
+        self.md_error.visible = True
+
     def show_running(self) -> None:
-        """The bar and Cancel shown, the upload and Save disabled."""
+        """The bar and Cancel shown, the upload and Save disabled, the last failure's line gone."""
         self._busy = True
+        self.md_error.visible = False
         self.up_log.disabled, self.btn_save.visible = True, False
         self.btn_cancel.visible, self.progress.visible, self.md_progress.visible = True, True, True
         self.show_progress(0.0, "starting")
@@ -112,8 +122,8 @@ class CalibratePanel:
             check_posed(scans, name)
             settings = self.host.state.inputs.settings(None)  # the model as set; the whole map for the global part
         except LocalizerError as err:
-            self.host.tell(client, from_error("Log rejected" if not isinstance(err, ConfigError) else
-                                              "Settings rejected", err))
+            self.refuse(client, from_error("Log rejected" if not isinstance(err, ConfigError) else
+                                           "Settings rejected", err))
             return
         host, state = self.host, self.host.state
         with state.lock:  # with Run search's check under the same lock: never both at once
@@ -123,7 +133,7 @@ class CalibratePanel:
                 message = Message("Calibration running", "Wait for it or press Cancel calibration.", color="yellow")
             else:
                 return
-        host.tell(client, message)
+        self.refuse(client, message)
 
     def _start(self, scans: list[LaserScan], source: str, settings: Settings) -> bool:
         """Start calibrating the state's map from ``scans``; returns whether it started (lock held)."""
@@ -149,8 +159,9 @@ class CalibratePanel:
                 if current:
                     host.refresh_candidates()
             if not current:
-                host.tell(None, Message("Calibration dropped", "The map changed while it was calibrated: "
-                                        "calibrate the new map from its own log.", color="yellow"))
+                host.calibrate_panel.refuse(None, Message(
+                    "Calibration dropped", "The map changed while it was calibrated: calibrate the new map from "
+                    "its own log.", color="yellow"))
                 return
             rejudged = " The result on screen is judged by it now." if state.result is not None else ""
             host.notify(None, "Map calibrated", f"{profile.source}: {profile.n_used} of {profile.n_log} scans fit "
@@ -159,7 +170,8 @@ class CalibratePanel:
         def on_error(message: str) -> None:
             with state.lock:
                 self._ended()
-            host.tell(None, Message("Calibration failed", "The map keeps the calibration it had.", message))
+            host.calibrate_panel.refuse(None, Message("Calibration failed", "The map keeps the calibration it had.",
+                                                      message))
 
         def on_cancelled() -> None:
             with state.lock:
@@ -192,17 +204,17 @@ class CalibratePanel:
         with state.lock:
             cal, path, generation = state.calibration, state.grid.yaml_path, state.generation
         if cal.profile is None or not path:
-            self.host.tell(client, Message("Nothing to save", "Calibrate a map read from a file first."))
+            self.refuse(client, Message("Nothing to save", "Calibrate a map read from a file first."))
             return
         target = beside(path)
         try:
             write_profile(target, cal.profile, Guard(is_profile_yaml, "profile", input_files(Path(path), None)))
         except LocalizerError as err:
-            self.host.tell(client, from_error("Profile not saved", err))
+            self.refuse(client, from_error("Profile not saved", err))
             return
         except OSError as err:
-            self.host.tell(client, Message("Profile not saved", "The file could not be written.",
-                                           guard.one_line(f"{target}: {err.strerror or err}")))
+            self.refuse(client, Message("Profile not saved", "The file could not be written.",
+                                        guard.one_line(f"{target}: {err.strerror or err}")))
             return
         with state.lock:
             state.set_calibration(Calibration(cal.profile, f"beside the map: {target}", map_path=path), generation)
