@@ -23,7 +23,6 @@ SIZES = ((1366, 768), (1920, 1080))
 
 def main(out: Path) -> None:
     """Save the shots into ``out``."""
-    os.environ.setdefault("GLOBLOC_CACHE_DIR", tempfile.mkdtemp(prefix="issue17-cache-"))  # a fresh cache
     import localizer
     from app.panels import calibrate as panel
 
@@ -44,6 +43,7 @@ def main(out: Path) -> None:
     for size in SIZES:
         hold.clear()
         go_on.clear()
+        os.environ["GLOBLOC_CACHE_DIR"] = tempfile.mkdtemp(prefix="issue17-cache-")  # uncalibrated at each size
         shoot_all(out, size, hold, go_on)
 
 
