@@ -33,6 +33,7 @@ from localizer.maps import load_map, save_map  # noqa: E402
 from localizer.prepared import prepare  # noqa: E402
 from localizer.scans import to_echo_yaml  # noqa: E402
 from tests.synth import corridor_map, raycast, room_map  # noqa: E402
+from tests.test_scans_bag import write_bag  # noqa: E402
 
 #: The room's own log: its scans at these poses (inside the room, off the pillars).
 POSES = [(1.0 + (0.37 * k) % 7.0, 1.0 + (0.53 * k) % 4.0, (0.7 * k) % 6.0 - 3.0) for k in range(20)]
@@ -53,7 +54,7 @@ def flaser_log(scans, poses) -> str:
 
 
 @pytest.fixture(scope="module")
-def files(tmp_path_factory):
+def files(tmp_path_factory, ts1, ts2):
     """The room's map, a scan to search, its mapping log (.gz) and the bad logs."""
     tmp = tmp_path_factory.mktemp("gui-calibrate")
     map_path = save_map(room(), tmp / "room.yaml")
@@ -75,6 +76,8 @@ def files(tmp_path_factory):
         "far.log": " ".join([*first[:183], "1e300", *first[184:]]).encode() + b"\n",
         "corridor.log": flaser_log([raycast(corridor, p, n_beams=181, fov=math.pi) for p in there], there).encode(),
     }
+    bag = write_bag(tmp / "run.bag", "bag1", ts1, ts2)  # a bag's scans: read, but SLAM's poses are not
+    bad["run.bag"] = bag.read_bytes()
     paths = {}
     for name, content in bad.items():
         paths[name] = tmp / "bad" / name
@@ -151,6 +154,7 @@ def test_a_search_before_calibrating_is_judged_by_the_global_defaults(app: Sessi
 @pytest.mark.parametrize(("name", "title", "says"), [
     ("empty.log", "Log rejected", "empty file"),
     ("scan.yaml", "Log rejected", "carry no map pose"),
+    ("run.bag", "Log rejected", "carry no map pose"),
     ("truncated.log.gz", "Log rejected", "truncated or corrupt gzip"),
     ("nan.log", "Log rejected", "not finite"),
     ("far.log", "Log rejected", "must lie in"),

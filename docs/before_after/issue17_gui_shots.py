@@ -59,6 +59,7 @@ def shoot_all(out: Path, size: tuple[int, int], hold: threading.Event, go_on: th
         serving,
         settle,
     )
+    from tests.test_scans_bag import ros1_store, ros2_store
     from tests.wait import wait_until
 
     class Tmp:
@@ -66,7 +67,7 @@ def shoot_all(out: Path, size: tuple[int, int], hold: threading.Event, go_on: th
             return Path(tempfile.mkdtemp(prefix=f"issue17-{name}-"))
 
     w, h = size
-    map_path, scan, log, bad = t.files.__wrapped__(Tmp())
+    map_path, scan, log, bad = t.files.__wrapped__(Tmp(), ros1_store(), ros2_store())
     with serving(map_path, [scan]) as hub, browser_window(size) as ctx:
         page = open_page(hub, ctx)
         app = hub.newest()
