@@ -32,8 +32,10 @@ def map_calibration(prepared: PreparedMap) -> Calibration:
     """
     try:
         return find_profile(prepared)
-    except LocalizerError as err:
-        return Calibration(None, note=format_error(err), map_path=prepared.grid.yaml_path)
+    except (LocalizerError, OSError) as err:  # never a page that cannot open over its map's profile
+        note = format_error(err) if isinstance(err, LocalizerError) else guard.one_line(
+            f"the profile beside the map cannot be read ({err.strerror or err})")
+        return Calibration(None, note=note, map_path=prepared.grid.yaml_path)
 
 
 def learned(prepared: PreparedMap, calibration: Calibration) -> Calibration:

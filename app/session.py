@@ -1,9 +1,9 @@
 """One browser tab: its own map, scans, settings, candidates and search, and its panels.
 
-A `Session` is the panels' `app.panels.host.Host`. Its `app.state.AppState` and its
-`app.worker.SearchWorker` are the tab's own, so nothing one tab does changes or cancels
-another's; `app.server.GloblocApp` keeps one session per tab and shares only the
-prepared maps underneath (`app.maps.SharedMaps`).
+A `Session` is the panels' `app.panels.host.Host`. Its `app.state.AppState` and its two
+`app.worker.SearchWorker` (the search, and the map's calibration from a log) are the tab's
+own, so nothing one tab does changes or cancels another's; `app.server.GloblocApp` keeps
+one session per tab and shares only the prepared maps underneath (`app.maps.SharedMaps`).
 
 `attach` builds the panels on one page (its client-scoped ``gui`` and ``scene``); a
 reload of the tab attaches the same session to the new page, which then shows the
