@@ -7,9 +7,36 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from .errors import ConfigError
+from .errors import ConfigError, LocalizerError
+
+if TYPE_CHECKING:
+    from .scans import LaserScan, ScanRead, ScanSource
+    from .scans.odom import MapPoses
+
+
+def log_map_poses(source: ScanSource, read: ScanRead, scans: Sequence[LaserScan], track: bool) -> MapPoses | None:
+    """A bag log's map poses at its scans (``/tf`` map -> base, else ``/amcl_pose``), or ``None``.
+
+    The CLI and the GUI's "Calibrate from a log" read a log's poses with it, then check it
+    with `check_posed` before any work. ``track``: the log's own poses are not wanted.
+    """
+    from .scans import Format
+    from .scans.bag import read_map_poses
+
+    bag = read.format in (Format.BAG1, Format.DB3, Format.MCAP, Format.BAG_DIR)
+    return read_map_poses(source, [s.stamp for s in scans]) if bag and not track else None
+
+
+def check_posed(scans: Sequence[LaserScan], label: str, map_poses: MapPoses | None = None) -> None:
+    """Raise `LocalizerError` in one line unless the log gives its scans map poses, or odometry to track them by."""
+    if map_poses is None and not any(s.reference_pose is not None or s.odom_pose is not None for s in scans):
+        raise LocalizerError(
+            f"{label}: its scans carry no map pose and no odometry; calibrate needs the poses SLAM gave them "
+            "(a CARMEN log's corrected poses, a bag's /tf map -> base or /amcl_pose) or odometry to track them by")
 
 
 def add_calibrate_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -54,7 +81,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from .maps import load_map
     from .prepared import prepare
     from .scans import Format, read_scans
-    from .scans.bag import read_map_poses
 
     apply_limit_args(args)
     n_scans = DEFAULT_SCANS if args.scans is None else args.scans
@@ -71,8 +97,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     for warning in read.warnings:
         _warn(warning)
     scans = list(read)
-    bag = read.format in (Format.BAG1, Format.DB3, Format.MCAP, Format.BAG_DIR)
-    map_poses = read_map_poses(args.log, [s.stamp for s in scans]) if bag and not args.track else None
+    map_poses = log_map_poses(args.log, read, scans, args.track)
     cache = None if args.no_cache else MapCache.default(quiet=True)
     prepared = prepare(grid, cache=cache)
     posed = posed_scans(scans, prepared, settings, map_poses=map_poses, track=args.track, source=str(args.log),

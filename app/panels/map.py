@@ -1,4 +1,5 @@
-"""The **Map** folder: the map's summary, the map uploads, the distance field, camera tilt.
+"""The **Map** folder: the map's summary, the map uploads, the distance field, camera tilt,
+and whether the map is calibrated, with "Calibrate from a log" (`app.panels.calibrate`).
 
 A map comes as two uploads (a map_server YAML and its image) that may arrive in either
 order and on two threads; `app.state.AppState.offer_map_yaml` and ``offer_map_image``
@@ -19,6 +20,7 @@ from localizer import LocalizerError, decode_image, map_from_bytes, parse_map_ya
 from .. import guard, layout, legend
 from .. import scene as draw
 from ..messages import Message, from_error
+from .calibrate import CalibratePanel
 from .host import ORDER, Host, set_value
 from .section import Section
 
@@ -44,6 +46,7 @@ class MapPanel:
     def _build(self) -> None:
         gui = self.gui
         self.md_map = gui.add_markdown(self.summary())
+        self.calibrate = CalibratePanel(self.host, gui)
         self.up_yaml = gui.add_upload_button("Upload map YAML", hint="map_server YAML; its 'image' name need not match")
         self.up_image = gui.add_upload_button("Upload map image", hint="PGM or PNG")
         self.cb_edt = gui.add_checkbox("Show distance field", self.host.state.show_distance,
@@ -83,6 +86,7 @@ class MapPanel:
             self.toggle_edt()
             self.host.on_map_drawn()
             self.md_map.content = self.summary()
+            self.calibrate.show()
             self.section.label = self._label()
             self.host.reset_camera()
 
