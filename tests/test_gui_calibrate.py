@@ -99,7 +99,8 @@ def notices(page, text: str):
 
 
 def upload(page, button: str, path: Path) -> None:
-    """Upload ``path`` through the page's upload button ``button``, as a user does."""
+    """Upload ``path`` through the page's upload button ``button`` in the Map folder, as a user does."""
+    open_folder(page, "Map · ")  # each test on its own too, not only after the first opened it
     with page.expect_file_chooser() as chooser:
         page.get_by_role("button", name=button).click()
     chooser.value.set_files(str(path))
@@ -206,10 +207,16 @@ def test_an_upload_past_the_limit_is_refused_as_it_arrives(app: Session, page, f
 
 def test_calibrating_shows_a_bar_waits_the_search_and_rejudges_the_result(app: Session, page, files,
                                                                           monkeypatch) -> None:
+    from app import warmup
+
     map_path, _, log, _ = files
+    run = page.get_by_role("button", name="Run search")
+    if app.state.result is None:  # on its own too: a result on screen to be re-judged
+        run.click()
+        page.get_by_text("Done in", exact=False).wait_for(timeout=180000)
+    wait_until(warmup.KERNELS_WARM.is_set, timeout=300, what="the kernels (compiled once after a change)")
     gate = hold_calibration(monkeypatch)
     close_notices(page)
-    run = page.get_by_role("button", name="Run search")
     try:
         upload(page, "Calibrate from a log", log)
         bars = page.get_by_role("progressbar").filter(visible=True)  # Run search's own, and the calibration's
