@@ -65,9 +65,8 @@ class Verdict:
     first_scan : file index (0-based) of the first scan used.
     consistency_codes, ambiguity_codes : the library's reason codes, for the plain words.
     inliers, through, misfit : the share of the best pose's points on a wall, of its beams
-        through walls, and its misfit, as the verdict read them (`Hypotheses.judged`, and on a
-        calibrated map without the walls its own scans see through: `MapProfile.fit`); NaN
-        when not known.
+        through walls, and its misfit, as the verdict read them (on a calibrated map without
+        the walls its own scans see through: `MapProfile.fit`); NaN when not known.
     spread_m, spread_deg : how far the farthest of them sits from the first [m, °].
     drive : the drive the scans were taken on, in words ("" for a robot standing still).
     profile : the map's calibration profile the verdicts used (``None``: the global defaults);
@@ -98,9 +97,9 @@ class Verdict:
             ambiguity = (hyps.ambiguity_note,) if hyps.ambiguity_note else ("several poses fit",)
         stack = hyps.stack
         moved = tuple(first_scan + k for k in stack.moved_scans) if hyps.moved and stack is not None else ()
-        best = hyps.judged or (hyps.candidates[0] if hyps.candidates else None)
+        best = hyps.candidates[0] if hyps.candidates else None
         profile = hyps.calibration.profile if hyps.calibration is not None else None
-        # the measures as the verdict read them: a drive's last scan; a calibrated map's known glass not counted
+        # the measures as the verdict read them: on a calibrated map, its own scans' glass not counted
         misfit, through, inliers = (math.nan, math.nan, math.nan) if best is None else profile.fit(best) \
             if profile is not None else (best.misfit, best.see_through, best.inlier_fraction)
         return cls(

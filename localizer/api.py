@@ -23,7 +23,7 @@ from . import frames, verdicts
 from ._types import FloatArray, IntArray
 from .cache import MapCache
 from .covariance import pose_covariance
-from .drive import Drive, DriveError, check_at, moved_much, plan_drive
+from .drive import DriveError, check_at, moved_much, plan_drive
 from .geometry import Pose, transform_points
 from .hypotheses import Candidate, Hypotheses, probabilities
 from .maps import OccupancyMap
@@ -176,13 +176,10 @@ def localize(
                    float(rc), b)  # type: ignore[arg-type]
         for p, c, pr, rc, b in zip(result.poses, result.cost, probs, ranked, beams, strict=True)
     ]
-    judged = candidates[0] if candidates else None
-    if drive is not None and judged is not None:
-        judged = _last_scan_at(prepared, drive, judged, settings, T_base_lidar)
     t_cov = time.perf_counter() - t2
     h = settings.hypotheses
     why = verdicts.ambiguity_reasons(candidates, probs, result.flat, h, calibration.profile)
-    inconsistent = verdicts.consistency_reasons(judged, h, calibration.profile) if judged is not None else []
+    inconsistent = verdicts.consistency_reasons(candidates[0], h, calibration.profile) if candidates else []
     timing = {"edt_s": t_edt, "stack_s": t_stack, **result.timing, "covariance_s": t_cov,
               "total_s": time.perf_counter() - t0}
     if progress is not None:
@@ -191,23 +188,9 @@ def localize(
         candidates, bool(why), " ".join(r.text for r in why), timing, result.stats, len(fine),
         ambiguity_reasons=tuple(why), consistent=not inconsistent, consistency_reasons=tuple(inconsistent),
         moved=stack is not None and stack.moved, stack=stack, certified=result.certified, motion=drive,
-        calibration=calibration, judged=judged,
+        calibration=calibration,
     )
 
-
-def _last_scan_at(prepared: PreparedMap, drive: Drive, best: Candidate, settings: Settings,
-                  T_base_lidar: Pose | None) -> Candidate:
-    """The drive's last scan alone at ``best``'s pose: what its consistency is judged on.
-
-    A drive's stacked points carry its registration error, which no single scan has, so
-    they fit a little looser than one scan at the same spot; the map's own yardstick (and
-    the global one) is that of single scans. Its last scan is where the robot is now.
-    """
-    points = scan_points([drive.scans[-1]], settings.model, T_base_lidar)
-    pose_grid = frames.poses_map_to_grid(prepared.frame, np.array([best.pose], dtype=np.float64))
-    beams = tuple(int(v) for v in RayRanker(prepared, settings.model, settings.rank).counts(points, pose_grid)[0])
-    return _candidate(prepared, points, settings, best.pose, math.nan, best.probability, best.source,
-                      beams=beams)  # type: ignore[arg-type]
 
 
 def _calibration(

@@ -49,7 +49,7 @@ from .errors import LocalizerError
 from .geometry import Pose
 from .hypotheses import Candidate, Hypotheses, angle_diff, probabilities
 from .model import scan_points
-from .prepared import PreparedMap, map_cells
+from .prepared import PreparedMap
 from .rank import RayRanker
 from .scans import LaserScan
 from .settings import Settings
@@ -69,8 +69,8 @@ LABEL_SIGMA = (0.02, 0.02, math.radians(0.2))
 CHI2_3_95 = 7.814727903251178
 #: Scans of the log (spread over it) whose beams at their logged poses find the walls the
 #: map's own scans see through, and how many distinct scans must cross a wall cell for it
-#: to count: two, so that one scan with a wrong pose cannot make walls transparent. The
-#: wall cells next to those count too (`_grown`).
+#: to count: two, so that one scan with a wrong pose cannot make walls transparent (their
+#: wall neighbours were tried too, for a later scan's pose a few cm off: no better).
 MASK_SCANS = 2000
 MIN_SEEN = 2
 #: What a profile's ``source`` ends with when its poses were tracked on the map (`localizer.calibrate_poses`).
@@ -309,24 +309,7 @@ def transparent_walls(
         return ()
     pairs = np.concatenate(found)
     cells, seen = np.unique(pairs[:, 1], return_counts=True)  # each scan counted once per cell above
-    return tuple(int(c) for c in _grown(prepared, cells[seen >= MIN_SEEN]))
-
-
-def _grown(prepared: PreparedMap, cells: IntArray) -> IntArray:
-    """``cells`` and the wall cells next to them (8-neighbours): a later scan's pose differs
-    from the logged ones by a few cm, and its beam meets the same glass a cell over.
-    """
-    walls = prepared.cells if prepared.cells is not None else map_cells(prepared.grid)
-    n_rows, n_cols = walls.shape
-    mask = np.zeros(walls.shape, bool)
-    mask.flat[cells] = True
-    grown = mask.copy()
-    for dr in (-1, 0, 1):
-        for dc in (-1, 0, 1):
-            grown[max(dr, 0):n_rows + min(dr, 0), max(dc, 0):n_cols + min(dc, 0)] |= \
-                mask[max(-dr, 0):n_rows + min(-dr, 0), max(-dc, 0):n_cols + min(-dc, 0)]
-    out: IntArray = np.flatnonzero(grown & (walls == 1))
-    return out
+    return tuple(int(c) for c in cells[seen >= MIN_SEEN])
 
 
 @dataclass
@@ -509,7 +492,7 @@ def rescore(hyps: Hypotheses, profile: MapProfile | None, settings: Settings | N
     flat = any(r.code == "flat" for r in hyps.ambiguity_reasons)
     h = settings.hypotheses
     why = verdicts.ambiguity_reasons(candidates, probs, flat, h, profile)
-    inconsistent = verdicts.consistency_reasons(hyps.judged or candidates[0], h, profile)
+    inconsistent = verdicts.consistency_reasons(candidates[0], h, profile)
     return dataclasses.replace(
         hyps, candidates=candidates, ambiguous=bool(why), ambiguity_note=" ".join(r.text for r in why),
         ambiguity_reasons=tuple(why), consistent=not inconsistent, consistency_reasons=tuple(inconsistent),

@@ -203,8 +203,6 @@ class Hypotheses:
     moved, stack : whether stacked scans disagree (`localizer.stack.StackCheck`).
     motion : the drive the scans were taken on (`localizer.drive.Drive`), ``None`` for a
         robot standing still; the poses are then those of its last scan.
-    judged : the fit the consistency verdict read: the best candidate, or for a drive its
-        last scan alone at the best pose (`localizer.api`); ``None``: the best candidate.
     certified : whether the search proved that #1 has the least ranked cost over the whole
         map (the branch and bound's pool covered it); not a verdict: a search that cannot
         prove it is still usually right, and the grid method never proves it.
@@ -224,7 +222,6 @@ class Hypotheses:
     certified: bool = False
     motion: Drive | None = None
     calibration: Calibration | None = None
-    judged: Candidate | None = None
 
     @property
     def consistency_note(self) -> str:
