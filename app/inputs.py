@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 from localizer import LaserScan, Pose, PreparedMap, Region, Settings
+from localizer.calibrate_io import Calibration
 
 
 @dataclass(frozen=True)
@@ -69,3 +70,5 @@ class SearchJob:
     generation: int
     #: Index of the first scan used, in the loaded file (the verdict names scans by it).
     first: int = 0
+    #: The map's calibration as the page shows it (the search judges by it, not by a lookup of its own).
+    calibration: Calibration | None = None

@@ -43,8 +43,8 @@ from .state import AppState
 from .worker import SearchWorker
 
 if TYPE_CHECKING:
-    from localizer.calibrate import MapProfile
     from localizer.fileio import Guard
+    from localizer.profile import MapProfile
     from localizer.ros import RosLink
 
     from .maps import SharedMaps

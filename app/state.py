@@ -243,7 +243,7 @@ class AppState:
         """Everything a search reads, in one consistent snapshot; raises `ConfigError`."""
         with self.lock:
             return SearchJob(self.prepared, tuple(self.used_scans), self.mount, self.settings(),
-                             self.generation, self.first)
+                             self.generation, self.first, self.calibration)
 
     def is_current(self, job: SearchJob) -> bool:
         """Whether ``job`` ran on the map in use now (not on one replaced since)."""

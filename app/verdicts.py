@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from localizer import Candidate, Hypotheses, HypothesisConfig
-from localizer.calibrate import MapProfile
+from localizer.profile import MapProfile
 from localizer.rank import BEAM_FREE, BEAM_INLIER, BEAM_THROUGH, BEAM_UNKNOWN
 from localizer.verdicts import fit_code
 
@@ -191,8 +191,7 @@ class Verdict:
         worse: dict[str, float] = {}
         for name, excess in parts.items():
             if excess > 0 and math.isfinite(values[name]):
-                below = getattr(profile, name).share_below(values[name])
-                worse[name] = 1.0 - below if name == "inliers" else below
+                worse[name] = profile.worse_share(name, values[name])
         if not worse:
             return ""
         named = ", ".join(shown[n] for n in sorted(worse, key=lambda n: -parts[n]))

@@ -36,8 +36,9 @@ from .settings import Settings
 from .stack import check_stack
 
 if TYPE_CHECKING:
-    from .calibrate import MapProfile
     from .calibrate_io import Calibration
+    from .calibrate_poses import PosedScans
+    from .profile import MapProfile
     from .scans.odom import MapPoses
 
 _log = logging.getLogger(__name__)
@@ -116,7 +117,7 @@ def localize(
     cache : where a bare ``map_`` finds (and leaves) its prepared field and pyramids
         (`localizer.cache.MapCache`); ``None``: built in memory only.
     profile : the map's own yardstick for the verdicts, κ and the probabilities
-        (`localizer.calibrate.MapProfile`); ``"auto"``: found beside the map's YAML or in
+        (`localizer.profile.MapProfile`); ``"auto"``: found beside the map's YAML or in
         the cache (`localizer.calibrate_io.find_profile`); ``None``: the global defaults.
         ``Hypotheses.calibration`` says which.
 
@@ -227,18 +228,47 @@ def calibrate(
     scans' own, else (or with ``track``) tracked on the map from their odometry
     (`localizer.calibrate_poses`); the profile's ``source`` says which.
     """
-    from .calibrate import calibrate_map
-    from .calibrate_io import save_to_cache
-    from .calibrate_poses import posed_scans
+    return calibrate_posed(map_, scans, settings, source=source, cache=cache, progress=progress,
+                           map_poses=map_poses, track=track)[0]
 
+
+def calibrate_posed(
+    map_: OccupancyMap | PreparedMap,
+    scans: Sequence[LaserScan],
+    settings: Settings | None = None,
+    *,
+    source: str = "<log>",
+    cache: MapCache | None = None,
+    progress: Callable[[float], object] | None = None,
+    map_poses: MapPoses | None = None,
+    track: bool = False,
+    n_scans: int | None = None,
+    n_global: int | None = None,
+    logged: str | None = None,
+) -> tuple[MapProfile, PosedScans]:
+    """`calibrate`, with where the poses came from (`localizer.calibrate_poses.PosedScans`).
+
+    ``n_scans``, ``n_global``: scans measured and localized globally (`calibrate_map`'s
+    defaults); ``logged``: what the scans' own poses are called (``globloc calibrate`` says
+    "CARMEN corrected poses"). Posing takes the first 30% of ``progress``.
+    """
+    from .calibrate import DEFAULT_GLOBAL, DEFAULT_SCANS, calibrate_map
+    from .calibrate_io import save_to_cache
+    from .calibrate_poses import LOGGED, posed_scans
+
+    n_scans = DEFAULT_SCANS if n_scans is None else n_scans
+    n_global = DEFAULT_GLOBAL if n_global is None else n_global
     prepared = _prepared(map_, cache)
-    posed = posed_scans(scans, prepared, settings, map_poses=map_poses, track=track, source=source)
-    profile = calibrate_map(prepared, posed.scans, settings, source=f"{source} ({posed.how})", progress=progress,
-                            tracked=posed.tracked)
+    posed = posed_scans(scans, prepared, settings, map_poses=map_poses, track=track, source=source,
+                        logged=logged or LOGGED, wanted=2 * n_scans,
+                        progress=None if progress is None else lambda f: progress(0.3 * f))
+    profile = calibrate_map(prepared, posed.scans, settings, source=f"{source} ({posed.how})", n_scans=n_scans,
+                            n_global=n_global, tracked=posed.tracked,
+                            progress=None if progress is None else lambda f: progress(0.3 + 0.7 * f))
     keep = cache if cache is not None else prepared.cache
     if keep is not None:
         save_to_cache(keep, prepared, profile)
-    return profile
+    return profile, posed
 
 
 def measure_at(

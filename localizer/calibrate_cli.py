@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .errors import ConfigError, LocalizerError
+from .errors import ConfigError
 
 if TYPE_CHECKING:
     from .scans import LaserScan, ScanRead, ScanSource
@@ -29,14 +29,6 @@ def log_map_poses(source: ScanSource, read: ScanRead, scans: Sequence[LaserScan]
 
     bag = read.format in (Format.BAG1, Format.DB3, Format.MCAP, Format.BAG_DIR)
     return read_map_poses(source, [s.stamp for s in scans]) if bag and not track else None
-
-
-def check_posed(scans: Sequence[LaserScan], label: str, map_poses: MapPoses | None = None) -> None:
-    """Raise `LocalizerError` in one line unless the log gives its scans map poses, or odometry to track them by."""
-    if map_poses is None and not any(s.reference_pose is not None or s.odom_pose is not None for s in scans):
-        raise LocalizerError(
-            f"{label}: its scans carry no map pose and no odometry; calibrate needs the poses SLAM gave them "
-            "(a CARMEN log's corrected poses, a bag's /tf map -> base or /amcl_pose) or odometry to track them by")
 
 
 def add_calibrate_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -70,10 +62,11 @@ def add_calibrate_parser(sub: argparse._SubParsersAction) -> None:  # type: igno
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """``globloc calibrate``."""
+    from .api import calibrate_posed
     from .cache import MapCache
-    from .calibrate import DEFAULT_GLOBAL, DEFAULT_SCANS, calibrate_map
-    from .calibrate_io import beside, save_to_cache, write_profile
-    from .calibrate_poses import CARMEN, LOGGED, posed_scans
+    from .calibrate import DEFAULT_GLOBAL, DEFAULT_SCANS
+    from .calibrate_io import beside, load_from_cache, write_profile
+    from .calibrate_poses import CARMEN, LOGGED
     from .cli import _OUT, _settings, apply_limit_args, input_files
     from .cli_output import _warn
     from .fileio import Guard, check_target, is_profile_yaml
@@ -100,12 +93,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     map_poses = log_map_poses(args.log, read, scans, args.track)
     cache = None if args.no_cache else MapCache.default(quiet=True)
     prepared = prepare(grid, cache=cache)
-    posed = posed_scans(scans, prepared, settings, map_poses=map_poses, track=args.track, source=str(args.log),
-                        logged=CARMEN if read.format is Format.CARMEN else LOGGED, wanted=2 * n_scans)
-    profile = calibrate_map(prepared, posed.scans, settings, source=f"{args.log.name} ({posed.how})",
-                            n_scans=n_scans, n_global=n_global)
+    profile, posed = calibrate_posed(prepared, scans, settings, source=args.log.name, cache=cache,
+                                     map_poses=map_poses, track=args.track, n_scans=n_scans, n_global=n_global,
+                                     logged=CARMEN if read.format is Format.CARMEN else LOGGED)
     kept = []
-    if cache is not None and save_to_cache(cache, prepared, profile):
+    if cache is not None and load_from_cache(cache, prepared) == profile:
         kept.append(f"the cache ({cache.folder(prepared.key)})")
     for target in targets:
         write_profile(target, profile, guard)
@@ -116,10 +108,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     else:
         _OUT.print(posed.note())
         _OUT.print(profile.summary())
-        if posed.tracked:
-            _OUT.print("covariance: the poses were tracked on this map by the refinement calibrate measures with, "
-                       "so the NEES against them says nothing of the covariance's scale: keep κ × 1 (calibrate "
-                       "from a log with SLAM's poses to learn it)")
         _OUT.print(f"kept in: {', '.join(kept) or 'nowhere (--no-cache and no --out)'}")
         if not args.beside:
             _OUT.print(f"to commit it with the map: globloc calibrate ... --beside (writes {beside(args.map)})")

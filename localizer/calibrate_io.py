@@ -25,10 +25,10 @@ import yaml
 
 from ._yaml import load_document
 from .cache import MapCache
-from .calibrate import MARGIN, MIN_P1, PROFILE_VERSION, MapProfile, Quantiles, unpack_cells
 from .errors import LocalizerError
 from .fileio import Guard, atomic_write, is_file, read_limited
 from .prepared import PreparedMap
+from .profile import MARGIN, MIN_P1, PROFILE_VERSION, MapProfile, Quantiles, unpack_cells
 
 #: The cache item a profile is kept under.
 CACHE_ITEM = "profile"
@@ -122,7 +122,7 @@ def profile_from_dict(doc: Any, where: str) -> MapProfile:
     if not isinstance(doc, dict):
         raise ProfileError(f"{where}: not a globloc profile (a mapping of its fields expected)")
     version = doc.get("version")
-    if version not in (1, PROFILE_VERSION):
+    if type(version) is not int or version not in (1, PROFILE_VERSION):
         raise ProfileError(f"{where}: profile version {version!r}, this globloc reads "
                            f"{PROFILE_VERSION}: calibrate the map again")
     if version == 1:  # measured alike; its margin was for the spread from the 99th percentile
@@ -130,7 +130,7 @@ def profile_from_dict(doc: Any, where: str) -> MapProfile:
     out: dict[str, Any] = {}
     for name, spec in MapProfile.__dataclass_fields__.items():
         if name not in doc:
-            if name in ("margin", "min_p1", "transparent", "version"):
+            if name in ("margin", "min_p1", "transparent", "tracked", "version"):
                 continue
             raise ProfileError(f"{where}: profile has no '{name}'")
         value = doc[name]
@@ -147,6 +147,10 @@ def profile_from_dict(doc: Any, where: str) -> MapProfile:
             out[name] = value
         elif kind == "float":
             out[name] = _number(value, f"{where}: {name}", finite=name != "in95")
+        elif kind == "bool":
+            if not isinstance(value, bool):
+                raise ProfileError(f"{where}: {name} must be true or false, got {value!r}")
+            out[name] = value
         elif name == "transparent":
             try:
                 out[name] = unpack_cells(value)
@@ -163,7 +167,10 @@ def profile_from_dict(doc: Any, where: str) -> MapProfile:
     if not (0.0 < out["kappa_scale"] < 1e6 and 0.0 < out["effective_points"] < 1e6 and 0.0 <= out["margin"] < 100
             and 0.0 <= out["min_p1"] <= 1.0):
         raise ProfileError(f"{where}: kappa_scale, effective_points, margin or min_p1 out of range")
-    return MapProfile(**out)
+    try:
+        return MapProfile(**out)
+    except ValueError as err:
+        raise ProfileError(f"{where}: {err}") from None
 
 
 def _number(value: Any, where: str, finite: bool = True) -> float:

@@ -28,10 +28,9 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from .calibrate import TRACKED_WORDS
 from .drive import DriveConfig
 from .errors import LocalizerError
 from .geometry import Pose, compose, invert, wrap_angle
@@ -43,7 +42,7 @@ from .settings import Settings
 #: The profile's source for each way the poses came (a bag's /tf and /amcl_pose name their links).
 CARMEN = "CARMEN corrected poses"
 LOGGED = "the poses logged with the scans"
-TRACKED = TRACKED_WORDS
+TRACKED = "tracked from odometry"
 #: Path [m] of the scans localized globally to start (or restart) the track.
 START_M = 2.0
 #: Odometry motion since the last placed scan after which a scan is settled on the map [m, rad],
@@ -124,14 +123,15 @@ def posed_scans(
     source: str = "<log>",
     logged: str = LOGGED,
     wanted: int = WANTED,
+    progress: Callable[[float], object] | None = None,
 ) -> PosedScans:
     """``scans`` with their map poses: ``map_poses`` (a bag's), else their own, else tracked.
 
     ``track``: ignore the poses the log has and track them from odometry (to check the
     tracking against them, or when they are not of this map); ``logged`` names the scans'
     own poses (`CARMEN` for a CARMEN log); ``wanted``: about how many scans to settle
-    when tracking. Raises `LocalizerError` with a one-line reason when there is no way to
-    pose them.
+    when tracking; ``progress(fraction)`` as it tracks (the GUI's Cancel raises through it).
+    Raises `LocalizerError` with a one-line reason when there is no way to pose them.
     """
     settings = settings or Settings()
     if map_poses is not None and not track:
@@ -147,12 +147,20 @@ def posed_scans(
         missing = sum(s.reference_pose is None for s in scans)
         return PosedScans(tuple(scans), logged, {"left out: no logged pose": missing})
     bare = [dataclasses.replace(s, reference_pose=None) for s in scans]
-    if not any(s.odom_pose is not None for s in bare):
+    check_posable(bare, source)
+    return _Tracker(bare, prepared, settings, source, wanted).run(progress)
+
+
+def check_posable(scans: Sequence[LaserScan], label: str, map_poses: MapPoses | None = None) -> None:
+    """Raise `LocalizerError` in one line unless the log gives its scans map poses, or odometry to track them by.
+
+    `posed_scans` checks with it, and the GUI's "Calibrate from a log" before any work.
+    """
+    if map_poses is None and not any(s.reference_pose is not None or s.odom_pose is not None for s in scans):
         raise LocalizerError(
-            f"{source}: its scans carry no map pose and no odometry; calibrate needs the poses SLAM gave "
+            f"{label}: its scans carry no map pose and no odometry; calibrate needs the poses SLAM gave "
             "them (a CARMEN log's corrected poses, a bag's /tf map -> base_link or /amcl_pose) or odometry to "
             "track them on the map from")
-    return _Tracker(bare, prepared, settings, source, wanted).run()
 
 
 class _Tracker:
@@ -175,7 +183,7 @@ class _Tracker:
                        "odometry jumps": 0}
         self.last_reason = ""
 
-    def run(self) -> PosedScans:
+    def run(self, progress: Callable[[float], object] | None = None) -> PosedScans:
         from .api import refine_pose
 
         counts, n = self.counts, len(self.scans)
@@ -186,6 +194,8 @@ class _Tracker:
         misses = 0
         previous: LaserScan | None = None  # the last scan with odometry
         while i < n:
+            if progress is not None and i % 100 == 0:
+                progress(i / n)
             scan = self.scans[i]
             odom = scan.odom_pose
             if odom is None or not scan.valid.any():

@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING
 from .errors import OutputError, one_line
 
 if TYPE_CHECKING:
-    from .calibrate import MapProfile
     from .hypotheses import Candidate, Hypotheses, HypothesisConfig
+    from .profile import MapProfile
 
 
 class _Stdout:

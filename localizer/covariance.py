@@ -38,7 +38,7 @@ class CovarianceConfig:
     cell_m : for ``"cells"``, the size of the map blocks whose errors the points in them
         share [m].
     neff_points : for ``"neff"``, independent observations per scan.
-    kappa_scale : a factor on κ, from the map's own NEES (`localizer.calibrate.MapProfile`;
+    kappa_scale : a factor on κ, from the map's own NEES (`localizer.profile.MapProfile`;
         `localizer.api.localize` sets it from the map's profile); 1 uncalibrated.
     """
 

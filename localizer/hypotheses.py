@@ -106,6 +106,11 @@ class HypothesisConfig:
         return -math.log(self.ambiguity_ratio) / self.effective_points
 
 
+def misfit_of(inlier_rms: float, see_through: float) -> float:
+    """How badly a scan fits at a pose: its inliers' RMS in σ plus 1.5 × its see-through share (NaN: none)."""
+    return inlier_rms + 1.5 * (0.0 if math.isnan(see_through) else see_through)
+
+
 @dataclass(frozen=True)
 class Candidate:
     """One pose hypothesis for the robot base in the map frame.
@@ -156,8 +161,7 @@ class Candidate:
         At the right pose both terms are small (RMS about 0.3, a few % through walls);
         a scan from elsewhere fits its inliers loosely and sees through walls.
         """
-        through = self.see_through
-        return self.inlier_rms + 1.5 * (0.0 if math.isnan(through) else through)
+        return misfit_of(self.inlier_rms, self.see_through)
 
     @property
     def sigmas(self) -> tuple[float, float, float] | None:

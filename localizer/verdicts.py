@@ -14,13 +14,13 @@ it can be trusted and why not:
 - **moved** (`localizer.stack`): stacked scans disagree with each other.
 
 The thresholds are `HypothesisConfig`'s on a map that is not calibrated. A calibrated
-map (`localizer.calibrate.MapProfile`) brings its own: a result is not consistent when its
+map (`localizer.profile.MapProfile`) brings its own: a result is not consistent when its
 misfit, see-through and inlier shares together lie too far beyond those of the map's own
 scans (`MapProfile.score`: the excesses over the median in units of the map's own spread,
 summed, against its margin); the reason is named after the worst of them; a best pose is
 poorly constrained when its 1σ exceeds both the global bound and the map's own; and the
 result is ambiguous also when its calibrated p1 is below the profile's ``min_p1``
-(`localizer.calibrate.MIN_P1`).
+(`localizer.profile.MIN_P1`).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from ._types import FloatArray
 from .hypotheses import Candidate, HypothesisConfig, Reason
 
 if TYPE_CHECKING:
-    from .calibrate import MapProfile
+    from .profile import MapProfile
 
 _OWN = "this map's own scans"
 
@@ -149,8 +149,7 @@ def _calibrated_consistency(best: Candidate, profile: MapProfile) -> list[Reason
                                ("see_through", through, f"{through:.0%} of beams through walls"),
                                ("inliers", inliers, f"inliers {inliers:.0%}")):
         if parts[name] > 0 and math.isfinite(value):
-            q = getattr(profile, name)
-            share = q.share_below(value) if name != "inliers" else 1.0 - q.share_below(value)
+            share = profile.worse_share(name, value)
             words.append(f"{shown} (worse than {share:.0%} of {_OWN})")
     return [Reason(
         code,

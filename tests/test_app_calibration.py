@@ -14,11 +14,11 @@ from app.state import AppState
 from app.verdicts import Verdict
 from localizer import Candidate, Hypotheses, LocalizerError
 from localizer.cache import MapCache
-from localizer.calibrate import MapProfile, Quantiles
-from localizer.calibrate_cli import check_posed
 from localizer.calibrate_io import Calibration, beside, save_to_cache, write_profile
+from localizer.calibrate_poses import check_posable
 from localizer.maps import load_map, save_map
 from localizer.prepared import prepare
+from localizer.profile import MapProfile, Quantiles
 
 from .synth import raycast, room_map
 
@@ -66,7 +66,7 @@ def test_a_malformed_profile_beside_the_map_is_not_used_and_the_line_says_why(tm
 
 
 def test_a_profile_rejudges_the_result_and_keeps_manual_poses_and_the_selection(state: AppState) -> None:
-    state.set_result(result(rms=0.9), first_scan=2)  # loose: fine by the global defaults
+    state.set_result(result(rms=1.1), first_scan=2)  # loose: fine by the global defaults (1.15)
     assert state.verdict is not None and state.verdict.trusted
     manual = cand(3.0)
     state.add_candidate(manual)
@@ -81,7 +81,7 @@ def test_a_profile_rejudges_the_result_and_keeps_manual_poses_and_the_selection(
     assert verdict is not None and verdict.profile is profile and verdict.first_scan == 2
     line = verdict.lines()[0]
     assert "Does this scan belong to this map?" in line
-    assert "it fits worse than 100% of this map's own scans (misfit 0.90)" in line
+    assert "it fits worse than 100% of this map's own scans (misfit 1.10)" in line
     assert verdict.calibration == "map: calibrated from room.log (cache)"
 
 
@@ -143,6 +143,6 @@ def test_learned_says_where_later_searches_find_the_profile(tmp_path) -> None:
 def test_a_log_without_map_poses_is_refused_in_one_line() -> None:
     scans = [raycast(room_map(), (2.0, 2.0, 0.0), n_beams=90)]
     with pytest.raises(LocalizerError, match="carry no map pose") as err:
-        check_posed(scans, "plain.yaml")
+        check_posable(scans, "plain.yaml")
     assert "\n" not in str(err.value)
-    check_posed([dataclasses.replace(scans[0], reference_pose=(2.0, 2.0, 0.0))], "room.log")
+    check_posable([dataclasses.replace(scans[0], reference_pose=(2.0, 2.0, 0.0))], "room.log")

@@ -14,10 +14,10 @@ import pytest
 from app import legend, verdicts
 from localizer import Candidate, Hypotheses, HypothesisConfig
 from localizer.api import beam_fit
-from localizer.calibrate import MapProfile, Quantiles
 from localizer.calibrate_io import Calibration
 from localizer.cli_output import fit_word as cli_fit_word
 from localizer.hypotheses import Reason
+from localizer.profile import MapProfile, Quantiles
 from localizer.rank import BEAM_FREE, BEAM_INLIER, BEAM_THROUGH, BEAM_UNKNOWN
 from localizer.stack import StackCheck
 from tests.synth import raycast, room_map

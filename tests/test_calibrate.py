@@ -15,7 +15,7 @@ import pytest
 
 from localizer.api import localize
 from localizer.cache import MapCache
-from localizer.calibrate import MapProfile, Quantiles, calibrate_map, kappa_scale, rescore, spread_picks, temper
+from localizer.calibrate import calibrate_map, kappa_scale, rescore, spread_picks, temper
 from localizer.calibrate_io import (
     ProfileError,
     beside,
@@ -31,6 +31,7 @@ from localizer.cli import main
 from localizer.hypotheses import Candidate, HypothesisConfig
 from localizer.maps import load_map, save_map
 from localizer.prepared import prepare
+from localizer.profile import MapProfile, Quantiles
 from localizer.scans import to_echo_yaml
 from localizer.verdicts import ambiguity_reasons, consistency_reasons
 
@@ -125,7 +126,7 @@ def _profile(**kw) -> MapProfile:
 def test_the_verdicts_read_the_map_s_own_distribution():
     profile = _profile()
     config = HypothesisConfig()
-    from localizer.calibrate import SPREAD_SCALE, SPREAD_TAIL
+    from localizer.profile import SPREAD_SCALE, SPREAD_TAIL
 
     spread = (profile.misfit.at(SPREAD_TAIL) - 0.3) * SPREAD_SCALE
     assert profile.upper("misfit") == pytest.approx(0.3 + profile.margin * spread)
@@ -288,7 +289,7 @@ def test_calibrate_out_never_replaces_an_input_or_a_foreign_file(mapped, tmp_pat
 def test_a_profile_without_its_margin_takes_the_global_one(mapped, tmp_path):
     """A profile file (or cache item) written before the margin was kept reads, it does not crash;
     a version-1 file (its margin was for the 99th-percentile spread) takes today's margin and p1 floor."""
-    from localizer.calibrate import MARGIN, MIN_P1
+    from localizer.profile import MARGIN, MIN_P1
 
     _, _, _, prepared, profile = mapped
     doc = profile.to_dict()

@@ -299,7 +299,7 @@ def test_calibrate_cli_tracks_a_bag_recorded_without_a_localizer(tmp_path, room,
                  "--no-cache"]) == 0
     out = capsys.readouterr().out
     assert "poses tracked from odometry:" in out and "1 placed by a global localization" in out
-    assert "κ × 1.00" in out and "says nothing of the covariance's scale" in out
+    assert "κ × 1.00: the poses were tracked on this map" in out
 
 
 def test_map_poses_that_cover_no_scan_are_one_line(tmp_path, room, bag_scans):
@@ -369,6 +369,20 @@ def test_the_map_transforms_kept_are_bounded_by_the_scans_limit(tmp_path, bag_sc
                                                      for t, p in _samples(truth, scans)])
     with limits.override(scans=1), pytest.raises(ScanError, match="more than 20 /tf map / base transforms"):
         read_map_poses(bag, [scans[0].stamp])
+
+
+def test_a_tf_tree_of_absurdly_many_links_is_refused_in_one_line(tmp_path, bag_scans, monkeypatch):
+    """Distinct child frames are bounded before they are kept (each would hold its own arrays)."""
+    import localizer.scans.odom as odom
+
+    truth, scans = bag_scans
+    ts = ros2_store()
+    tf = [_tf(ts, 0.1 * k, "map", f"frame_{k}", truth[0]) for k in range(6)]
+    bag = write_bag(tmp_path / "run", scans[:1], tf=tf)
+    monkeypatch.setattr(odom, "MAX_LINKS", 4)
+    with pytest.raises(ScanError, match="more than 4 distinct /tf") as err:
+        read_map_poses(bag, [scans[0].stamp])
+    assert "\n" not in str(err.value)
 
 
 # --- a real log -------------------------------------------------------------------------

@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 
 from localizer.api import measure_at
-from localizer.calibrate import MAX_TRANSPARENT, calibrate_map, pack_cells, seen_fit, unpack_cells
+from localizer.calibrate import calibrate_map
 from localizer.calibrate_io import ProfileError, parse_profile, profile_text
 from localizer.hypotheses import Candidate
 from localizer.kernels.ray import _first_wall
 from localizer.maps import OCCUPIED, OccupancyMap
 from localizer.prepared import prepare
+from localizer.profile import MAX_TRANSPARENT, pack_cells, seen_fit, unpack_cells
 
 from .synth import raycast, room_map
 
@@ -73,7 +74,7 @@ def test_seen_fit_discounts_only_the_known_walls():
 
 
 @pytest.mark.parametrize("text, words", [
-    ("", None),  # no cells: fine
+    ("x", None),  # the packing of no cells, and of some: fine
     ("!!!not base64", "base64"),
     (base64.b64encode(b"not zlib").decode(), "zlib"),
     (base64.b64encode(zlib.compress(b"\x00" * (4 * MAX_TRANSPARENT + 4))).decode(), "more than"),
@@ -81,6 +82,8 @@ def test_seen_fit_discounts_only_the_known_walls():
     (base64.b64encode(zlib.compress(np.array([3, 0, 1], "<u4").tobytes())).decode(), "rise"),
     (base64.b64encode(zlib.compress(b"\x01\x02\x03")).decode(), "truncated"),
     ("A" * (4 * MAX_TRANSPARENT + 1), "short"),
+    (base64.b64encode(zlib.compress(np.array([3, 1], "<u4").tobytes()) + b"tail").decode(), "truncated"),
+    ("", "empty"),
 ])
 def test_damaged_transparent_cells_are_refused_in_one_line(text, words):
     if words is None:

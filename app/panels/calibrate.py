@@ -3,7 +3,7 @@
 The log is read by the one scan reader (`localizer.scans.read_scans`: a CARMEN log, .gz
 too, or a bag, with its map poses from ``/tf`` map -> base or ``/amcl_pose``, or with
 odometry only, then tracked on the map: `localizer.calibrate_cli.log_map_poses`), checked
-for poses (`localizer.calibrate_cli.check_posed`) on the upload's callback thread, and
+for poses (`localizer.calibrate_poses.check_posable`) on the upload's callback thread, and
 calibrated by `localizer.api.calibrate` in the tab's own calibration worker, so the page
 stays usable; its progress feeds the bar. **Run search** is disabled while it runs (a
 search started then would not use the profile), and a calibration is refused while a
@@ -25,9 +25,10 @@ import viser
 
 from localizer import ConfigError, LaserScan, LocalizerError, SearchCancelled, Settings
 from localizer.api import calibrate
-from localizer.calibrate import MapProfile
-from localizer.calibrate_cli import check_posed, log_map_poses
+from localizer.calibrate_cli import log_map_poses
 from localizer.calibrate_io import Calibration, beside, write_profile
+from localizer.calibrate_poses import check_posable
+from localizer.profile import MapProfile
 from localizer.scans import Upload, list_scan_topics, read_scans
 from localizer.scans.odom import MapPoses
 
@@ -90,7 +91,6 @@ class CalibratePanel:
         self.md_error.visible = False
         self.up_log.disabled, self.btn_save.visible = True, False
         self.btn_cancel.visible, self.progress.visible, self.md_progress.visible = True, True, True
-        self.show_progress(0.0, "starting")
 
     def show_progress(self, fraction: float, stage: str) -> None:
         """The bar and its line while the log is measured (80%), then a few scans localized."""
@@ -122,7 +122,7 @@ class CalibratePanel:
             read = read_scans(upload, topics[0] if topics else None)
             scans = list(read)
             map_poses = log_map_poses(upload, read, scans, track=False)
-            check_posed(scans, name, map_poses)
+            check_posable(scans, name, map_poses)
             settings = self.host.state.inputs.settings(None)  # the model as set; the whole map for the global part
         except LocalizerError as err:
             self.refuse(client, from_error("Log rejected" if not isinstance(err, ConfigError) else
@@ -182,6 +182,9 @@ class CalibratePanel:
             host.notify(None, "Calibration cancelled", "The map keeps the calibration it had.", color="yellow")
 
         g = host.guard
+        if host.calibrator.running:
+            return False
+        self.show_progress(0.0, "starting")  # before the worker runs: its first report must not be overwritten
         if not host.calibrator.start(work, g(lambda f, stage: host.calibrate_panel.show_progress(f, stage)),
                                      g(on_done), g(on_error), g(on_cancelled)):
             return False

@@ -21,7 +21,7 @@ from ..state import AppState
 from ..worker import SearchWorker
 
 if TYPE_CHECKING:
-    from localizer.calibrate import MapProfile
+    from localizer.profile import MapProfile
 
     from .calibrate import CalibratePanel
     from .search import SearchPanel

@@ -12,6 +12,7 @@ first, the model and grid settings in a closed **Advanced** fold.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from typing import Any
@@ -203,8 +204,13 @@ class SearchPanel:
                 if not progress(0.0, WAITING):
                     raise SearchCancelled("search cancelled")
             progress(0.0, "starting")
-            return localize(job.prepared, job.scans, job.settings, T_base_lidar=job.T_base_lidar,
-                            progress=progress)
+            calibration = job.calibration
+            hyps = localize(job.prepared, job.scans, job.settings, T_base_lidar=job.T_base_lidar, progress=progress,
+                            profile="auto" if calibration is None else calibration.profile)
+            # judged by the calibration the Map folder shows, and said as it says it
+            same = calibration is not None and hyps.calibration is not None and \
+                hyps.calibration.profile is calibration.profile
+            return dataclasses.replace(hyps, calibration=calibration) if same else hyps
 
         def on_done(hyps: Hypotheses) -> None:
             state = host.state

@@ -11,7 +11,7 @@ another log's map; they should come out ``consistent: false``.
 Per building: top-1, right answers flagged, confidently wrong, cross pairs flagged, the
 share of the right answers' errors inside the 95% ellipsoid, and a pooled reliability
 table (p1 in bins against the share right). The constants still global, the margin
-(`localizer.calibrate.MARGIN`) and the p1 floor (`localizer.calibrate.MIN_P1`), are also
+(`localizer.profile.MARGIN`) and the p1 floor (`localizer.profile.MIN_P1`), are also
 chosen leave-one-building-out: for each building, the value that the other buildings
 pick, scored on it.
 
@@ -34,11 +34,12 @@ from typing import Any
 import numpy as np
 
 from ..api import localize
-from ..calibrate import CHI2_3_95, DEFAULT_GLOBAL, LABEL_SIGMA, MARGIN, MIN_P1, MapProfile, calibrate_map, rescore
+from ..calibrate import CHI2_3_95, DEFAULT_GLOBAL, LABEL_SIGMA, calibrate_map, rescore
 from ..drive import DriveError
 from ..hypotheses import Hypotheses, angle_diff
 from ..model import scan_points
 from ..prepared import PreparedMap, prepare
+from ..profile import MARGIN, MIN_P1, MapProfile
 from ..scans import LaserScan
 from ..search import local_refine
 from ..settings import Settings

@@ -166,6 +166,10 @@ class _Link:
         return _sorted_track(t, np.stack([x, y, yaw], axis=1), source)
 
 
+#: The most distinct (parent, child) links `_tf_links` keeps: a robot's tree has tens.
+MAX_LINKS = 1000
+
+
 def _tf_links(reader: AnyReader, info: Any, label: str, bag: Path, wanted: Callable[[str, str], bool],
               what: str) -> dict[tuple[str, str], _Link]:
     """The ``/tf`` transforms of the (parent, child) links ``wanted`` keeps, by link."""
@@ -185,6 +189,9 @@ def _tf_links(reader: AnyReader, info: Any, label: str, bag: Path, wanted: Calla
             transform = _field(tf, "transform", where)
             pose = _planar(_field(transform, "translation", where), _field(transform, "rotation", where),
                            f"{where}: {shown(key[0])} -> {shown(key[1])}", "transform")
+            if key not in found and len(found) >= MAX_LINKS:
+                raise ScanError(f"{label}: more than {MAX_LINKS} distinct /tf {what} links (parent -> child frames): "
+                                "not a robot's transform tree")
             found.setdefault(key, _Link()).add(header_stamp(header, t_ns, where), pose)
     return found
 
