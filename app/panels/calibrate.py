@@ -51,8 +51,8 @@ class CalibratePanel:
         #: Why the last try failed, kept in the folder until the next one (the notification fades).
         self.md_error = gui.add_markdown("", visible=False)
         self.up_log = gui.add_upload_button(
-            "Calibrate from a log", hint="the log that built this map, with the poses SLAM gave its scans: "
-                                         "a CARMEN log (.gz too)")
+            "Calibrate from a log", hint="the log that built this map: a CARMEN log (.gz too) with its "
+                                         "corrected poses, or a bag with /tf map -> base, /amcl_pose or odometry")
         self.progress = gui.add_progress_bar(0.0, visible=False)
         self.md_progress = gui.add_markdown("", visible=False)
         self.btn_cancel = gui.add_button("Cancel calibration", color="red", visible=False)
