@@ -76,16 +76,43 @@ RIGHT_M = 0.25
 RIGHT_YAW = math.radians(3.0)
 
 
+@dataclass
+class WallCrossings:
+    """Which wall cells the log's own scans see through at their logged poses (`transparent_walls`).
+
+    ``cells`` (sorted) and ``scans``: each cell and how many distinct scans cross it;
+    ``by_scan``: the cells each walked scan crosses, by its index in the log.
+    """
+
+    cells: IntArray
+    scans: IntArray
+    by_scan: dict[int, IntArray]
+
+    def transparent(self, without: int | None = None) -> IntArray:
+        """The cells at least `MIN_SEEN` scans see through; ``without``: not counting that scan.
+
+        A scan's own fit is measured with the walls the *other* scans see through, as a
+        later scan's would be: counting its own crossings would make the map's own scans
+        look cleaner than any query, and the yardstick too tight.
+        """
+        counts = self.scans
+        own = self.by_scan.get(without) if without is not None else None
+        if own is not None and len(own):
+            counts = counts - np.isin(self.cells, own)
+        out: IntArray = self.cells[counts >= MIN_SEEN]
+        return out
+
+
 def transparent_walls(
     prepared: PreparedMap, scans: Sequence[LaserScan], settings: Settings, picks: Sequence[int],
     progress: Callable[[float], object] | None = None,
-) -> tuple[int, ...]:
-    """The wall cells that beams of at least `MIN_SEEN` of ``scans[picks]`` see through at their logged poses.
+) -> WallCrossings:
+    """The wall cells ``scans[picks]`` see through at their logged poses, with how many scans cross each.
 
     ``progress(fraction)`` every 50 scans (the GUI's Cancel raises through it).
     """
     ranker = RayRanker(prepared, settings.model, settings.rank)
-    found: list[IntArray] = []
+    by_scan: dict[int, IntArray] = {}
     for n, k in enumerate(picks):
         if progress is not None and n % 50 == 0:
             progress(n / len(picks))
@@ -95,11 +122,11 @@ def transparent_walls(
             points = scan_points([scan], settings.model, scan.T_base_lidar)
         except LocalizerError:  # a scan with no valid range says nothing
             continue
-        found.append(np.unique(ranker.through_cells(points, (float(pose[0]), float(pose[1]), float(pose[2])))))
-    if not found:
-        return ()
-    cells, seen = np.unique(np.concatenate(found), return_counts=True)  # each scan counted once per cell above
-    return tuple(int(c) for c in cells[seen >= MIN_SEEN])
+        by_scan[k] = np.unique(ranker.through_cells(points, (float(pose[0]), float(pose[1]), float(pose[2]))))
+    if not by_scan:
+        return WallCrossings(np.zeros(0, np.int64), np.zeros(0, np.int64), {})
+    cells, seen = np.unique(np.concatenate(list(by_scan.values())), return_counts=True)  # one count per scan
+    return WallCrossings(cells, seen, by_scan)
 
 
 @dataclass
@@ -149,9 +176,8 @@ def calibrate_map(
             "(localizer.api.calibrate)")
     left_out = {"without a pose": len(scans) - len(posed), "label noise (the map moves them)": 0,
                 "no fit": 0}
-    transparent = transparent_walls(prepared, scans, settings, [posed[i] for i in spread_picks(len(posed), MASK_SCANS)],
-                                    None if progress is None else lambda f: progress(0.05 * f))
-    seen = np.asarray(transparent, dtype=np.int64)
+    crossings = transparent_walls(prepared, scans, settings, [posed[i] for i in spread_picks(len(posed), MASK_SCANS)],
+                                  None if progress is None else lambda f: progress(0.05 * f))
     if progress is not None:
         progress(0.05)
     picks = [posed[i] for i in spread_picks(len(posed), n_scans)]
@@ -169,7 +195,7 @@ def calibrate_map(
             left_out["no fit"] += 1
             continue
         kept.append(k)
-        misfit, through, inliers = seen_fit(at_truth, seen)
+        misfit, through, inliers = seen_fit(at_truth, crossings.transparent(without=k))
         got.misfit.append(misfit)
         got.inliers.append(inliers)
         got.see_through.append(through)
@@ -206,7 +232,7 @@ def calibrate_map(
         sigma_yaw=Quantiles.of([s * math.sqrt(scale) for s in got.sigma_yaw]),
         kappa_scale=scale, nees=Quantiles.of(nees), in95=float(np.mean([v <= CHI2_3_95 for v in nees])) if nees
         else math.nan, effective_points=neff, n_global=len(outcomes),
-        global_right=sum(r == 0 for _, r, _ in outcomes), transparent=transparent,
+        global_right=sum(r == 0 for _, r, _ in outcomes), transparent=tuple(int(c) for c in crossings.transparent()),
         tracked=tracked,
     )
 

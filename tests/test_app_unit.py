@@ -424,7 +424,7 @@ def test_search_result_for_a_replaced_map_is_dropped(
 ) -> None:
     started, gate, seen = threading.Event(), threading.Event(), []
 
-    def stale_localize(prepared, scans, settings, *, T_base_lidar, progress):
+    def stale_localize(prepared, scans, settings, *, T_base_lidar, progress, profile="auto"):
         seen.append(prepared)
         started.set()
         gate.wait(10.0)  # ignores the cancel that set_map sends, as a slow kernel would
