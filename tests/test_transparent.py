@@ -108,3 +108,14 @@ def test_a_profile_with_damaged_cells_is_refused_not_crashed(tmp_path):
         parse_profile(bad, "p.yaml")
     assert "transparent" in str(err.value) and "\n" not in str(err.value)
     assert math.isfinite(profile.fit(measure_at(prepared, [scans[0]], poses[0]))[0])
+
+
+def test_an_own_scan_is_measured_without_its_own_crossings():
+    """A wall cell that only this scan and one other see through is not transparent for this scan."""
+    from localizer.calibrate import WallCrossings
+
+    crossings = WallCrossings(np.array([3, 7, 9]), np.array([2, 3, 1]), {10: np.array([3, 9]), 11: np.array([7])})
+    assert list(crossings.transparent()) == [3, 7]
+    assert list(crossings.transparent(without=10)) == [7]  # cell 3 has one other scan left
+    assert list(crossings.transparent(without=11)) == [3, 7]  # 7 still has two others
+    assert list(crossings.transparent(without=99)) == [3, 7]  # a scan that was not walked
