@@ -270,7 +270,7 @@ def run_calibrated(
     lobo_p1 = leave_one_out_p1(sites, queries, settings)
     parts = [format_rows(rows), "reliability (p1 bins, own queries):\n" + format_reliability(tables),
              "leave-one-building-out margin:\n" + format_lobo(lobo),
-             "leave-one-building-out p1 floor:\n" + format_lobo_p1(lobo_p1)]
+             "leave-one-building-out p1 floor:\n" + format_lobo(lobo_p1, "min_p1")]
     d_rows = drive_rows(drives, profiles, settings)
     if drives:
         parts.append("held-out drives (log odometry and perturbed):\n" + format_drive_rows(d_rows))
@@ -287,58 +287,42 @@ def _with_margin(queries: Sequence[Query], profiles: dict[str, MapProfile], marg
             for q in queries]
 
 
-def leave_one_out(sites: Sequence[Site], queries: Sequence[Query], settings: Settings) -> list[dict[str, Any]]:
-    """For each building, the margin the others choose (most cross pairs flagged with at most
-    `MAX_RIGHT_FLAGGED` right answers flagged, else the fewest right flagged), scored on it.
+def _leave_one_out(
+    sites: Sequence[Site], queries: Sequence[Query], name: str, options: Sequence[float],
+    judged: dict[float, list[Hypotheses]], gain: Callable[[dict[str, Any]], float],
+) -> list[dict[str, Any]]:
+    """For each building, the option the others choose, scored on it: the most ``gain`` of a
+    score row with at most `MAX_RIGHT_FLAGGED` right answers flagged, then the fewest flagged.
     """
-    profiles = {s.name: s.profile for s in sites}
-    by_margin = {m: _with_margin(queries, profiles, m, settings) for m in MARGINS}
     out = []
     for site in sites:
         rest = [k for k, q in enumerate(queries) if q.building != site.name]
         mine = [k for k, q in enumerate(queries) if q.building == site.name]
 
-        def rank(m: float, rest: list[int] = rest) -> tuple[bool, float, float]:
-            r = score([queries[k] for k in rest], [by_margin[m][k] for k in rest])
+        def rank(option: float, rest: list[int] = rest) -> tuple[bool, float, float]:
+            r = score([queries[k] for k in rest], [judged[option][k] for k in rest])
             share = r["right_flagged"] / max(r["top1"], 1)
-            return (share <= MAX_RIGHT_FLAGGED, r["cross_inconsistent"] / max(r["cross"], 1), -share)
+            return (share <= MAX_RIGHT_FLAGGED, gain(r), -share)
 
-        chosen = max(MARGINS, key=rank)
-        r = score([queries[k] for k in mine], [by_margin[chosen][k] for k in mine])
-        out.append({"building": site.name, "margin": chosen, **r})
+        chosen = max(options, key=rank)
+        r = score([queries[k] for k in mine], [judged[chosen][k] for k in mine])
+        out.append({"building": site.name, name: chosen, **r})
     return out
+
+
+def leave_one_out(sites: Sequence[Site], queries: Sequence[Query], settings: Settings) -> list[dict[str, Any]]:
+    """The margin each building gets from the others: the most cross pairs `consistent: false`."""
+    profiles = {s.name: s.profile for s in sites}
+    judged = {m: _with_margin(queries, profiles, m, settings) for m in MARGINS}
+    return _leave_one_out(sites, queries, "margin", MARGINS, judged,
+                          lambda r: r["cross_inconsistent"] / max(r["cross"], 1))
 
 
 def leave_one_out_p1(sites: Sequence[Site], queries: Sequence[Query], settings: Settings) -> list[dict[str, Any]]:
-    """For each building, the p1 floor the others choose (fewest confidently wrong with at most
-    `MAX_RIGHT_FLAGGED` right answers flagged, then the fewest right flagged), scored on it.
-    """
+    """The p1 floor each building gets from the others: the fewest confidently wrong."""
     profiles = {s.name: s.profile for s in sites}
-    by_p1 = {p: _with_margin(queries, profiles, MARGIN, settings, p) for p in MIN_P1S}
-    out = []
-    for site in sites:
-        rest = [k for k, q in enumerate(queries) if q.building != site.name]
-        mine = [k for k, q in enumerate(queries) if q.building == site.name]
-
-        def rank(p: float, rest: list[int] = rest) -> tuple[bool, int, float]:
-            r = score([queries[k] for k in rest], [by_p1[p][k] for k in rest])
-            share = r["right_flagged"] / max(r["top1"], 1)
-            return (share <= MAX_RIGHT_FLAGGED, -r["confidently_wrong"], -share)
-
-        chosen = max(MIN_P1S, key=rank)
-        r = score([queries[k] for k in mine], [by_p1[chosen][k] for k in mine])
-        out.append({"building": site.name, "min_p1": chosen, **r})
-    return out
-
-
-def format_lobo_p1(rows: Sequence[dict[str, Any]]) -> str:
-    """The leave-one-building-out table of the p1 floor."""
-    lines = ["| held-out building | p1 floor chosen by the others | right flagged | confidently wrong |",
-             "|---|---:|---:|---:|"]
-    for r in rows:
-        lines.append(f"| {r['building']} | {r['min_p1']:g} | {_pct(r['right_flagged'], r['top1'])} | "
-                     f"{r['confidently_wrong']} |")
-    return "\n".join(lines)
+    judged = {p: _with_margin(queries, profiles, MARGIN, settings, p) for p in MIN_P1S}
+    return _leave_one_out(sites, queries, "min_p1", MIN_P1S, judged, lambda r: -r["confidently_wrong"])
 
 
 def _pct(n: float, d: float) -> str:
@@ -371,11 +355,11 @@ def format_reliability(tables: dict[str, list[dict[str, Any]]]) -> str:
     return "\n".join(lines)
 
 
-def format_lobo(rows: Sequence[dict[str, Any]]) -> str:
-    """The leave-one-building-out table."""
-    lines = ["| held-out building | margin chosen by the others | right flagged | cross consistent:false |",
-             "|---|---:|---:|---:|"]
+def format_lobo(rows: Sequence[dict[str, Any]], name: str = "margin") -> str:
+    """A leave-one-building-out table: of the margin, or (``name="min_p1"``) of the p1 floor."""
+    chosen, last = ("margin", "cross consistent:false") if name == "margin" else ("p1 floor", "confidently wrong")
+    lines = [f"| held-out building | {chosen} chosen by the others | right flagged | {last} |", "|---|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r['building']} | {r['margin']:g} | {_pct(r['right_flagged'], r['top1'])} | "
-                     f"{_pct(r['cross_inconsistent'], r['cross'])} |")
+        tail = _pct(r["cross_inconsistent"], r["cross"]) if name == "margin" else r["confidently_wrong"]
+        lines.append(f"| {r['building']} | {r[name]:g} | {_pct(r['right_flagged'], r['top1'])} | {tail} |")
     return "\n".join(lines)

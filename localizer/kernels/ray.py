@@ -136,15 +136,20 @@ def _beam_class(field, cells, ax, ay, ex, ey, far2, skip):  # type: ignore[no-un
 
 
 @njit(cache=True, inline="always")
+def _beam_ends(x, y, c, s, ox, oy, px, py):  # type: ignore[no-untyped-def]
+    """A base-frame beam (origin (ox, oy), endpoint (px, py)) at grid-frame pose (x, y) with
+    cos/sin of its heading (c, s): its origin and endpoint in the grid frame.
+    """
+    return x + c * ox - s * oy, y + s * ox + c * oy, x + c * px - s * py, y + s * px + c * py
+
+
+@njit(cache=True, inline="always")
 def _pose_beams(field, cells, x, y, th, ox, oy, px, py, far2, skip, out, row):  # type: ignore[no-untyped-def]
     """Classify every beam at grid-frame pose (x, y, th); count into ``out[row]``."""
     c = math.cos(th)
     s = math.sin(th)
     for i in range(px.shape[0]):
-        ax = x + c * ox[i] - s * oy[i]
-        ay = y + s * ox[i] + c * oy[i]
-        ex = x + c * px[i] - s * py[i]
-        ey = y + s * px[i] + c * py[i]
+        ax, ay, ex, ey = _beam_ends(x, y, c, s, ox[i], oy[i], px[i], py[i])
         out[row, _beam_class(field, cells, ax, ay, ex, ey, far2[i], skip)] += 1
 
 
@@ -168,10 +173,7 @@ def _beam_classes(field, cells, x, y, th, ox, oy, px, py, far2, skip):  # type: 
     s = math.sin(th)
     out = np.empty(px.shape[0], np.int64)
     for i in range(px.shape[0]):
-        ax = x + c * ox[i] - s * oy[i]
-        ay = y + s * ox[i] + c * oy[i]
-        ex = x + c * px[i] - s * py[i]
-        ey = y + s * px[i] + c * py[i]
+        ax, ay, ex, ey = _beam_ends(x, y, c, s, ox[i], oy[i], px[i], py[i])
         out[i] = _beam_class(field, cells, ax, ay, ex, ey, far2[i], skip)
     return out
 
@@ -188,9 +190,6 @@ def _through_cells(cells, res, x, y, th, ox, oy, px, py, skip):  # type: ignore[
     s = math.sin(th)
     out = np.empty(px.shape[0], np.int64)
     for i in range(px.shape[0]):
-        ax = x + c * ox[i] - s * oy[i]
-        ay = y + s * ox[i] + c * oy[i]
-        ex = x + c * px[i] - s * py[i]
-        ey = y + s * px[i] + c * py[i]
+        ax, ay, ex, ey = _beam_ends(x, y, c, s, ox[i], oy[i], px[i], py[i])
         out[i] = _first_wall(cells, res, ax, ay, ex, ey, skip)
     return out
