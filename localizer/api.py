@@ -278,14 +278,17 @@ def measure_at(
     settings: Settings | None = None,
     *,
     T_base_lidar: Pose | None = None,
+    base_poses: Sequence[Pose] | None = None,
 ) -> Candidate:
     """`refine_pose` with the ray model's beam classes: the measures the verdicts read, at ``guess``.
 
-    `localizer.calibrate` measures a map's own scans at their logged poses with it.
+    `localizer.calibrate` measures a map's own scans at their logged poses with it, and the
+    page a clicked pose (so that it is judged as a searched one: the same points, beams and
+    walls crossed). ``base_poses``: as `refine_pose`'s.
     """
     settings = settings or Settings()
     prepared = _prepared(map_)
-    points, pose, cost = _refined(prepared, scans, guess, settings, T_base_lidar, None)
+    points, pose, cost = _refined(prepared, scans, guess, settings, T_base_lidar, base_poses)
     grid_pose = frames.poses_map_to_grid(prepared.frame, np.asarray(pose, dtype=np.float64)[None, :])
     beams = tuple(int(v) for v in RayRanker(prepared, settings.model, settings.rank).counts(points, grid_pose)[0])
     return _candidate(prepared, points, settings, pose, cost, math.nan, "manual", beams=beams)  # type: ignore[arg-type]

@@ -119,3 +119,13 @@ def test_an_own_scan_is_measured_without_its_own_crossings():
     assert list(crossings.transparent(without=10)) == [7]  # cell 3 has one other scan left
     assert list(crossings.transparent(without=11)) == [3, 7]  # 7 still has two others
     assert list(crossings.transparent(without=99)) == [3, 7]  # a scan that was not walked
+
+
+def test_a_clicked_pose_carries_the_walls_it_sees_through_like_a_searched_one():
+    """`measure_at` (what the page refines a click with) gives beams and their walls from one set of points."""
+    clear = room_map(pillar=False)
+    prepared = prepare(_with_glass(clear))
+    query = raycast(clear, (3.0, 4.6, -1.2), n_beams=180, noise=0.01, seed=5)
+    at = measure_at(prepared, [query], (3.05, 4.55, -1.18), base_poses=[(0.0, 0.0, 0.0)])
+    assert at.beams is not None and at.through_cells is not None
+    assert len(at.through_cells) == at.beams[1] > 0

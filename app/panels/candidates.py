@@ -1,5 +1,5 @@
 """The **Candidates** folder: the verdict, the list and table, **Set pose** (a manual
-guess, refined with `localizer.refine_pose`) and the view buttons; and, below **Export**,
+guess, refined with `localizer.api.measure_at`) and the view buttons; and, below **Export**,
 the **Legend** folder: the drawn scale and what the colours mean.
 
 It draws the candidates with their labels laid out clear of each other and of the
@@ -10,15 +10,14 @@ selection and the scan at the selected candidate (or a preview at the map centre
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any
 
 import numpy as np
 import viser
 
-from localizer import LocalizerError, Pose, Settings, refine_pose, scan_endpoints_in_map
-from localizer.api import beam_fit
+from localizer import LocalizerError, Pose, Settings, scan_endpoints_in_map
+from localizer.api import beam_fit, measure_at
 from localizer.geometry import transform_points
 
 from .. import guard, layout, legend, verdicts
@@ -240,11 +239,10 @@ class CandidatesPanel:
         try:
             job = state.search_job()  # the map, scans, mount and settings of one moment
             scans, poses = state.overlay()  # a drive: its scans where the search placed them
-            cand = refine_pose(job.prepared, scans, guess, job.settings, T_base_lidar=job.T_base_lidar,
-                               base_poses=poses)
-            _, classes = beam_fit(job.prepared, scans, cand.pose, job.settings, T_base_lidar=job.T_base_lidar,
-                                  base_poses=poses)
-            cand = dataclasses.replace(cand, beams=verdicts.beam_counts(classes))  # its fit, as a search's
+            profile = job.calibration.profile if job.calibration is not None else None
+            settings = job.settings if profile is None else job.settings.replace(kappa_scale=profile.kappa_scale)
+            # its fit and covariance as a search's: beams and walls crossed from the same points, κ as calibrated
+            cand = measure_at(job.prepared, scans, guess, settings, T_base_lidar=job.T_base_lidar, base_poses=poses)
         except LocalizerError as err:
             self.host.tell(client, from_error("Pose not refined", err))
             return
