@@ -15,11 +15,12 @@ import importlib
 
 #: The kernel modules (`localizer.kernels`).
 KERNEL_MODULES = ("common", "cost", "pyramid", "bnb", "ray", "edt")
-#: CPU seconds to load every kernel from the cache, and to compile them all (measured
-#: on the 2-core development machine, issue 18: a cold compile of the warm-up took
-#: 71 CPU-seconds).
+#: Seconds to load every kernel from the cache, and to compile them all (measured on the
+#: 2-core development machine: a cold compile of `localizer.warm_up`, empty NUMBA_CACHE_DIR,
+#: took 36 s wall, 35 CPU-s, after the bnb kernels were split; a quarter more for the
+#: server and page beside it).
 LOAD_S = 2.0
-COMPILE_S = 75.0
+COMPILE_S = 45.0
 
 
 def _dispatchers() -> list[object]:
