@@ -72,13 +72,19 @@ def test_the_scan_is_previewed_before_the_search(app: Session, page) -> None:
     page.get_by_role("button", name="Run search").wait_for(timeout=30000)
     client = page_client(app)
     wait_until(lambda: client.camera.update_timestamp > 0, what="the page's camera")
-    settle(page)
     assert not app.state.candidates
     cx, cy = app.layout.centre
     pts = scan_endpoints_in_map(app.state.used_scans, (cx, cy, 0.0), app.state.mount)
-    uv = project_many(page, client, np.column_stack([pts, np.full(len(pts), 0.03)]))
     left = panel_left(page)
-    keep = (uv[:, 0] > 320) & (uv[:, 0] < left) & (uv[:, 1] > 160)  # clear of notices and panel
+
+    def kept() -> tuple[np.ndarray, np.ndarray]:
+        uv = project_many(page, client, np.column_stack([pts, np.full(len(pts), 0.03)]))
+        return uv, (uv[:, 0] > 320) & (uv[:, 0] < left) & (uv[:, 1] > 160)  # clear of notices and panel
+
+    # the page's first camera report may come before its view is fitted to the map: wait for that view
+    wait_until(lambda: kept()[1].sum() > 30, timeout=30, what="the camera on the map, the scan in view")
+    settle(page)
+    uv, keep = kept()
     assert keep.sum() > 30
     assert _blue_near(screenshot_rgb(page), uv[keep]) > 0.6
 
@@ -298,11 +304,17 @@ def test_a_reload_shows_everything_again(app: Session, page) -> None:
     assert page.get_by_role("combobox", name="Candidate").input_value() == "#2"
     client = page_client(app)
     wait_until(lambda: client.camera.update_timestamp > 0, what="the page's camera")
-    settle(page)
     pts, classes = beam_fit(app.state.prepared, app.state.used_scans, app.state.candidates[1].pose,
                             T_base_lidar=app.state.mount)
-    uv = project_many(page, client, np.column_stack([pts, np.full(len(pts), 0.03)]))
-    keep = (uv[:, 0] > 320) & (uv[:, 0] < panel_left(page)) & (uv[:, 1] > 160) & (uv[:, 1] < 768)
+
+    def kept() -> tuple[np.ndarray, np.ndarray]:
+        uv = project_many(page, client, np.column_stack([pts, np.full(len(pts), 0.03)]))
+        return uv, (uv[:, 0] > 320) & (uv[:, 0] < panel_left(page)) & (uv[:, 1] > 160) & (uv[:, 1] < 768)
+
+    # the reloaded page reports its camera before its view is restored: wait for that view
+    wait_until(lambda: kept()[1].sum() > 20, timeout=30, what="the reloaded page's view on the scan")
+    settle(page)
+    uv, keep = kept()
     assert keep.sum() > 20 and fit_colour_near(screenshot_rgb(page), uv[keep], classes[keep]) > 0.6
     blobs = _label_blobs(app, page)
     assert len(blobs) == len(app.state.candidates), blobs
