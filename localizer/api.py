@@ -193,7 +193,6 @@ def localize(
     )
 
 
-
 def _calibration(
     prepared: PreparedMap, cache: MapCache | None, profile: MapProfile | Literal["auto"] | None
 ) -> Calibration:
@@ -219,7 +218,7 @@ def calibrate(
     map_poses: MapPoses | None = None,
     track: bool = False,
 ) -> MapProfile:
-    """Learn the map's profile from ``scans`` with their logged poses, and keep it in the cache.
+    """Learn the map's profile from ``scans`` with their logged poses (`calibrate_posed`), and keep it in the cache.
 
     The GUI's "calibrate from a log" and ``globloc calibrate`` call this; ``progress(fraction)``
     is called as it goes. Later `localize` calls on the same map (by content) find the
@@ -228,8 +227,15 @@ def calibrate(
     scans' own, else (or with ``track``) tracked on the map from their odometry
     (`localizer.calibrate_poses`); the profile's ``source`` says which.
     """
-    return calibrate_posed(map_, scans, settings, source=source, cache=cache, progress=progress,
-                           map_poses=map_poses, track=track)[0]
+    from .calibrate_io import save_to_cache
+
+    prepared = _prepared(map_, cache)
+    profile = calibrate_posed(prepared, scans, settings, source=source, progress=progress, map_poses=map_poses,
+                              track=track)[0]
+    keep = cache if cache is not None else prepared.cache
+    if keep is not None:
+        save_to_cache(keep, prepared, profile)
+    return profile
 
 
 def calibrate_posed(
@@ -246,14 +252,14 @@ def calibrate_posed(
     n_global: int | None = None,
     logged: str | None = None,
 ) -> tuple[MapProfile, PosedScans]:
-    """`calibrate`, with where the poses came from (`localizer.calibrate_poses.PosedScans`).
+    """The profile `calibrate` learns, not kept anywhere, with where the poses came from
+    (`localizer.calibrate_poses.PosedScans`).
 
     ``n_scans``, ``n_global``: scans measured and localized globally (`calibrate_map`'s
     defaults); ``logged``: what the scans' own poses are called (``globloc calibrate`` says
     "CARMEN corrected poses"). Posing takes the first 30% of ``progress``.
     """
     from .calibrate import DEFAULT_GLOBAL, DEFAULT_SCANS, calibrate_map
-    from .calibrate_io import save_to_cache
     from .calibrate_poses import LOGGED, posed_scans
 
     n_scans = DEFAULT_SCANS if n_scans is None else n_scans
@@ -265,9 +271,6 @@ def calibrate_posed(
     profile = calibrate_map(prepared, posed.scans, settings, source=f"{source} ({posed.how})", n_scans=n_scans,
                             n_global=n_global, tracked=posed.tracked,
                             progress=None if progress is None else lambda f: progress(0.3 + 0.7 * f))
-    keep = cache if cache is not None else prepared.cache
-    if keep is not None:
-        save_to_cache(keep, prepared, profile)
     return profile, posed
 
 

@@ -22,7 +22,7 @@ def log_map_poses(source: ScanSource, read: ScanRead, scans: Sequence[LaserScan]
     """A bag log's map poses at its scans (``/tf`` map -> base, else ``/amcl_pose``), or ``None``.
 
     The CLI and the GUI's "Calibrate from a log" read a log's poses with it, then check it
-    with `check_posed` before any work. ``track``: the log's own poses are not wanted.
+    with `localizer.calibrate_poses.check_posable` before any work. ``track``: the log's own poses are not wanted.
     """
     from .scans import Format
     from .scans.bag import read_map_poses
@@ -65,7 +65,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from .api import calibrate_posed
     from .cache import MapCache
     from .calibrate import DEFAULT_GLOBAL, DEFAULT_SCANS
-    from .calibrate_io import beside, load_from_cache, write_profile
+    from .calibrate_io import beside, save_to_cache, write_profile
     from .calibrate_poses import CARMEN, LOGGED
     from .cli import _OUT, _settings, apply_limit_args, input_files
     from .cli_output import _warn
@@ -93,11 +93,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     map_poses = log_map_poses(args.log, read, scans, args.track)
     cache = None if args.no_cache else MapCache.default(quiet=True)
     prepared = prepare(grid, cache=cache)
-    profile, posed = calibrate_posed(prepared, scans, settings, source=args.log.name, cache=cache,
-                                     map_poses=map_poses, track=args.track, n_scans=n_scans, n_global=n_global,
+    profile, posed = calibrate_posed(prepared, scans, settings, source=args.log.name, map_poses=map_poses,
+                                     track=args.track, n_scans=n_scans, n_global=n_global,
                                      logged=CARMEN if read.format is Format.CARMEN else LOGGED)
     kept = []
-    if cache is not None and load_from_cache(cache, prepared) == profile:
+    if cache is not None and save_to_cache(cache, prepared, profile):
         kept.append(f"the cache ({cache.folder(prepared.key)})")
     for target in targets:
         write_profile(target, profile, guard)

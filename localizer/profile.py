@@ -243,7 +243,6 @@ def seen_fit(candidate: Candidate, transparent: IntArray) -> tuple[float, float,
     beams, cells = candidate.beams, candidate.through_cells
     if beams is None or not sum(beams) or cells is None or not len(transparent) or not len(cells):
         return candidate.misfit, candidate.see_through, candidate.inlier_fraction
-    at = np.searchsorted(transparent, cells)
-    known = int(np.count_nonzero(transparent[np.minimum(at, len(transparent) - 1)] == cells))
+    known = int(np.count_nonzero(np.isin(cells, transparent)))
     through = max(beams[1] - known, 0) / sum(beams)
     return misfit_of(candidate.inlier_rms, through), through, candidate.inlier_fraction

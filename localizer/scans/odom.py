@@ -141,10 +141,12 @@ def _odometry_messages(reader: AnyReader, info: Any, name: str, label: str, bag:
     return samples
 
 
-def odometry_pose(msg: object, where: str) -> Pose:
-    """The planar base pose of a ``nav_msgs/Odometry`` (from a bag, or live), checked."""
+def odometry_pose(msg: object, where: str, what: str = "odometry pose") -> Pose:
+    """The planar pose of a ``nav_msgs/Odometry`` (from a bag, or live) or of a
+    ``PoseWithCovarianceStamped`` (both keep it at ``pose.pose``), checked.
+    """
     pose = _field(_field(msg, "pose", where), "pose", where)
-    return _planar(_field(pose, "position", where), _field(pose, "orientation", where), where)
+    return _planar(_field(pose, "position", where), _field(pose, "orientation", where), where, what)
 
 
 class _Link:
@@ -261,7 +263,7 @@ def map_poses(reader: AnyReader, topics: Mapping[str, Any], label: str, bag: Pat
     amcl = topics.get("/amcl_pose")
     if amcl is None or amcl.msgtype != POSE_COV_TYPE:
         return None
-    track = _sorted_track(*_amcl_samples(reader, amcl, label, bag), "/amcl_pose")
+    track = _amcl_link(reader, amcl, label, bag).track("/amcl_pose")
     if track is None:
         return None
     odom = read_odometry(reader, topics, label, bag)
@@ -302,8 +304,8 @@ def _chained(a: Pose | None, b: Pose | None) -> Pose | None:
     return None if a is None or b is None else compose(a, b)
 
 
-def _amcl_samples(reader: AnyReader, info: Any, label: str, bag: Path) -> tuple[np.ndarray, np.ndarray]:
-    """``/amcl_pose`` as (stamps, planar poses)."""
+def _amcl_link(reader: AnyReader, info: Any, label: str, bag: Path) -> _Link:
+    """``/amcl_pose``'s planar poses, as a `_Link`'s columns."""
     link = _Link()
     for connection, t_ns, raw in _guarded(reader.messages(connections=info.connections), label, bag):
         count = len(link.columns[0])
@@ -311,11 +313,8 @@ def _amcl_samples(reader: AnyReader, info: Any, label: str, bag: Path) -> tuple[
             raise ScanError(f"{label}: more than {_budget()} /amcl_pose messages, {limits.over('scans')}")
         msg = _call(label, bag, reader.deserialize, raw, connection.msgtype)
         where = f"{label}: /amcl_pose message {count + 1}"
-        pose = _field(_field(msg, "pose", where), "pose", where)
-        link.add(header_stamp(_field(msg, "header", where), t_ns, where),
-                 _planar(_field(pose, "position", where), _field(pose, "orientation", where), where, "map pose"))
-    t, x, y, yaw = (np.frombuffer(c, dtype=np.float64) if len(c) else np.zeros(0) for c in link.columns)
-    return t, np.stack([x, y, yaw], axis=1)
+        link.add(header_stamp(_field(msg, "header", where), t_ns, where), odometry_pose(msg, where, "map pose"))
+    return link
 
 
 __all__ = ["MAX_GAP_S", "MapPoses", "OdometryTrack", "attach_odometry", "map_poses", "odometry_pose", "odometry_track",
