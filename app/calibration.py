@@ -12,8 +12,6 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import numpy as np
-
 from localizer import Hypotheses, LocalizerError, PreparedMap, Settings
 from localizer.calibrate import rescore
 from localizer.calibrate_io import Calibration, find_profile
@@ -50,17 +48,9 @@ def learned(prepared: PreparedMap, calibration: Calibration) -> Calibration:
 
 
 def rejudge(hyps: Hypotheses, calibration: Calibration, settings: Settings | None = None) -> Hypotheses:
-    """``hyps`` as a search with ``calibration``'s profile would have given them.
-
-    A result found with an older profile has its covariances taken back to κ scale 1 first
-    (a covariance is linear in it, `localizer.covariance`), so it is judged by the new
-    profile alone, never by both.
+    """``hyps`` as a search with ``calibration``'s profile would have given them (`rescore`),
+    said as the page says it.
     """
-    old = hyps.calibration.profile if hyps.calibration is not None else None
-    if old is not None and old.kappa_scale != 1.0:
-        hyps = dataclasses.replace(hyps, candidates=[
-            c if c.covariance is None else dataclasses.replace(c, covariance=np.asarray(c.covariance) / old.kappa_scale)
-            for c in hyps.candidates])
     return dataclasses.replace(rescore(hyps, calibration.profile, settings), calibration=calibration)
 
 

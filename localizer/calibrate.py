@@ -289,12 +289,13 @@ def _close(a: Pose | FloatArray, b: Pose, tol_m: float, tol_yaw: float) -> bool:
 
 
 def rescore(hyps: Hypotheses, profile: MapProfile | None, settings: Settings | None = None) -> Hypotheses:
-    """``hyps`` (found with no profile) as `localize` would have given them with ``profile``.
+    """``hyps`` as `localize` would have given them with ``profile``.
 
     The search does not read the profile, so the candidates stay; their probabilities are
-    tempered, their covariances scaled and the verdicts taken again. The GUI re-judges a
-    result this way after calibrating, and ``globloc bench --calibrated`` scores one search
-    before and after.
+    tempered, their covariances scaled and the verdicts taken again. A result found with
+    another profile has its κ scale taken back first (a covariance is linear in κ), so it
+    is scaled by ``profile``'s alone, never by both. The GUI re-judges a result this way
+    after calibrating, and ``globloc bench --calibrated`` scores one search before and after.
     """
     from . import verdicts
     from .calibrate_io import Calibration
@@ -304,7 +305,8 @@ def rescore(hyps: Hypotheses, profile: MapProfile | None, settings: Settings | N
     settings = settings or Settings()
     ranked = np.array([c.ranked_cost for c in hyps.candidates])
     probs = probabilities(ranked, hyps.n_points, profile.effective_points)
-    scale = profile.kappa_scale
+    old = hyps.calibration.profile if hyps.calibration is not None else None
+    scale = profile.kappa_scale / (old.kappa_scale if old is not None else 1.0)
     candidates = [dataclasses.replace(c, probability=float(p), covariance=None if c.covariance is None
                                       else scale * np.asarray(c.covariance)) for c, p in zip(hyps.candidates, probs,
                                                                                              strict=True)]
