@@ -200,18 +200,20 @@ class Verdict:
     def _ambiguity(self) -> str:
         """Why another pose may be the right one, in words (the library's codes)."""
         words = {
-            "runner_up": "another place fits about as well as #1: compare the candidates before you choose.",
-            "no_covariance": "the best pose is not pinned down in some direction, as in a long corridor.",
-            "poorly_constrained": "the best pose is only loosely pinned down, as in a corridor.",
-            "flat": "many places fit about equally: the right one may not be among the candidates.",
-            "low_probability": "the calibrated probability of the best pose is low: compare the "
+            "runner_up": "Another place fits about as well as #1: compare the candidates before you choose.",
+            "no_covariance": "The best pose is not pinned down in some direction, as in a long corridor.",
+            "poorly_constrained": "The best pose is only loosely pinned down, as in a corridor.",
+            "flat": "Many places fit about equally: the right one may not be among the candidates.",
+            "low_probability": "The calibrated probability of the best pose is low: compare the "
                                "candidates before you choose.",
         }
-        said = [words[c] for c in dict.fromkeys(self.ambiguity_codes) if c in words]
+        codes = dict.fromkeys(self.ambiguity_codes)
+        if "flat" in codes:  # many places fit: that another does goes without saying
+            codes.pop("runner_up", None)
+        said = [words[c] for c in codes if c in words]
         if not said:  # reasons the page has no words for: the library's own
-            return " ".join(_sentence(t) for t in self.ambiguity)
-        text = " ".join(said)
-        return text[0].upper() + text[1:]
+            said = [_sentence(t) for t in self.ambiguity]
+        return " ".join(said)  # each a sentence of its own, capitalised
 
     def title(self) -> str:
         """A notification title for a result that needs a look ("" when trusted)."""

@@ -56,10 +56,13 @@ class CandidatesPanel:
             self.dd_cand = gui.add_dropdown("Candidate", ("-",), visible=False,
                                             hint="keys 1-9, or click one in the map")
             self.md_table = gui.add_markdown(NO_CANDIDATES)
-            self.btn_manual = gui.add_button("Set pose (2 clicks)", hint="like RViz's 2D Pose Estimate, then refined")
-            self.html_prompt = gui.add_html("", visible=False)
-            self.bg_view = gui.add_button_group("View", (ZOOM, WHOLE), hint="key Z zooms to the selected candidate")
-        # Below Export: what the drawing means, so that Export stays in view under the longest verdict.
+        # Below Export: a pose of one's own, the view and what the drawing means, so that Export
+        # stays in view under the longest verdict at 1366 x 768.
+        self.btn_manual = gui.add_button("Set pose (2 clicks)", order=ORDER["view"],
+                                         hint="like RViz's 2D Pose Estimate, then refined")
+        self.html_prompt = gui.add_html("", order=ORDER["view"] + 0.01, visible=False)
+        self.bg_view = gui.add_button_group("View", (ZOOM, WHOLE), order=ORDER["view"] + 0.02,
+                                            hint="key Z zooms to the selected candidate")
         self.fold_legend = gui.add_folder("Legend: colours and scale", order=ORDER["legend"], visible=False)
         with self.fold_legend:
             self.md_scale = gui.add_markdown("", visible=False)
@@ -205,8 +208,8 @@ class CandidatesPanel:
                 f"{_fmt(math.degrees(sig[2]), 1)} | {p} | {word.replace(' ', '&nbsp;')} |"
             )
         doubted = any(w.startswith("✗") for w in words)
-        p_meaning = "p: probability (- where the scan does not fit); " if doubted else "p: probability; "
-        self.md_table.content = ("\n".join(rows) + "\n\nx, y in m; σx, σy in cm; " + p_meaning
+        p_meaning = "p: probability (- no fit); " if doubted else "p: probability; "
+        self.md_table.content = ("\n".join(rows) + "\n\nx, y in m; σ in cm; " + p_meaning
                                  + verdicts.fit_legend(words))
 
     # ------------------------------------------------------------------ callbacks
