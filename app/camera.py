@@ -36,6 +36,9 @@ LEVEL_TOLERANCE = math.radians(0.5)
 RELAYOUT_ZOOM = 1.15
 #: For this long after a page's first camera report, a report of that same pose fits again [s].
 REFIT_S = 10.0
+#: The view a viser page reports before it takes the server's camera: look-at (0, 0, 0) from
+#: (3, 3, 3), as look-at and distance (`fit_when_ready`).
+PAGE_DEFAULT_VIEW = np.array([0.0, 0.0, 0.0, math.sqrt(27.0)])
 
 
 def fit_bounds(bounds: tuple[float, float, float, float], clients: Sequence[viser.ClientHandle]) -> None:
@@ -56,19 +59,24 @@ def fit_when_ready(client: viser.ClientHandle, fit: Callable[[viser.ClientHandle
     A page may report before this runs (the connect callback waits for a thread of
     viser's pool, which a busy machine is slow to give): then it fits at once. A page
     that reports its first pose again within `REFIT_S` had the fit undone by messages
-    that reached it later (seen on a busy machine): it is fitted again.
+    that reached it later (seen on a busy machine): it is fitted again, and so is one that
+    reports the page's own default view (`PAGE_DEFAULT_VIEW`; a reloaded page reports it
+    after the server's view). A pose here is a look-at and a distance, so that the same view
+    re-levelled (`CameraWatch`) counts too.
     """
     lock = threading.Lock()
     first: list[np.ndarray] = []
     since = [0.0]
 
     def on_camera(cam: viser.CameraHandle) -> None:
-        pose = np.concatenate([np.asarray(cam.position, float), np.asarray(cam.look_at, float)])
+        look_at = np.asarray(cam.look_at, float)
+        pose = np.append(look_at, np.linalg.norm(np.asarray(cam.position, float) - look_at))
         with lock:
             if not first:
                 first.append(pose)
                 since[0] = time.monotonic()
-            elif not (time.monotonic() - since[0] < REFIT_S and np.allclose(pose, first[0], atol=1e-6)):
+            elif not (time.monotonic() - since[0] < REFIT_S
+                      and (np.allclose(pose, first[0], atol=1e-6) or np.allclose(pose, PAGE_DEFAULT_VIEW, atol=1e-3))):
                 return
         fit(client)
 
@@ -124,7 +132,13 @@ class CameraWatch:
         if client.client_id in self._watched:
             return
         self._watched.add(client.client_id)
-        client.camera.on_update(self._guard(lambda cam: self._on_update(client, cam)))
+        on_update = self._guard(lambda cam: self._on_update(client, cam))
+        client.camera.on_update(on_update)
+        # The page's report of a fit just sent can arrive before the line above (a page that
+        # then stays still never reports again): take its camera now if it is level, that is
+        # if the report came; otherwise the report is still on its way.
+        if client.camera.update_timestamp > 0.0 and is_level(client.camera.wxyz):
+            on_update(client.camera)
 
     def _on_update(self, client: viser.ClientHandle, cam: viser.CameraHandle) -> None:
         if cam.update_timestamp == 0.0:
