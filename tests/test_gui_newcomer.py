@@ -30,6 +30,7 @@ from tests.gui_harness import (
     open_tab,
     page_client,
     panel_left,
+    panel_scrolled,
     project_many,
     screenshot_rgb,
     serving,
@@ -272,6 +273,10 @@ def test_the_longest_verdict_is_said_once_in_plain_words_and_export_stays_in_vie
     assert text.count("check the map") == 1 and "right map" not in text, text
     assert not re.search(r"\b1\.00\b[^\n]*✗", text)  # no "p 1.00" beside "✗ walls"
     export = page.get_by_role("button", name="Export pose")
+    # as after pressing Run search: the panel at its top (earlier tests leave it scrolled)
+    page.evaluate("() => document.querySelectorAll('.mantine-ScrollArea-viewport').forEach(n => n.scrollTop = 0)")
+    wait_until(lambda: panel_scrolled(page) == 0.0, what="the panel scrolled to its top")
+    settle(page)
     assert in_view(page, export), "Export pose is below the fold at 1366 x 768"
     page.get_by_text("Why: the search's own figures").click()
     page.get_by_text("misfit 1.40", exact=False).first.wait_for(timeout=10000)  # the figures, on request

@@ -31,7 +31,8 @@ F = TypeVar("F", bound=Callable[..., Any])
 #: The page from top to bottom: what the task needs first comes first. Run and its
 #: status, the candidates and Export stay in view after a search at 1366 x 768; the
 #: inputs, once set, are closed folders below them.
-ORDER = {"run": 0.0, "candidates": 1.0, "export": 2.0, "view": 2.2, "legend": 2.5, "map": 3.0, "scans": 4.0, "search": 5.0}
+ORDER = {"run": 0.0, "candidates": 1.0, "export": 2.0, "view": 2.2, "legend": 2.5, "map": 3.0, "scans": 4.0,
+         "search": 5.0}
 
 
 class Host(Protocol):
