@@ -1,0 +1,396 @@
+"""The lost-robot watchdog: does the navigation stack's pose still fit the map?
+
+A `Watchdog` takes the scans one at a time with the pose the navigation stack gives the
+robot (AMCL's, or a log's corrected pose on replay), its odometry and its stamp. At a
+bounded rate (`WatchConfig.rate_hz` of scan time) it refines the stack's pose locally
+(`api.measure_at`, the refinement a clicked pose gets) and turns the fit into one number of
+evidence against the pose (`evidence`):
+
+- the fit's excess over the map's own scans, in the map's own spreads
+  (`MapProfile.score`, summed: the quantity the consistency verdict reads), and
+- how far the refinement had to move the pose beyond a tolerance (the stack's pose may be
+  a little off; a pose the map moves by metres is not the robot's).
+
+One scan is noisy (a robot in a crowd, a spot the map fits badly), so the evidence is
+accumulated by a CUSUM, ``S ← clip(S + min(e, cap) − k, 0, 2h)``: ``doubtful`` once ``S``
+passes ``doubtful_share · h``, ``lost`` at ``h``. A robot standing still at a right pose
+adds ``−k`` a scan and never drifts up; a person in view adds a few outliers that the
+truncated loss and the inlier share already tolerate.
+
+**How k and h are set** (`thresholds`): from the profile alone, the survival function of
+one scan's fit excess under "the pose is right" is bounded by the union over its three
+measures (``P(e > x) ≤ Σᵢ P(eᵢ > x/3)``, each read off the profile's quantiles of the
+map's own scans; beyond the last kept quantile, 0.5 %, the tail is unknown and taken as
+flat to the cap, the worst case). With that bound the CUSUM's increments have an
+adjustment coefficient θ (``E exp(θ(min(e, cap) − k)) ≤ 1``) and Lundberg's inequality
+bounds the chance that ``S`` is past ``h`` at any one evaluated scan by ``exp(−θh)``:
+``h = ln(rate · 3600 / target) / θ`` for ``target`` false alarms per hour at ``rate``
+scans scored per second. `Thresholds.false_alarms_per_hour` states it. It assumes scans
+independent and the stack within the tolerance; the kidnap bench (`localizer.bench.kidnap`)
+measures what the real logs give.
+
+On ``lost``, `Watchdog` runs `api.localize` over the last `WatchConfig.recover_s` seconds
+of scans with their odometry (a drive, `localizer.drive`), and proposes the answer only
+when it is trusted (neither ambiguous nor inconsistent nor moved) and distinct from the
+stack's pose (`WatchConfig.distinct`). An answer at the stack's own pose clears the alarm
+instead. After a proposal, none for `WatchConfig.hold_off_s`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from ._validate import check_positive, check_range
+from .errors import ConfigError, LocalizerError
+from .geometry import Pose, compose, invert, wrap_angle
+from .hypotheses import json_number
+from .profile import SCORED, MapProfile
+from .scans import LaserScan
+from .settings import Settings
+
+if TYPE_CHECKING:
+    from .hypotheses import Candidate, Hypotheses
+    from .prepared import PreparedMap
+
+State = Literal["tracking", "doubtful", "lost"]
+#: The share of the unknown tail beyond the profile's last kept quantile (its level, 99.5 %).
+TAIL = 0.005
+
+
+@dataclass(frozen=True)
+class WatchConfig:
+    """How the watchdog scores, accumulates and recovers.
+
+    Attributes
+    ----------
+    rate_hz : most scans scored per second of scan time (the others are skipped).
+    false_alarms_per_hour : the target the threshold is set for (`thresholds`).
+    drift : the CUSUM's k, per scored scan, in spreads of the map's own fit.
+    threshold : the CUSUM's h; ``None``: from the profile for ``false_alarms_per_hour``.
+    cap : one scan adds at most this much evidence (the tail the profile cannot see).
+    doubtful_share : ``doubtful`` once the statistic passes this share of ``threshold``.
+    tolerance_m, tolerance_yaw : the refinement may move the stack's pose this much
+        [m, rad] for free (AMCL's own jitter); beyond, each tolerance more is one spread.
+    recover_s, recover_min_scans : the drive a recovery searches: the scans of the last
+        ``recover_s`` seconds, at least ``recover_min_scans`` of them.
+    distinct_m, distinct_yaw : an answer is a proposal only this far from the stack's pose.
+    hold_off_s : after a proposal, no other for this long.
+    """
+
+    rate_hz: float = 3.0
+    false_alarms_per_hour: float = 0.01
+    drift: float = 2.0
+    threshold: float | None = None
+    cap: float = 30.0
+    doubtful_share: float = 0.35
+    tolerance_m: float = 0.3
+    tolerance_yaw: float = math.radians(5.0)
+    recover_s: float = 6.0
+    recover_min_scans: int = 3
+    distinct_m: float = 0.5
+    distinct_yaw: float = math.radians(10.0)
+    hold_off_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "false_alarms_per_hour", "drift", "cap", "tolerance_m", "tolerance_yaw",
+                     "recover_s", "distinct_m", "distinct_yaw"):
+            check_positive(f"watch_{name}", getattr(self, name))
+        if self.threshold is not None:
+            check_positive("watch_threshold", self.threshold)
+        check_range("watch_doubtful_share", self.doubtful_share, 0.0, 1.0, low_open=True)
+        check_range("watch_hold_off_s", self.hold_off_s, 0.0, 1e6)
+        if not 1 <= self.recover_min_scans <= 100:
+            raise ConfigError(f"watch_recover_min_scans must be 1..100, got {self.recover_min_scans}")
+        if self.cap <= self.drift:
+            raise ConfigError(f"watch_cap ({self.cap:g}) must exceed watch_drift ({self.drift:g})")
+
+    def distinct(self, a: Pose, b: Pose) -> bool:
+        """Whether ``a`` and ``b`` are different places for a proposal (either rule)."""
+        return math.hypot(a[0] - b[0], a[1] - b[1]) > self.distinct_m or \
+            abs(wrap_angle(a[2] - b[2])) > self.distinct_yaw
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """The CUSUM's k and h, and the false-alarm rate they promise (`thresholds`)."""
+
+    drift: float
+    threshold: float
+    theta: float
+    rate_hz: float
+
+    @property
+    def false_alarms_per_hour(self) -> float:
+        """Lundberg's bound: ``rate · 3600 · exp(−θh)`` (independent scans, stack within tolerance)."""
+        return self.rate_hz * 3600.0 * math.exp(-self.theta * self.threshold)
+
+    def to_dict(self) -> dict[str, float]:
+        """For ``--json``."""
+        return {"drift": self.drift, "threshold": self.threshold, "theta": self.theta, "rate_hz": self.rate_hz,
+                "false_alarms_per_hour": self.false_alarms_per_hour}
+
+
+def excess_survival(profile: MapProfile, name: str, worse_up: bool, x: np.ndarray) -> np.ndarray:
+    """P(one measure's excess > x) of a scan at its right pose, from the profile's quantiles.
+
+    Beyond the last kept quantile (`TAIL` of the scans beyond it) the tail is taken as
+    exponential, with the decay of the last two kept levels (peaks over a threshold): the
+    profile keeps nothing further out, so this is an assumption, and the bench checks it.
+    """
+    q = getattr(profile, name)
+    spread, mid = profile.spread(name, worse_up), q.at(0.5)
+    sign = 1.0 if worse_up else -1.0
+    levels = list(q.levels) if worse_up else [1.0 - v for v in q.levels]
+    values = [(v - mid) * sign / spread for v in q.values]
+    pairs = sorted((e, 1.0 - lv) for e, lv in zip(values, levels, strict=True) if math.isfinite(e))
+    if len(pairs) < 2:
+        return np.where(x <= 0.0, 1.0, TAIL)
+    e_hi, p_hi = pairs[-1]
+    e_lo, p_lo = pairs[-2]
+    beta = max((e_hi - e_lo) / max(math.log(p_lo / p_hi), 1e-9), 0.05)
+    inside = np.interp(x, [e for e, _ in pairs], [p for _, p in pairs], left=1.0)
+    out: np.ndarray = np.where(x > e_hi, p_hi * np.exp(-(x - e_hi) / beta), np.minimum(inside, 1.0))
+    return np.where(x < 0.0, 1.0, out)
+
+
+def thresholds(profile: MapProfile | None, config: WatchConfig) -> Thresholds:
+    """k and h for ``profile`` (see the module docstring); without a profile, h from the config or 12.
+
+    The fit excess is a sum of three measures' excesses, not independent; Jensen's inequality
+    bounds its moment generating function whatever their dependence:
+    ``E exp(θ Σᵢ eᵢ) ≤ (1/3) Σᵢ E exp(3θ eᵢ)``, each from that measure's survival
+    (`excess_survival`), capped at ``cap``.
+    """
+    k = config.drift
+    if profile is None:
+        return Thresholds(k, config.threshold or 12.0, math.nan, config.rate_hz)
+    x = np.linspace(0.0, config.cap, 601)
+    dx = x[1] - x[0]
+    surv = [excess_survival(profile, name, up, x) for name, up in SCORED]
+    n = len(SCORED)
+
+    def mgf(theta: float) -> float:  # E exp(θ(min(e, cap) − k)), bounded as above
+        each = [1.0 + float(np.sum(n * theta * np.exp(n * theta * x) * s) * dx) for s in surv]
+        return math.exp(-theta * k) * sum(each) / n
+
+    lo, hi = 0.0, 10.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mgf(mid) <= 1.0 else (lo, mid)
+    theta = lo
+    if config.threshold is not None:
+        h = config.threshold
+    elif theta <= 1e-6:
+        raise ConfigError(f"the map's own scans fit it too loosely for a drift of {k:g} spreads: raise watch_drift")
+    else:
+        h = math.log(config.rate_hz * 3600.0 / config.false_alarms_per_hour) / theta
+    return Thresholds(k, h, theta, config.rate_hz)
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """One scored scan: the fit at the refined pose and how far the refinement moved."""
+
+    fit: float
+    moved_m: float
+    moved_yaw: float
+    moved: float
+    refined: Pose
+
+    @property
+    def total(self) -> float:
+        """Fit excess plus moved excess, in spreads."""
+        return self.fit + self.moved
+
+
+def evidence(candidate: Candidate, stack_pose: Pose, profile: MapProfile | None, config: WatchConfig,
+             settings: Settings) -> Evidence:
+    """The evidence of one refined scan against the stack's pose (the module docstring)."""
+    from . import verdicts
+
+    if profile is not None:
+        fit = sum(profile.score(*profile.fit(candidate)).values())
+    else:  # uncalibrated: the global consistency rule, one spread a reason
+        fit = 3.0 * len(verdicts.consistency_reasons(candidate, settings.hypotheses))
+    if not math.isfinite(fit):
+        fit = config.cap
+    p = candidate.pose
+    d = math.hypot(p[0] - stack_pose[0], p[1] - stack_pose[1])
+    dyaw = abs(wrap_angle(p[2] - stack_pose[2]))
+    moved = max(d / config.tolerance_m - 1.0, 0.0) + max(dyaw / config.tolerance_yaw - 1.0, 0.0)
+    return Evidence(float(fit), d, dyaw, moved, p)
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """A pose the watchdog proposes for the robot, with the search that found it."""
+
+    pose: Pose
+    stamp: float
+    n_scans: int
+    probability: float
+    reason: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """For ``--json``."""
+        return {"x": self.pose[0], "y": self.pose[1], "yaw": self.pose[2], "stamp": self.stamp,
+                "n_scans": self.n_scans, "probability": json_number(self.probability), "reason": self.reason}
+
+
+@dataclass(frozen=True)
+class WatchStep:
+    """What the watchdog says after one scan.
+
+    ``scored``: whether this scan was scored (the rate bound skips some); ``score``: its
+    evidence (NaN when not scored); ``statistic``: the CUSUM after it.
+    """
+
+    stamp: float
+    state: State
+    reason: str
+    scored: bool
+    score: float
+    statistic: float
+    stack_pose: Pose
+    refined: Pose | None = None
+    fit: float = math.nan
+    moved_m: float = math.nan
+    proposal: Proposal | None = None
+    searched: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        """For ``--json``."""
+        return {"stamp": self.stamp, "state": self.state, "reason": self.reason, "scored": self.scored,
+                "score": json_number(self.score), "statistic": json_number(self.statistic),
+                "stack_pose": list(self.stack_pose), "refined": None if self.refined is None else list(self.refined),
+                "fit": json_number(self.fit), "moved_m": json_number(self.moved_m), "searched": self.searched,
+                "proposal": None if self.proposal is None else self.proposal.to_dict()}
+
+
+@dataclass
+class _Kept:
+    scan: LaserScan
+    stamp: float
+
+
+@dataclass
+class Watchdog:
+    """The watchdog's state over one run (see the module docstring); `step` takes each scan."""
+
+    prepared: PreparedMap
+    profile: MapProfile | None
+    config: WatchConfig = field(default_factory=WatchConfig)
+    settings: Settings = field(default_factory=Settings)
+    T_base_lidar: Pose | None = None
+
+    def __post_init__(self) -> None:
+        self.limits = thresholds(self.profile, self.config)
+        self.statistic = 0.0
+        self.state: State = "tracking"
+        self._last_scored = -math.inf
+        self._last_proposal = -math.inf
+        self._last_search = -math.inf
+        self._recent: deque[_Kept] = deque(maxlen=200)
+        if self.profile is not None:
+            self.settings = self.settings.replace(kappa_scale=self.profile.kappa_scale)
+
+    def step(self, scan: LaserScan, stack_pose: Pose, odom_pose: Pose | None, stamp: float) -> WatchStep:
+        """Take one scan with the stack's pose and odometry at ``stamp`` [s]; say the state."""
+        from .api import measure_at
+
+        if not all(math.isfinite(v) for v in stack_pose):
+            raise LocalizerError(f"the stack's pose at {stamp:.3f} s is not finite: {stack_pose}")
+        scan = replace(scan, odom_pose=odom_pose, stamp=stamp)
+        if stamp < self._last_scored:  # a clock that went back (a replay restarted): start over in time
+            self._last_scored = self._last_proposal = self._last_search = -math.inf
+        keep_s = max(self.config.recover_s, 1.0)
+        self._recent.append(_Kept(scan, stamp))
+        while len(self._recent) > self.config.recover_min_scans and stamp - self._recent[0].stamp > keep_s:
+            self._recent.popleft()
+        if stamp - self._last_scored < 1.0 / self.config.rate_hz:
+            return WatchStep(stamp, self.state, "not scored (rate bound)", False, math.nan, self.statistic,
+                             stack_pose)
+        self._last_scored = stamp
+        try:
+            cand = measure_at(self.prepared, [scan], stack_pose, self.settings,
+                              T_base_lidar=self.T_base_lidar or scan.T_base_lidar)
+            ev = evidence(cand, stack_pose, self.profile, self.config, self.settings)
+        except LocalizerError as err:  # a scan with no valid beam says nothing
+            return WatchStep(stamp, self.state, f"not scored: {err}", False, math.nan, self.statistic, stack_pose)
+        lim = self.limits
+        self.statistic = min(max(self.statistic + min(ev.total, self.config.cap) - lim.drift, 0.0),
+                             2.0 * lim.threshold)
+        proposal, searched = None, False
+        reason = self._reason(ev)
+        if self.state == "lost" and self.statistic < self.config.doubtful_share * lim.threshold:
+            self.state = "tracking"  # the stack's pose fits again (someone set it)
+        elif self.statistic >= lim.threshold:
+            self.state = "lost"
+        elif self.state != "lost":
+            self.state = "doubtful" if self.statistic >= self.config.doubtful_share * lim.threshold else "tracking"
+        if self.state == "lost":
+            proposal, searched, why = self._recover(stack_pose, stamp)
+            reason = f"{reason}; {why}" if why else reason
+        return WatchStep(stamp, self.state, reason, True, ev.total, self.statistic, stack_pose, ev.refined,
+                         ev.fit, ev.moved_m, proposal, searched)
+
+    def _reason(self, ev: Evidence) -> str:
+        fit = f"fit {ev.fit:.1f} spreads beyond the map's own scans" if self.profile is not None \
+            else f"fit {ev.fit:.1f} (uncalibrated: the global rule)"
+        moved = f"the map moves the pose {ev.moved_m:.2f} m, {math.degrees(ev.moved_yaw):.0f}°"
+        return f"{fit}, {moved}; evidence {self.statistic:.1f} of {self.limits.threshold:.1f}"
+
+    def _recover(self, stack_pose: Pose, stamp: float) -> tuple[Proposal | None, bool, str]:
+        """Search the last seconds as a drive; a trusted answer distinct from the stack's pose is proposed."""
+        from .api import localize
+
+        if stamp - self._last_proposal < self.config.hold_off_s:
+            return None, False, f"held off ({self.config.hold_off_s:g} s after the last proposal)"
+        scans = [k.scan for k in self._recent if stamp - k.stamp <= self.config.recover_s]
+        if len(scans) < self.config.recover_min_scans:
+            scans = [k.scan for k in self._recent][-self.config.recover_min_scans:]
+        scans = _in_last_frame(scans)
+        self._last_search = stamp
+        try:
+            hyps = localize(self.prepared, scans, self.settings, T_base_lidar=self.T_base_lidar,
+                            profile=self.profile)
+        except LocalizerError as err:
+            return None, True, f"the search over the last {len(scans)} scans gave nothing: {err}"
+        if not hyps.candidates:
+            return None, True, "the search found no pose"
+        best = hyps.best.pose
+        if not hyps.trusted:
+            return None, True, f"the search's answer is not trusted ({_why(hyps)}): no proposal"
+        if not self.config.distinct(best, stack_pose):
+            self.statistic = 0.0
+            self.state = "tracking"
+            return None, True, "the search over the last scans confirms the stack's pose"
+        self._last_proposal = stamp
+        return (Proposal(best, stamp, len(scans), hyps.best.probability,
+                         f"a trusted answer over {len(scans)} scans, "
+                         f"{math.hypot(best[0] - stack_pose[0], best[1] - stack_pose[1]):.1f} m from the stack's pose"),
+                True, "proposed a pose")
+
+
+def _why(hyps: Hypotheses) -> str:
+    codes = [r.code for r in (*hyps.ambiguity_reasons, *hyps.consistency_reasons)]
+    return ", ".join(codes) or ("moved" if hyps.moved else "flagged")
+
+
+def _in_last_frame(scans: Sequence[LaserScan]) -> list[LaserScan]:
+    """The scans with their odometry as it is (the drive places them); without odometry, the last alone."""
+    if any(s.odom_pose is None for s in scans):
+        return [scans[-1]]
+    return list(scans)
+
+
+def odometry_continued(before: Pose, src_first: Pose, src_now: Pose) -> Pose:
+    """``src_now``'s motion since ``src_first``, continued from ``before`` (a robot carried: its
+    odometry goes on smoothly while its scans come from elsewhere)."""
+    return compose(before, compose(invert(src_first), src_now))
