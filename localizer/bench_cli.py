@@ -68,6 +68,10 @@ def add_bench_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
                        help="calibrate each map from its even scans and score the verdicts on the odd ones, "
                             "before and after (default logs: the four shared ones and CSAIL ROBOTLASER1); "
                             "with --drives also --cases/2 held-out drives per log")
+    bench.add_argument("--kidnap", action="store_true",
+                       help="the lost-robot watchdog on the four shared logs: false alarms over each whole log, "
+                            "then --kidnaps seeded kidnaps per log (localizer.bench.kidnap)")
+    bench.add_argument("--kidnaps", type=int, default=10, metavar="N", help="with --kidnap: kidnaps per log (10)")
     bench.add_argument("--json", type=Path, default=None, metavar="FILE",
                        help="write every case and the summary rows to FILE as JSON, for scripts")
     _add_model_args(bench)
@@ -95,6 +99,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _bench_against(args, logs)
     if args.variants is not None:
         return _bench_variants(args, logs)
+    if args.kidnap:
+        return _bench_kidnap(args, logs)
     if args.calibrated:  # before --drives: with it, the calibrated bench adds held-out drives
         return _bench_calibrated(args, logs if args.log or args.no_logs else [*logs, CSAIL_ROBOTLASER])
     if args.drives:
@@ -228,6 +234,21 @@ def _bench_calibrated(args: argparse.Namespace, logs: Sequence[Path]) -> int:
     target = _json_target(args, logs, [])
     text, doc = run_calibrated(logs, args.cases, max(2, args.cases // 2), args.seed, _settings(args),
                                n_drives=max(2, args.cases // 2) if args.drives else 0)
+    _OUT.print(text)
+    if target is not None:
+        _write_json(args.json, {"command": sys.argv, **doc})
+    _OUT.flush()
+    return 0
+
+
+def _bench_kidnap(args: argparse.Namespace, logs: Sequence[Path]) -> int:
+    """``globloc bench --kidnap``: the watchdog's false alarms and kidnaps (`localizer.bench.kidnap`)."""
+    from .bench.kidnap import run_kidnap
+
+    if not 1 <= args.kidnaps <= 1000:
+        raise ConfigError(f"--kidnaps must be 1..1000, got {args.kidnaps}")
+    target = _json_target(args, logs, [])
+    text, doc = run_kidnap(logs, args.kidnaps, args.seed, _settings(args))
     _OUT.print(text)
     if target is not None:
         _write_json(args.json, {"command": sys.argv, **doc})

@@ -95,6 +95,9 @@ def build_parser(extra_commands: Mapping[str, ExtraCommand] | None = None) -> ar
     from .calibrate_cli import add_calibrate_parser
 
     add_calibrate_parser(sub)
+    from .watch_cli import add_watch_parser
+
+    add_watch_parser(sub)
     from .worker import add_worker_parser
 
     add_worker_parser(sub)
@@ -272,6 +275,12 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return cmd_calibrate(args)
 
 
+def _cmd_watch(args: argparse.Namespace) -> int:
+    from .watch_cli import cmd_watch
+
+    return cmd_watch(args)
+
+
 def _cmd_worker(args: argparse.Namespace) -> int:
     from .worker import cmd_worker
 
@@ -290,6 +299,7 @@ def main(argv: Sequence[str] | None = None, extra_commands: Mapping[str, ExtraCo
         "bench": _cmd_bench,
         "prepare": _cmd_prepare,
         "calibrate": _cmd_calibrate,
+        "watch": _cmd_watch,
         "worker": _cmd_worker,
         **{name: handler for name, (_, handler) in extra_commands.items()},
     }

@@ -14,8 +14,9 @@ evidence against the pose (`evidence`):
 One scan is noisy (a robot in a crowd, a spot the map fits badly), so the evidence is
 accumulated by a CUSUM, ``S ← clip(S + min(e, cap) − k, 0, 2h)``: ``doubtful`` once ``S``
 passes ``doubtful_share · h``, ``lost`` at ``h``. A robot standing still at a right pose
-adds ``−k`` a scan and never drifts up; a person in view adds a few outliers that the
-truncated loss and the inlier share already tolerate.
+adds about ``−k`` a scan and never drifts up; a person in view cuts a few beams short, in
+the map's free space: the truncated loss bounds their cost, and the inlier share is taken
+over the other beams (a wrong pose shows beams through walls and a loose fit instead).
 
 **How k and h are set** (`thresholds`): from the profile alone, the survival function of
 one scan's fit excess under "the pose is right" is bounded by the union over its three
@@ -25,7 +26,7 @@ flat to the cap, the worst case). With that bound the CUSUM's increments have an
 adjustment coefficient θ (``E exp(θ(min(e, cap) − k)) ≤ 1``) and Lundberg's inequality
 bounds the chance that ``S`` is past ``h`` at any one evaluated scan by ``exp(−θh)``:
 ``h = ln(rate · 3600 / target) / θ`` for ``target`` false alarms per hour at ``rate``
-scans scored per second. `Thresholds.false_alarms_per_hour` states it. It assumes scans
+scans scored per second (never below `MIN_THRESHOLD`). `Thresholds.false_alarms_per_hour` states it. It assumes scans
 independent and the stack within the tolerance; the kidnap bench (`localizer.bench.kidnap`)
 measures what the real logs give.
 
@@ -48,7 +49,7 @@ import numpy as np
 
 from ._validate import check_positive, check_range
 from .errors import ConfigError, LocalizerError
-from .geometry import Pose, compose, invert, wrap_angle
+from .geometry import Pose, wrap_angle
 from .hypotheses import json_number
 from .profile import SCORED, MapProfile
 from .scans import LaserScan
@@ -59,6 +60,9 @@ if TYPE_CHECKING:
     from .prepared import PreparedMap
 
 State = Literal["tracking", "doubtful", "lost"]
+#: The least CUSUM threshold [spreads]: a profile of a few clean scans (a simulated map)
+#: promises a thin tail it never saw; one scan must then still be far off to alarm alone.
+MIN_THRESHOLD = 8.0
 #: The share of the unknown tail beyond the profile's last kept quantile (its level, 99.5 %).
 TAIL = 0.005
 
@@ -189,7 +193,7 @@ def thresholds(profile: MapProfile | None, config: WatchConfig) -> Thresholds:
     elif theta <= 1e-6:
         raise ConfigError(f"the map's own scans fit it too loosely for a drift of {k:g} spreads: raise watch_drift")
     else:
-        h = math.log(config.rate_hz * 3600.0 / config.false_alarms_per_hour) / theta
+        h = max(math.log(config.rate_hz * 3600.0 / config.false_alarms_per_hour) / theta, MIN_THRESHOLD)
     return Thresholds(k, h, theta, config.rate_hz)
 
 
@@ -215,7 +219,12 @@ def evidence(candidate: Candidate, stack_pose: Pose, profile: MapProfile | None,
     from . import verdicts
 
     if profile is not None:
-        fit = sum(profile.score(*profile.fit(candidate)).values())
+        misfit, through, inliers = profile.fit(candidate)
+        if candidate.beams is not None and sum(candidate.beams) > candidate.beams[2]:
+            # people, carts: returns short of the wall, in the map's free space, do not count against the pose
+            total = sum(candidate.beams)
+            inliers = min(1.0, inliers * total / (total - candidate.beams[2]))
+        fit = sum(profile.score(misfit, through, inliers).values())
     else:  # uncalibrated: the global consistency rule, one spread a reason
         fit = 3.0 * len(verdicts.consistency_reasons(candidate, settings.hypotheses))
     if not math.isfinite(fit):
@@ -355,7 +364,6 @@ class Watchdog:
         scans = [k.scan for k in self._recent if stamp - k.stamp <= self.config.recover_s]
         if len(scans) < self.config.recover_min_scans:
             scans = [k.scan for k in self._recent][-self.config.recover_min_scans:]
-        scans = _in_last_frame(scans)
         self._last_search = stamp
         try:
             hyps = localize(self.prepared, scans, self.settings, T_base_lidar=self.T_base_lidar,
@@ -383,14 +391,15 @@ def _why(hyps: Hypotheses) -> str:
     return ", ".join(codes) or ("moved" if hyps.moved else "flagged")
 
 
-def _in_last_frame(scans: Sequence[LaserScan]) -> list[LaserScan]:
-    """The scans with their odometry as it is (the drive places them); without odometry, the last alone."""
-    if any(s.odom_pose is None for s in scans):
-        return [scans[-1]]
-    return list(scans)
+#: Seconds a scan the replay clock makes up (`replay_clock`) when a log's stamps do not advance.
+MADE_UP_DT = 2.0
 
 
-def odometry_continued(before: Pose, src_first: Pose, src_now: Pose) -> Pose:
-    """``src_now``'s motion since ``src_first``, continued from ``before`` (a robot carried: its
-    odometry goes on smoothly while its scans come from elsewhere)."""
-    return compose(before, compose(invert(src_first), src_now))
+def replay_clock(scans: Sequence[LaserScan]) -> tuple[np.ndarray, str]:
+    """The scans' stamps from the first, never going back, and what they are; made up at
+    `MADE_UP_DT` a scan when they do not advance (a log with stamps quantised to 10 000 s).
+    """
+    t = np.array([s.stamp for s in scans], dtype=np.float64)
+    if len(t) < 2 or float(np.median(np.diff(t))) <= 0.0:
+        return np.arange(len(t)) * MADE_UP_DT, f"the log's stamps do not advance: made up at {MADE_UP_DT:g} s a scan"
+    return np.maximum.accumulate(t - t[0]), "the log's stamps"

@@ -17,7 +17,7 @@ A trial's detection is its first ``lost`` at or after the kidnap: its delay in l
 in metres the robot drove, and in scans (the first scan after the kidnap is delay 0). A
 proposal is right within 0.25 m and 3° of the true pose at its scan; any other is wrong
 (every proposal is trusted by construction). The CSAIL log's stamps are quantised to
-10 000 s; its replay clock is made up at `MADE_UP_DT` s per odd scan, and said so.
+10 000 s; its replay clock is made up (`localizer.watch.replay_clock`), and said so.
 """
 
 from __future__ import annotations
@@ -31,12 +31,12 @@ from typing import Any
 import numpy as np
 
 from ..calibrate import DEFAULT_GLOBAL, calibrate_map
-from ..geometry import Pose, wrap_angle
+from ..geometry import Pose, compose, invert, wrap_angle
 from ..prepared import PreparedMap, prepare
 from ..profile import MapProfile
 from ..scans import LaserScan
 from ..settings import Settings
-from ..watch import Watchdog, WatchConfig, WatchStep, odometry_continued
+from ..watch import Watchdog, WatchConfig, WatchStep, replay_clock
 from .core import _close, building_name, log_scans_and_map
 
 WARM_UP = 4
@@ -44,7 +44,6 @@ HORIZON_S = 20.0
 HORIZON_SCANS = 6
 SHIFT_M = (1.0, 20.0)
 CARRIED_M = 10.0
-MADE_UP_DT = 2.0
 WITHIN_S = 3.0
 
 
@@ -65,12 +64,10 @@ class Site:
         return [s.reference_pose for s in self.scans]  # type: ignore[misc]
 
 
-def replay_clock(scans: Sequence[LaserScan]) -> tuple[np.ndarray, str]:
-    """The scans' stamps, never going back; made up at `MADE_UP_DT` when they do not advance."""
-    t = np.array([s.stamp for s in scans], dtype=np.float64)
-    if len(t) < 2 or float(np.median(np.diff(t))) <= 0.0:
-        return np.arange(len(t)) * MADE_UP_DT, f"stamps quantised: made up at {MADE_UP_DT:g} s a scan"
-    return np.maximum.accumulate(t - t[0]), "the log's stamps"
+def odometry_continued(before: Pose, src_first: Pose, src_now: Pose) -> Pose:
+    """``src_now``'s motion since ``src_first``, continued from ``before`` (a robot carried: its
+    odometry goes on smoothly while its scans come from elsewhere)."""
+    return compose(before, compose(invert(src_first), src_now))
 
 
 def load_site(log: Path, settings: Settings, n_calibrate: int = 200) -> Site:

@@ -1,0 +1,128 @@
+"""``globloc watch``: replay a log through the lost-robot watchdog (`localizer.watch`).
+
+The stack's pose is the log's own: a CARMEN log's corrected pose fields, or a bag's
+``/tf`` map → base (else ``/amcl_pose``), read as ``globloc calibrate`` reads them
+(`localizer.calibrate_cli.log_map_poses`). Loaded when the parser is built; numpy and the
+search load only when the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from .errors import ConfigError, LocalizerError
+
+
+def add_watch_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """The ``watch`` subcommand's flags."""
+    from .cli import _add_model_args, add_limit_args
+
+    w = sub.add_parser("watch", help="replay a log through the lost-robot watchdog: does the navigation stack's "
+                                     "pose fit the map, and where is the robot when it does not")
+    w.add_argument("--map", type=Path, required=True, help="map_server YAML (calibrated: globloc calibrate)")
+    w.add_argument("--log", type=Path, required=True,
+                   help="a CARMEN log (the stack's pose: its corrected poses) or a bag (/tf map -> base or "
+                        "/amcl_pose)")
+    w.add_argument("--topic", default=None, help="LaserScan topic, for a bag")
+    w.add_argument("--calibrate-from", type=Path, default=None, metavar="LOG",
+                   help="calibrate an uncalibrated map from this mapping log first (kept in the cache)")
+    w.add_argument("--rate", type=float, default=None, metavar="HZ", help="most scans scored per second (3)")
+    w.add_argument("--json", type=Path, default=None, metavar="FILE", help="write every step to FILE as JSON")
+    w.add_argument("--force", action="store_true", help="let --json replace a file that globloc did not write")
+    w.add_argument("--no-cache", action="store_true", help="neither read nor write the prepared-map cache")
+    _add_model_args(w)
+    add_limit_args(w)
+
+
+def _stack_poses(args: argparse.Namespace, read: object, scans: list) -> tuple[list, str]:  # type: ignore[type-arg]
+    from .calibrate_cli import log_map_poses
+    from .scans import Format
+
+    if getattr(read, "format", None) is Format.CARMEN:
+        return [s.reference_pose for s in scans], "the CARMEN log's corrected poses"
+    found = log_map_poses(args.log, read, scans, False)  # type: ignore[arg-type]
+    if found is None:
+        raise LocalizerError(f"{args.log}: no stack pose to watch: a bag needs /tf map -> base or /amcl_pose "
+                             "(a CARMEN log its corrected pose fields)")
+    return list(found.poses), found.source
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    """``globloc watch --map MAP --log FILE``."""
+    import json
+    import sys
+
+    from .api import calibrate
+    from .cache import MapCache
+    from .calibrate_io import find_profile
+    from .cli import _OUT, _settings, apply_limit_args, input_files
+    from .cli_output import _warn
+    from .fileio import Guard, atomic_write, check_target, is_bench_json
+    from .hypotheses import json_safe
+    from .maps import load_map
+    from .prepared import prepare
+    from .scans import read_scans
+    from .watch import Watchdog, WatchConfig, replay_clock
+
+    apply_limit_args(args)
+    if args.rate is not None and not (math.isfinite(args.rate) and 0.0 < args.rate <= 100.0):
+        raise ConfigError(f"--rate must be in (0, 100] Hz, got {args.rate}")
+    config = WatchConfig() if args.rate is None else WatchConfig(rate_hz=args.rate)
+    settings = _settings(args)
+    guard = Guard(is_bench_json, "watch JSON", [*input_files(args.map, None), ("--log", args.log)], args.force)
+    if args.json is not None:
+        check_target(args.json, guard=guard)  # fail before the work, not after
+    grid = load_map(args.map)
+    read = read_scans(args.log, topic=args.topic)
+    for warning in read.warnings:
+        _warn(warning)
+    scans = list(read)
+    if not scans:
+        raise LocalizerError(f"{args.log}: no scans to watch")
+    poses, where = _stack_poses(args, read, scans)
+    cache = None if args.no_cache else MapCache.default(quiet=True)
+    prepared = prepare(grid, cache=cache)
+    profile = find_profile(prepared, cache).profile
+    if profile is None and args.calibrate_from is not None:
+        mapping = list(read_scans(args.calibrate_from))
+        profile = calibrate(prepared, mapping, settings, source=args.calibrate_from.name, cache=cache)
+        _OUT.print(f"calibrated {args.map} from {args.calibrate_from}")
+    if profile is None:
+        raise ConfigError(f"{args.map}: the map is not calibrated, so the watchdog has no yardstick for its fit: run "
+                          f"globloc calibrate --map {args.map} --log MAPPING_LOG --beside (or add --calibrate-from "
+                          "MAPPING_LOG)")
+    dog = Watchdog(prepared, profile, config, settings)
+    lim = dog.limits
+    _OUT.print(f"watching {len(scans)} scans of {args.log.name}; the stack's pose: {where}")
+    _OUT.print(f"CUSUM k {lim.drift:.2f}, h {lim.threshold:.2f} spreads: at most {lim.false_alarms_per_hour:.2g} "
+               f"false alarms per hour at {lim.rate_hz:g} Hz, by the map's own scans")
+    stamps, clock = replay_clock(scans)
+    steps = []
+    state = "tracking"
+    for scan, pose, t in zip(scans, poses, stamps, strict=True):
+        if pose is None:
+            continue
+        step = dog.step(scan, pose, scan.odom_pose, float(t))
+        steps.append(step)
+        if step.state != state or step.proposal is not None:
+            line = f"{t:9.2f} s  {step.state:9s} {step.reason}"
+            if step.proposal is not None:
+                p = step.proposal.pose
+                line += f"\n{'':13s}proposal: x {p[0]:.3f} y {p[1]:.3f} yaw {math.degrees(p[2]):.1f}° " \
+                        f"({step.proposal.reason})"
+            _OUT.print(line)
+            state = step.state
+    if not steps:
+        raise LocalizerError(f"{args.log}: no scan has a stack pose to watch ({where})")
+    lost = sum(1 for a, b in zip(steps, steps[1:], strict=False) if b.state == "lost" and a.state != "lost")
+    lost += steps[0].state == "lost"
+    _OUT.print(f"{len(steps)} scans ({sum(s.scored for s in steps)} scored, clock: {clock}): turned lost {lost} "
+               f"times, {sum(s.proposal is not None for s in steps)} proposals; last state {steps[-1].state}")
+    if args.json is not None:
+        doc = {"command": sys.argv, "map": str(args.map), "log": str(args.log), "stack_pose": where, "clock": clock,
+               "thresholds": lim.to_dict(), "steps": [s.to_dict() for s in steps]}
+        atomic_write(args.json, json.dumps(json_safe(doc), allow_nan=False).encode(), guard=guard)
+    _OUT.flush()
+    return 0
