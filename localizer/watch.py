@@ -164,7 +164,7 @@ def excess_survival(profile: MapProfile, name: str, worse_up: bool, x: np.ndarra
 
 
 def thresholds(profile: MapProfile | None, config: WatchConfig) -> Thresholds:
-    """k and h for ``profile`` (see the module docstring); without a profile, h from the config or 12.
+    """K and h for ``profile`` (see the module docstring); without a profile, h from the config or 12.
 
     The fit excess is a sum of three measures' excesses, not independent; Jensen's inequality
     bounds its moment generating function whatever their dependence:

@@ -18,7 +18,7 @@ from localizer.errors import ConfigError
 from localizer.maps import load_map, save_map
 from localizer.prepared import prepare
 from localizer.scans import LaserScan
-from localizer.watch import MIN_THRESHOLD, Watchdog, WatchConfig, replay_clock, thresholds
+from localizer.watch import MIN_THRESHOLD, WatchConfig, Watchdog, replay_clock, thresholds
 
 from .synth import raycast, room_map
 
@@ -124,7 +124,8 @@ def test_the_thresholds_state_the_false_alarm_rate_asked_for(room):
     assert lim.theta > 0
     assert lim.false_alarms_per_hour == pytest.approx(0.05) or lim.threshold == MIN_THRESHOLD
     assert lim.false_alarms_per_hour == pytest.approx(3.0 * 3600 * math.exp(-lim.theta * lim.threshold))
-    assert thresholds(profile, WatchConfig(threshold=lim.threshold + 5)).false_alarms_per_hour < lim.false_alarms_per_hour
+    higher = thresholds(profile, WatchConfig(threshold=lim.threshold + 5))
+    assert higher.false_alarms_per_hour < lim.false_alarms_per_hour
     with pytest.raises(ConfigError):
         WatchConfig(drift=5.0, cap=4.0)
     with pytest.raises(ConfigError):
@@ -210,8 +211,8 @@ SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "logs"
 
 @pytest.mark.skipif(not (SHARED / "aces-corrected.log.gz").is_file(), reason="needs ../shared/data")
 def test_a_kidnap_on_a_shared_log_is_detected_and_recovered():
-    from localizer.bench.kidnap import Site, Trial, replay_clean, run_trial
     from localizer.bench.core import log_scans_and_map
+    from localizer.bench.kidnap import Site, Trial, replay_clean, run_trial
     from localizer.settings import Settings
 
     scans, grid = log_scans_and_map(SHARED / "aces-corrected.log.gz")

@@ -36,7 +36,7 @@ from ..prepared import PreparedMap, prepare
 from ..profile import MapProfile
 from ..scans import LaserScan
 from ..settings import Settings
-from ..watch import Watchdog, WatchConfig, WatchStep, replay_clock
+from ..watch import WatchConfig, Watchdog, WatchStep, replay_clock
 from .core import _close, building_name, log_scans_and_map
 
 WARM_UP = 4
@@ -66,7 +66,8 @@ class Site:
 
 def odometry_continued(before: Pose, src_first: Pose, src_now: Pose) -> Pose:
     """``src_now``'s motion since ``src_first``, continued from ``before`` (a robot carried: its
-    odometry goes on smoothly while its scans come from elsewhere)."""
+    odometry goes on smoothly while its scans come from elsewhere).
+    """
     return compose(before, compose(invert(src_first), src_now))
 
 
@@ -94,7 +95,9 @@ def replay_clean(site: Site, config: WatchConfig, settings: Settings) -> list[Wa
 
 @dataclass
 class Trial:
-    """One kidnap: from odd scan ``at`` on, ``kind`` ``shifted`` (by ``shift``) or ``carried`` (scans from ``source``)."""
+    """One kidnap: from odd scan ``at`` on, ``shifted`` (the stack's pose by ``shift``) or ``carried``
+    (the scans from odd scan ``source`` on).
+    """
 
     building: str
     kind: str
@@ -125,7 +128,8 @@ def make_trials(site: Site, n: int, rng: np.random.Generator) -> list[Trial]:
         at = int(rng.integers(WARM_UP, max(last, WARM_UP + 1)))
         if k % 2 == 0:
             r, a = rng.uniform(*SHIFT_M), rng.uniform(-math.pi, math.pi)
-            out.append(Trial(site.name, "shifted", at, (r * math.cos(a), r * math.sin(a), rng.uniform(-math.pi, math.pi))))
+            shift = (r * math.cos(a), r * math.sin(a), rng.uniform(-math.pi, math.pi))
+            out.append(Trial(site.name, "shifted", at, shift))
             continue
         far = np.flatnonzero(np.hypot(*(truth[:last, :2] - truth[at, :2]).T) >= CARRIED_M)
         source = int(rng.choice(far)) if len(far) else (at + len(site.scans) // 2) % max(last, 1)
