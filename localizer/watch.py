@@ -18,17 +18,17 @@ adds about ``−k`` a scan and never drifts up; a person in view cuts a few beam
 the map's free space: the truncated loss bounds their cost, and the inlier share is taken
 over the other beams (a wrong pose shows beams through walls and a loose fit instead).
 
-**How k and h are set** (`thresholds`): from the profile alone, the survival function of
-one scan's fit excess under "the pose is right" is bounded by the union over its three
-measures (``P(e > x) ≤ Σᵢ P(eᵢ > x/3)``, each read off the profile's quantiles of the
-map's own scans; beyond the last kept quantile, 0.5 %, the tail is unknown and taken as
-flat to the cap, the worst case). With that bound the CUSUM's increments have an
-adjustment coefficient θ (``E exp(θ(min(e, cap) − k)) ≤ 1``) and Lundberg's inequality
-bounds the chance that ``S`` is past ``h`` at any one evaluated scan by ``exp(−θh)``:
+**How k and h are set** (`thresholds`): from the profile alone. Each scored measure's
+excess over the median of the map's own scans has a survival function read off the
+profile's quantiles; beyond the last kept quantile (0.5 %) its tail is extrapolated as
+exponential (`excess_survival`). Jensen's inequality bounds the moment generating function
+of their sum, whatever their dependence; so the CUSUM's increments have an adjustment
+coefficient θ (``E exp(θ(min(e, cap) − k)) ≤ 1``), and Lundberg's inequality bounds the
+chance that ``S`` is past ``h`` at any one scored scan by ``exp(−θh)``:
 ``h = ln(rate · 3600 / target) / θ`` for ``target`` false alarms per hour at ``rate``
-scans scored per second (never below `MIN_THRESHOLD`). `Thresholds.false_alarms_per_hour` states it. It assumes scans
-independent and the stack within the tolerance; the kidnap bench (`localizer.bench.kidnap`)
-measures what the real logs give.
+scans scored per second (never below `MIN_THRESHOLD`); `Thresholds.false_alarms_per_hour`
+states it. It assumes independent scans and a stack within the tolerance; the kidnap bench
+(`localizer.bench.kidnap`) measures what the real logs give.
 
 On ``lost``, `Watchdog` runs `api.localize` over the last `WatchConfig.recover_s` seconds
 of scans with their odometry (a drive, `localizer.drive`), and proposes the answer only
@@ -163,31 +163,42 @@ def excess_survival(profile: MapProfile, name: str, worse_up: bool, x: np.ndarra
     return np.where(x < 0.0, 1.0, out)
 
 
+#: The weights `thresholds` tries for each measure (a share of the sum), in steps of this.
+WEIGHT_STEP = 0.05
+
+
 def thresholds(profile: MapProfile | None, config: WatchConfig) -> Thresholds:
     """K and h for ``profile`` (see the module docstring); without a profile, h from the config or 12.
 
     The fit excess is a sum of three measures' excesses, not independent; Jensen's inequality
-    bounds its moment generating function whatever their dependence:
-    ``E exp(θ Σᵢ eᵢ) ≤ (1/3) Σᵢ E exp(3θ eᵢ)``, each from that measure's survival
-    (`excess_survival`), capped at ``cap``.
+    bounds its moment generating function whatever their dependence, for any weights wᵢ
+    summing to 1: ``E exp(θ min(Σᵢ eᵢ, cap)) ≤ Σᵢ wᵢ E exp(θ min(eᵢ/wᵢ, cap))``, each from
+    that measure's survival (`excess_survival`). The weights (a grid of `WEIGHT_STEP`) that
+    allow the largest θ are kept: a measure with a long tail gets more of the sum.
     """
     k = config.drift
     if profile is None:
         return Thresholds(k, config.threshold or 12.0, math.nan, config.rate_hz)
-    x = np.linspace(0.0, config.cap, 601)
-    dx = x[1] - x[0]
-    surv = [excess_survival(profile, name, up, x) for name, up in SCORED]
-    n = len(SCORED)
+    y = np.linspace(0.0, config.cap, 401)
+    dy = y[1] - y[0]
+    steps = round(1.0 / WEIGHT_STEP)
+    surv = [{j: excess_survival(profile, name, up, j * WEIGHT_STEP * y) for j in range(1, steps)}
+            for name, up in SCORED]
 
-    def mgf(theta: float) -> float:  # E exp(θ(min(e, cap) − k)), bounded as above
-        each = [1.0 + float(np.sum(n * theta * np.exp(n * theta * x) * s) * dx) for s in surv]
-        return math.exp(-theta * k) * sum(each) / n
+    def mgf(theta: float, weights: tuple[int, ...]) -> float:  # E exp(θ(min(e, cap) − k)), bounded as above
+        grow = theta * np.exp(theta * y) * dy
+        each = [j * WEIGHT_STEP * (1.0 + float(np.sum(grow * s[j]))) for j, s in zip(weights, surv, strict=True)]
+        return math.exp(-theta * k) * sum(each)
 
-    lo, hi = 0.0, 10.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if mgf(mid) <= 1.0 else (lo, mid)
-    theta = lo
+    def largest(weights: tuple[int, ...]) -> float:
+        lo, hi = 0.0, 10.0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if mgf(mid, weights) <= 1.0 else (lo, mid)
+        return lo
+
+    grid = [(a, b, steps - a - b) for a in range(1, steps) for b in range(1, steps - a)]
+    theta = max(largest(w) for w in grid)
     if config.threshold is not None:
         h = config.threshold
     elif theta <= 1e-6:
