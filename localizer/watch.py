@@ -18,15 +18,15 @@ adds about ``−k`` a scan and never drifts up; a person in view cuts a few beam
 the map's free space: the truncated loss bounds their cost, and the inlier share is taken
 over the other beams (a wrong pose shows beams through walls and a loose fit instead).
 
-**How k and h are set** (`thresholds`): from the profile alone. Each scored measure's
+**How k and h are set** (`localizer.watch_limits.thresholds`): from the profile alone. Each scored measure's
 excess over the median of the map's own scans has a survival function read off the
 profile's quantiles; beyond the last kept quantile (0.5 %) its tail is extrapolated as
-exponential (`excess_survival`). Jensen's inequality bounds the moment generating function
+exponential (`localizer.watch_limits.excess_survival`). Jensen's inequality bounds the moment generating function
 of their sum, whatever their dependence; so the CUSUM's increments have an adjustment
 coefficient θ (``E exp(θ(min(e, cap) − k)) ≤ 1``), and Lundberg's inequality bounds the
 chance that ``S`` is past ``h`` at any one scored scan by ``exp(−θh)``:
 ``h = ln(rate · 3600 / target) / θ`` for ``target`` false alarms per hour at ``rate``
-scans scored per second (never below `MIN_THRESHOLD`); `Thresholds.false_alarms_per_hour`
+scans scored per second (never below `localizer.watch_limits.MIN_THRESHOLD`); `Thresholds.false_alarms_per_hour`
 states it. It assumes independent scans and a stack within the tolerance; the kidnap bench
 (`localizer.bench.kidnap`) measures what the real logs give.
 
@@ -51,22 +51,16 @@ from ._validate import check_positive, check_range
 from .errors import ConfigError, LocalizerError
 from .geometry import Pose, wrap_angle
 from .hypotheses import json_number
-from .profile import SCORED, MapProfile
+from .profile import MapProfile
 from .scans import LaserScan
 from .settings import Settings
+from .watch_limits import thresholds
 
 if TYPE_CHECKING:
     from .hypotheses import Candidate, Hypotheses
     from .prepared import PreparedMap
 
 State = Literal["tracking", "doubtful", "lost"]
-#: The least CUSUM threshold [spreads]: a profile of a few clean scans (a simulated map)
-#: promises a thin tail it never saw; one scan must then still be far off to alarm alone.
-MIN_THRESHOLD = 8.0
-#: The share of the unknown tail beyond the profile's last kept quantile (its level, 99.5 %).
-TAIL = 0.005
-
-
 @dataclass(frozen=True)
 class WatchConfig:
     """How the watchdog scores, accumulates and recovers.
@@ -85,6 +79,7 @@ class WatchConfig:
         ``recover_s`` seconds, at least ``recover_min_scans`` of them.
     distinct_m, distinct_yaw : an answer is a proposal only this far from the stack's pose.
     hold_off_s : after a proposal, no other for this long.
+    retry_s : while lost without a proposal, a new search at most this often [s].
     """
 
     rate_hz: float = 3.0
@@ -100,6 +95,7 @@ class WatchConfig:
     distinct_m: float = 0.5
     distinct_yaw: float = math.radians(10.0)
     hold_off_s: float = 30.0
+    retry_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "false_alarms_per_hour", "drift", "cap", "tolerance_m", "tolerance_yaw",
@@ -109,6 +105,7 @@ class WatchConfig:
             check_positive("watch_threshold", self.threshold)
         check_range("watch_doubtful_share", self.doubtful_share, 0.0, 1.0, low_open=True)
         check_range("watch_hold_off_s", self.hold_off_s, 0.0, 1e6)
+        check_range("watch_retry_s", self.retry_s, 0.0, 1e6)
         if not 1 <= self.recover_min_scans <= 100:
             raise ConfigError(f"watch_recover_min_scans must be 1..100, got {self.recover_min_scans}")
         if self.cap <= self.drift:
@@ -118,94 +115,6 @@ class WatchConfig:
         """Whether ``a`` and ``b`` are different places for a proposal (either rule)."""
         return math.hypot(a[0] - b[0], a[1] - b[1]) > self.distinct_m or \
             abs(wrap_angle(a[2] - b[2])) > self.distinct_yaw
-
-
-@dataclass(frozen=True)
-class Thresholds:
-    """The CUSUM's k and h, and the false-alarm rate they promise (`thresholds`)."""
-
-    drift: float
-    threshold: float
-    theta: float
-    rate_hz: float
-
-    @property
-    def false_alarms_per_hour(self) -> float:
-        """Lundberg's bound: ``rate · 3600 · exp(−θh)`` (independent scans, stack within tolerance)."""
-        return self.rate_hz * 3600.0 * math.exp(-self.theta * self.threshold)
-
-    def to_dict(self) -> dict[str, float]:
-        """For ``--json``."""
-        return {"drift": self.drift, "threshold": self.threshold, "theta": self.theta, "rate_hz": self.rate_hz,
-                "false_alarms_per_hour": self.false_alarms_per_hour}
-
-
-def excess_survival(profile: MapProfile, name: str, worse_up: bool, x: np.ndarray) -> np.ndarray:
-    """P(one measure's excess > x) of a scan at its right pose, from the profile's quantiles.
-
-    Beyond the last kept quantile (`TAIL` of the scans beyond it) the tail is taken as
-    exponential, with the decay of the last two kept levels (peaks over a threshold): the
-    profile keeps nothing further out, so this is an assumption, and the bench checks it.
-    """
-    q = getattr(profile, name)
-    spread, mid = profile.spread(name, worse_up), q.at(0.5)
-    sign = 1.0 if worse_up else -1.0
-    levels = list(q.levels) if worse_up else [1.0 - v for v in q.levels]
-    values = [(v - mid) * sign / spread for v in q.values]
-    pairs = sorted((e, 1.0 - lv) for e, lv in zip(values, levels, strict=True) if math.isfinite(e))
-    if len(pairs) < 2:
-        return np.where(x <= 0.0, 1.0, TAIL)
-    e_hi, p_hi = pairs[-1]
-    e_lo, p_lo = pairs[-2]
-    beta = max((e_hi - e_lo) / max(math.log(p_lo / p_hi), 1e-9), 0.05)
-    inside = np.interp(x, [e for e, _ in pairs], [p for _, p in pairs], left=1.0)
-    out: np.ndarray = np.where(x > e_hi, p_hi * np.exp(-(x - e_hi) / beta), np.minimum(inside, 1.0))
-    return np.where(x < 0.0, 1.0, out)
-
-
-#: The weights `thresholds` tries for each measure (a share of the sum), in steps of this.
-WEIGHT_STEP = 0.05
-
-
-def thresholds(profile: MapProfile | None, config: WatchConfig) -> Thresholds:
-    """K and h for ``profile`` (see the module docstring); without a profile, h from the config or 12.
-
-    The fit excess is a sum of three measures' excesses, not independent; Jensen's inequality
-    bounds its moment generating function whatever their dependence, for any weights wᵢ
-    summing to 1: ``E exp(θ min(Σᵢ eᵢ, cap)) ≤ Σᵢ wᵢ E exp(θ min(eᵢ/wᵢ, cap))``, each from
-    that measure's survival (`excess_survival`). The weights (a grid of `WEIGHT_STEP`) that
-    allow the largest θ are kept: a measure with a long tail gets more of the sum.
-    """
-    k = config.drift
-    if profile is None:
-        return Thresholds(k, config.threshold or 12.0, math.nan, config.rate_hz)
-    y = np.linspace(0.0, config.cap, 401)
-    dy = y[1] - y[0]
-    steps = round(1.0 / WEIGHT_STEP)
-    surv = [{j: excess_survival(profile, name, up, j * WEIGHT_STEP * y) for j in range(1, steps)}
-            for name, up in SCORED]
-
-    def mgf(theta: float, weights: tuple[int, ...]) -> float:  # E exp(θ(min(e, cap) − k)), bounded as above
-        grow = theta * np.exp(theta * y) * dy
-        each = [j * WEIGHT_STEP * (1.0 + float(np.sum(grow * s[j]))) for j, s in zip(weights, surv, strict=True)]
-        return math.exp(-theta * k) * sum(each)
-
-    def largest(weights: tuple[int, ...]) -> float:
-        lo, hi = 0.0, 10.0
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if mgf(mid, weights) <= 1.0 else (lo, mid)
-        return lo
-
-    grid = [(a, b, steps - a - b) for a in range(1, steps) for b in range(1, steps - a)]
-    theta = max(largest(w) for w in grid)
-    if config.threshold is not None:
-        h = config.threshold
-    elif theta <= 1e-6:
-        raise ConfigError(f"the map's own scans fit it too loosely for a drift of {k:g} spreads: raise watch_drift")
-    else:
-        h = max(math.log(config.rate_hz * 3600.0 / config.false_alarms_per_hour) / theta, MIN_THRESHOLD)
-    return Thresholds(k, h, theta, config.rate_hz)
 
 
 @dataclass(frozen=True)
@@ -372,6 +281,8 @@ class Watchdog:
 
         if stamp - self._last_proposal < self.config.hold_off_s:
             return None, False, f"held off ({self.config.hold_off_s:g} s after the last proposal)"
+        if stamp - self._last_search < self.config.retry_s:
+            return None, False, f"searched {stamp - self._last_search:.1f} s ago"
         scans = [k.scan for k in self._recent if stamp - k.stamp <= self.config.recover_s]
         if len(scans) < self.config.recover_min_scans:
             scans = [k.scan for k in self._recent][-self.config.recover_min_scans:]
