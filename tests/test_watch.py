@@ -18,7 +18,8 @@ from localizer.errors import ConfigError
 from localizer.maps import load_map, save_map
 from localizer.prepared import prepare
 from localizer.scans import LaserScan
-from localizer.watch import MIN_THRESHOLD, WatchConfig, Watchdog, replay_clock, thresholds
+from localizer.watch import WatchConfig, Watchdog, replay_clock
+from localizer.watch_limits import MIN_THRESHOLD, thresholds
 
 from .synth import raycast, room_map
 
