@@ -11,9 +11,15 @@ from __future__ import annotations
 import argparse
 import itertools
 import math
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .errors import ConfigError, LocalizerError
+
+if TYPE_CHECKING:
+    from .geometry import Pose
+    from .scans import LaserScan, ScanRead
 
 
 def add_watch_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -37,13 +43,14 @@ def add_watch_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
     add_limit_args(w)
 
 
-def _stack_poses(args: argparse.Namespace, read: object, scans: list) -> tuple[list, str]:  # type: ignore[type-arg]
+def _stack_poses(args: argparse.Namespace, read: ScanRead, scans: Sequence[LaserScan]) -> tuple[list[Pose | None], str]:
+    """The stack's pose at each scan, and where it comes from."""
     from .calibrate_cli import log_map_poses
     from .scans import Format
 
-    if getattr(read, "format", None) is Format.CARMEN:
+    if read.format is Format.CARMEN:
         return [s.reference_pose for s in scans], "the CARMEN log's corrected poses"
-    found = log_map_poses(args.log, read, scans, False)  # type: ignore[arg-type]
+    found = log_map_poses(args.log, read, scans, False)
     if found is None:
         raise LocalizerError(f"{args.log}: no stack pose to watch: a bag needs /tf map -> base or /amcl_pose "
                              "(a CARMEN log its corrected pose fields)")
