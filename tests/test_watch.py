@@ -227,3 +227,9 @@ def test_a_kidnap_on_a_shared_log_is_detected_and_recovered():
     trial = run_trial(site, Trial("aces", "shifted", 20, (4.0, -3.0, 2.0)), WatchConfig(), Settings())
     assert 0 <= trial.detected_scan <= 2
     assert trial.proposal_right is True
+
+
+def test_bench_kidnap_refuses_a_bad_count_in_one_line(files, capsys):
+    _, _, mapping, _ = files
+    err = _one_line_error(capsys, ["bench", "--kidnap", "--kidnaps", "0", "--log", str(mapping)])
+    assert "--kidnaps" in err
