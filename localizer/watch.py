@@ -61,6 +61,8 @@ if TYPE_CHECKING:
     from .prepared import PreparedMap
 
 State = Literal["tracking", "doubtful", "lost"]
+
+
 @dataclass(frozen=True)
 class WatchConfig:
     """How the watchdog scores, accumulates and recovers.
