@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -53,3 +54,14 @@ def raycast(grid: OccupancyMap, pose: tuple[float, float, float], n_beams: int =
         if hit.any():
             ranges[i] = steps[np.argmax(hit)] + noise * rng.standard_normal()
     return LaserScan(ranges, angle_min, inc, 0.05, range_max)
+
+
+def write_carmen(scans, path: Path) -> Path:
+    """``scans`` as a CARMEN log of FLASER lines, their reference pose as both poses."""
+    lines = []
+    for k, s in enumerate(scans):
+        x, y, t = s.reference_pose
+        r = " ".join(f"{v:.3f}" if math.isfinite(v) else "81.91" for v in s.ranges)
+        lines.append(f"FLASER {len(s.ranges)} {r} {x} {y} {t} {x} {y} {t} {k}.0 host {k}.0")
+    path.write_text("\n".join(lines) + "\n")
+    return path

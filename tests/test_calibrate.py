@@ -35,7 +35,7 @@ from localizer.profile import MapProfile, Quantiles
 from localizer.scans import to_echo_yaml
 from localizer.verdicts import ambiguity_reasons, consistency_reasons
 
-from .synth import raycast, room_map
+from .synth import raycast, room_map, write_carmen
 
 POSES = [(1.0 + 0.37 * k % 8.0, 1.0 + (0.53 * k) % 4.0, (0.7 * k) % 6.0 - 3.0) for k in range(24)]
 
@@ -209,14 +209,6 @@ def test_a_huge_or_truncated_profile_file_is_refused(mapped, tmp_path):
         parse_profile(quantiles_nan, "p.yaml")
 
 
-def _carmen(scans, path: Path) -> Path:
-    lines = []
-    for k, s in enumerate(scans):
-        x, y, t = s.reference_pose
-        r = " ".join(f"{v:.3f}" if math.isfinite(v) else "81.91" for v in s.ranges)
-        lines.append(f"FLASER {len(s.ranges)} {r} {x} {y} {t} {x} {y} {t} {k}.0 host {k}.0")
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 def test_the_calibrate_command_learns_keeps_and_localize_reports_it(mapped, tmp_path, capsys):
@@ -226,7 +218,7 @@ def test_the_calibrate_command_learns_keeps_and_localize_reports_it(mapped, tmp_
     grid = load_map(map_path)
     scans = [dataclasses.replace(raycast(grid, p, n_beams=180, fov=math.pi, noise=0.01, seed=k), reference_pose=p)
              for k, p in enumerate(POSES)]
-    log = _carmen(scans, tmp_path / "room.log")
+    log = write_carmen(scans, tmp_path / "room.log")
     scan_path = tmp_path / "scan.yaml"
     scan_path.write_text(to_echo_yaml(scans[5]))
     assert main(["localize", "--map", str(map_path), "--scan", str(scan_path)]) == 0

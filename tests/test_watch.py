@@ -21,7 +21,7 @@ from localizer.scans import LaserScan
 from localizer.watch import WatchConfig, Watchdog, replay_clock
 from localizer.watch_limits import MIN_THRESHOLD, thresholds
 
-from .synth import raycast, room_map
+from .synth import raycast, room_map, write_carmen
 
 POSES = [(1.0 + 0.37 * k % 8.0, 1.0 + (0.53 * k) % 4.0, (0.7 * k) % 6.0 - 3.0) for k in range(24)]
 PATH = [(2.0 + 0.25 * k, 2.5 + 0.05 * k, 0.1 + 0.02 * k) for k in range(24)]  # a drive across the room
@@ -143,14 +143,6 @@ def test_a_clock_that_does_not_advance_is_made_up_and_said_so():
 
 # --- globloc watch --------------------------------------------------------------------------
 
-def _carmen(scans, path: Path) -> Path:
-    lines = []
-    for k, s in enumerate(scans):
-        x, y, t = s.reference_pose
-        r = " ".join(f"{v:.3f}" if math.isfinite(v) else "81.91" for v in s.ranges)
-        lines.append(f"FLASER {len(s.ranges)} {r} {x} {y} {t} {x} {y} {t} {k}.0 host {k}.0")
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -158,8 +150,8 @@ def files(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("watch")
     map_path = save_map(room_map(), tmp / "room.yaml")
     grid = load_map(map_path)
-    mapping = _carmen([_scan(grid, p, k, fov=math.pi) for k, p in enumerate(POSES)], tmp / "mapping.log")
-    drive = _carmen([_scan(grid, p, 50 + k, fov=math.pi) for k, p in enumerate(PATH[:8])], tmp / "drive.log")
+    mapping = write_carmen([_scan(grid, p, k, fov=math.pi) for k, p in enumerate(POSES)], tmp / "mapping.log")
+    drive = write_carmen([_scan(grid, p, 50 + k, fov=math.pi) for k, p in enumerate(PATH[:8])], tmp / "drive.log")
     return tmp, map_path, mapping, drive
 
 
@@ -176,8 +168,9 @@ def test_watch_refuses_an_uncalibrated_map_with_the_command_to_run(files, capsys
     assert "not calibrated" in err and "globloc calibrate --map" in err
 
 
-def test_watch_calibrates_from_a_mapping_log_and_prints_a_timeline(files, capsys, tmp_path):
+def test_watch_calibrates_from_a_mapping_log_and_prints_a_timeline(files, capsys, tmp_path, monkeypatch):
     _, map_path, mapping, drive = files
+    monkeypatch.setenv("GLOBLOC_CACHE_DIR", str(tmp_path / "cache"))  # no profile of this room from other tests
     out_json = tmp_path / "watch.json"
     assert main(["watch", "--map", str(map_path), "--log", str(drive), "--calibrate-from", str(mapping),
                  "--json", str(out_json)]) == 0

@@ -37,6 +37,7 @@ from ..profile import MapProfile
 from ..scans import LaserScan
 from ..settings import Settings
 from ..watch import WatchConfig, Watchdog, WatchStep, replay_clock
+from .calibrated import _pct
 from .core import _close, building_name, log_scans_and_map
 
 WARM_UP = 4
@@ -240,10 +241,6 @@ def format_clean(rows: Sequence[dict[str, Any]]) -> str:
                      f"{r['false_alarms_per_hour']:.2f} | {r['false_proposals']} | {r['doubtful']} | "
                      f"{r['score_p99']:.1f} | {r['score_max']:.1f} |")
     return "\n".join(lines)
-
-
-def _pct(n: int, d: int) -> str:
-    return "-" if not d else f"{n}/{d} ({n / d:.0%})"
 
 
 def format_kidnaps(rows: Sequence[dict[str, Any]]) -> str:
