@@ -230,6 +230,11 @@ def _label_blobs(app: Session, page, tries: int = 6) -> list[tuple[int, int, int
     for name, rgb in (("without", without), ("with", with_)):
         cv2.imwrite(str(debug / f"{name}.png"), rgb[:, :, ::-1].astype(np.uint8))
     print(f"label blobs: stills {still_without}/{still_with}, camera moved {moved}, anchors {anchors.round()}")
+    print("DOM labels:", page.evaluate("""() => [...document.querySelectorAll('div,span')].filter(n =>
+        /^#[0-9]$/.test((n.innerText || '').trim()) && n.children.length === 0).map(n => {
+        const s = getComputedStyle(n), r = n.getBoundingClientRect();
+        return [n.innerText, s.display, s.visibility, s.opacity, r.x, r.y, r.width, r.height]; })"""))
+    print("server labels:", [(h.name, h.visible, getattr(h._impl, 'removed', None)) for h in labels])
     return blobs
 
 
