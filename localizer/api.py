@@ -129,8 +129,7 @@ def localize(
     t0 = time.perf_counter()
     prepared = _prepared(map_, cache)
     calibration = _calibration(prepared, cache, profile)
-    if calibration.profile is not None:
-        settings = settings.replace(kappa_scale=calibration.profile.kappa_scale)
+    settings = settings.with_profile(calibration.profile)
     t_edt = time.perf_counter() - t0
     t1 = time.perf_counter()
     drive = plan_drive(scans, settings.model, T_base_lidar, settings.drive)

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .covariance import CovarianceConfig
 from .drive import DriveConfig
@@ -46,6 +46,9 @@ from .model import ModelConfig
 from .rank import RankConfig
 from .search.config import BnbConfig, GridConfig, SearchConfig
 from .stack import StackConfig
+
+if TYPE_CHECKING:
+    from .profile import MapProfile
 
 _STAGES: dict[str, tuple[type[Any], str]] = {
     "model": (ModelConfig, ""),
@@ -85,6 +88,12 @@ class Settings:
     def from_options(cls, **options: Any) -> Settings:
         """Settings from flat options (see `OPTIONS`); raises `ConfigError` on a bad one."""
         return cls().replace(**options)
+
+    def with_profile(self, profile: MapProfile | None) -> Settings:
+        """These settings as a map calibrated with ``profile`` scales its covariances (its κ
+        from its own NEES); unchanged for an uncalibrated map.
+        """
+        return self if profile is None else self.replace(kappa_scale=profile.kappa_scale)
 
     def replace(self, **options: Any) -> Settings:
         """A copy with some flat options changed (see `OPTIONS`)."""

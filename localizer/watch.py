@@ -228,8 +228,7 @@ class Watchdog:
         self._last_proposal = -math.inf
         self._last_search = -math.inf
         self._recent: deque[_Kept] = deque(maxlen=200)
-        if self.profile is not None:
-            self.settings = self.settings.replace(kappa_scale=self.profile.kappa_scale)
+        self.settings = self.settings.with_profile(self.profile)
 
     def step(self, scan: LaserScan, stack_pose: Pose, odom_pose: Pose | None, stamp: float) -> WatchStep:
         """Take one scan with the stack's pose and odometry at ``stamp`` [s]; say the state."""
@@ -308,6 +307,12 @@ class Watchdog:
                          f"a trusted answer over {len(scans)} scans, "
                          f"{math.hypot(best[0] - stack_pose[0], best[1] - stack_pose[1]):.1f} m from the stack's pose"),
                 True, "proposed a pose")
+
+
+def times_lost(steps: Sequence[WatchStep]) -> int:
+    """How often ``steps`` turn ``lost`` (a first step already lost counts once)."""
+    before: list[WatchStep | None] = [None, *steps[:-1]]
+    return sum(b.state == "lost" and (a is None or a.state != "lost") for a, b in zip(before, steps, strict=True))
 
 
 def _why(hyps: Hypotheses) -> str:

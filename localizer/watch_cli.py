@@ -9,7 +9,6 @@ search load only when the command runs.
 from __future__ import annotations
 
 import argparse
-import itertools
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -72,7 +71,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
     from .maps import load_map
     from .prepared import prepare
     from .scans import read_scans
-    from .watch import WatchConfig, Watchdog, replay_clock
+    from .watch import WatchConfig, Watchdog, replay_clock, times_lost
 
     apply_limit_args(args)
     if args.rate is not None and not (math.isfinite(args.rate) and 0.0 < args.rate <= 100.0):
@@ -124,8 +123,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
             state = step.state
     if not steps:
         raise LocalizerError(f"{args.log}: no scan has a stack pose to watch ({where})")
-    lost = sum(1 for a, b in itertools.pairwise(steps) if b.state == "lost" and a.state != "lost")
-    lost += steps[0].state == "lost"
+    lost = times_lost(steps)
     _OUT.print(f"{len(steps)} scans ({sum(s.scored for s in steps)} scored, clock: {clock}): turned lost {lost} "
                f"times, {sum(s.proposal is not None for s in steps)} proposals; last state {steps[-1].state}")
     if args.json is not None:

@@ -243,9 +243,9 @@ class CandidatesPanel:
             job = state.search_job()  # the map, scans, mount and settings of one moment
             scans, poses = state.overlay()  # a drive: its scans where the search placed them
             profile = job.calibration.profile if job.calibration is not None else None
-            settings = job.settings if profile is None else job.settings.replace(kappa_scale=profile.kappa_scale)
             # its fit and covariance as a search's: beams and walls crossed from the same points, κ as calibrated
-            cand = measure_at(job.prepared, scans, guess, settings, T_base_lidar=job.T_base_lidar, base_poses=poses)
+            cand = measure_at(job.prepared, scans, guess, job.settings.with_profile(profile),
+                              T_base_lidar=job.T_base_lidar, base_poses=poses)
         except LocalizerError as err:
             self.host.tell(client, from_error("Pose not refined", err))
             return

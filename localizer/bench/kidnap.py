@@ -36,7 +36,7 @@ from ..prepared import PreparedMap, prepare
 from ..profile import MapProfile
 from ..scans import LaserScan
 from ..settings import Settings
-from ..watch import WatchConfig, Watchdog, WatchStep, replay_clock
+from ..watch import WatchConfig, Watchdog, WatchStep, replay_clock, times_lost
 from .calibrated import _pct
 from .core import _close, building_name, log_scans_and_map
 
@@ -178,8 +178,7 @@ def run_trial(site: Site, trial: Trial, config: WatchConfig, settings: Settings)
 
 def _clean_row(site: Site, steps: Sequence[WatchStep]) -> dict[str, Any]:
     hours = max(float(site.stamps[-1] - site.stamps[0]), 1e-9) / 3600.0
-    alarms = sum(1 for a, b in zip([None, *steps], steps, strict=False) if b.state == "lost" and
-                 (a is None or a.state != "lost"))
+    alarms = times_lost(steps)
     scored = [s for s in steps if s.scored]
     return {"building": site.name, "scans": len(steps), "scored": len(scored), "hours": hours, "clock": site.clock,
             "false_alarms": alarms, "false_alarms_per_hour": alarms / hours,
