@@ -30,11 +30,15 @@ scans scored per second (never below `localizer.watch_limits.MIN_THRESHOLD`); `T
 states it. It assumes independent scans and a stack within the tolerance; the kidnap bench
 (`localizer.bench.kidnap`) measures what the real logs give.
 
-On ``lost``, `Watchdog` runs `api.localize` over the last `WatchConfig.recover_s` seconds
-of scans with their odometry (a drive, `localizer.drive`), and proposes the answer only
-when it is trusted (neither ambiguous nor inconsistent nor moved) and distinct from the
-stack's pose (`WatchConfig.distinct`). An answer at the stack's own pose clears the alarm
-instead. After a proposal, none for `WatchConfig.hold_off_s`.
+A doubt is checked at once: while ``doubtful`` or ``lost``, `Watchdog` runs `api.localize`
+over the doubt's scans (those since the statistic began to climb, at most
+`WatchConfig.recover_s` back; a drive when their odometry moves, `localizer.drive`). A
+trusted answer (neither ambiguous nor inconsistent nor moved) distinct from the stack's
+pose (`WatchConfig.distinct`) is a second, independent piece of evidence: the pose is
+called ``lost`` then, and the answer proposed. An answer at the stack's own pose clears the
+doubt instead. After a proposal, none for `WatchConfig.hold_off_s`. A live node runs the
+search in a worker thread (``step(..., search=False)``, `Watchdog.search`,
+`Watchdog.resolve`) so that scoring keeps up with the scans meanwhile.
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ import numpy as np
 
 from ._validate import check_positive, check_range
 from .errors import ConfigError, LocalizerError
-from .geometry import Pose, wrap_angle
+from .geometry import Pose, compose, invert, wrap_angle
 from .hypotheses import json_number
 from .profile import MapProfile
 from .scans import LaserScan
@@ -77,8 +81,9 @@ class WatchConfig:
     doubtful_share : ``doubtful`` once the statistic passes this share of ``threshold``.
     tolerance_m, tolerance_yaw : the refinement may move the stack's pose this much
         [m, rad] for free (AMCL's own jitter); beyond, each tolerance more is one spread.
-    recover_s, recover_min_scans : the drive a recovery searches: the scans of the last
-        ``recover_s`` seconds, at least ``recover_min_scans`` of them.
+    recover_s, recover_min_scans : the scans a search takes (a drive when they move): those
+        since the doubt began, at most ``recover_s`` seconds back, at least
+        ``recover_min_scans`` of them.
     distinct_m, distinct_yaw : an answer is a proposal only this far from the stack's pose.
     hold_off_s : after a proposal, no other for this long.
     retry_s : while lost without a proposal, a new search at most this often [s].
@@ -93,7 +98,7 @@ class WatchConfig:
     tolerance_m: float = 0.3
     tolerance_yaw: float = math.radians(5.0)
     recover_s: float = 6.0
-    recover_min_scans: int = 3
+    recover_min_scans: int = 1
     distinct_m: float = 0.5
     distinct_yaw: float = math.radians(10.0)
     hold_off_s: float = 30.0
@@ -167,6 +172,15 @@ class Proposal:
     n_scans: int
     probability: float
     reason: str
+    odom_pose: Pose | None = None
+
+    def carried_to(self, odom_pose: Pose | None) -> Pose:
+        """The proposed pose carried forward by the odometry since its scan (the robot may have
+        driven on while the search ran); the pose itself without odometry at both ends.
+        """
+        if self.odom_pose is None or odom_pose is None:
+            return self.pose
+        return compose(self.pose, compose(invert(self.odom_pose), odom_pose))
 
     def to_dict(self) -> dict[str, Any]:
         """For ``--json``."""
@@ -194,6 +208,7 @@ class WatchStep:
     moved_m: float = math.nan
     proposal: Proposal | None = None
     searched: bool = False
+    request: SearchRequest | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """For ``--json``."""
@@ -208,6 +223,22 @@ class WatchStep:
 class _Kept:
     scan: LaserScan
     stamp: float
+
+
+@dataclass(frozen=True)
+class SearchRequest:
+    """A global search the watchdog wants: over ``scans`` (the doubt's scans, a drive when
+    their odometry shows motion), to compare with ``stack_pose`` at the last one's ``stamp``.
+
+    ``step(..., search=False)`` hands it over instead of searching (a live node runs
+    `Watchdog.search` in a worker thread and gives the answer back to `Watchdog.resolve`).
+    """
+
+    scans: tuple[LaserScan, ...]
+    stack_pose: Pose
+    stamp: float
+    odom_pose: Pose | None
+    why: str
 
 
 @dataclass
@@ -227,11 +258,22 @@ class Watchdog:
         self._last_scored = -math.inf
         self._last_proposal = -math.inf
         self._last_search = -math.inf
+        self._onset = math.inf  # the first scored scan of the statistic's current climb from 0
         self._recent: deque[_Kept] = deque(maxlen=200)
         self.settings = self.settings.with_profile(self.profile)
 
-    def step(self, scan: LaserScan, stack_pose: Pose, odom_pose: Pose | None, stamp: float) -> WatchStep:
-        """Take one scan with the stack's pose and odometry at ``stamp`` [s]; say the state."""
+    @property
+    def doubtful_level(self) -> float:
+        """The statistic past which the state is ``doubtful`` (and a search checks the pose)."""
+        return self.config.doubtful_share * self.limits.threshold
+
+    def step(self, scan: LaserScan, stack_pose: Pose, odom_pose: Pose | None, stamp: float, *,
+             search: bool = True) -> WatchStep:
+        """Take one scan with the stack's pose and odometry at ``stamp`` [s]; say the state.
+
+        When a search is due (`request`), ``search=True`` runs it here; ``search=False``
+        returns it in `WatchStep.request` for the caller to run (`search`, `resolve`).
+        """
         from .api import measure_at
 
         if not all(math.isfinite(v) for v in stack_pose):
@@ -239,6 +281,7 @@ class Watchdog:
         scan = replace(scan, odom_pose=odom_pose, stamp=stamp)
         if stamp < self._last_scored:  # a clock that went back (a replay restarted): start over in time
             self._last_scored = self._last_proposal = self._last_search = -math.inf
+            self._onset = math.inf
         keep_s = max(self.config.recover_s, 1.0)
         self._recent.append(_Kept(scan, stamp))
         while len(self._recent) > self.config.recover_min_scans and stamp - self._recent[0].stamp > keep_s:
@@ -254,21 +297,29 @@ class Watchdog:
         except LocalizerError as err:  # a scan with no valid beam says nothing
             return WatchStep(stamp, self.state, f"not scored: {err}", False, math.nan, self.statistic, stack_pose)
         lim = self.limits
+        if self.statistic <= 0.0:
+            self._onset = stamp
         self.statistic = min(max(self.statistic + min(ev.total, self.config.cap) - lim.drift, 0.0),
                              2.0 * lim.threshold)
-        proposal, searched = None, False
+        if self.statistic <= 0.0:
+            self._onset = math.inf
         reason = self._reason(ev)
-        if self.state == "lost" and self.statistic < self.config.doubtful_share * lim.threshold:
+        if self.state == "lost" and self.statistic < self.doubtful_level:
             self.state = "tracking"  # the stack's pose fits again (someone set it)
         elif self.statistic >= lim.threshold:
             self.state = "lost"
         elif self.state != "lost":
-            self.state = "doubtful" if self.statistic >= self.config.doubtful_share * lim.threshold else "tracking"
-        if self.state == "lost":
-            proposal, searched, why = self._recover(stack_pose, stamp)
-            reason = f"{reason}; {why}" if why else reason
-        return WatchStep(stamp, self.state, reason, True, ev.total, self.statistic, stack_pose, ev.refined,
-                         ev.fit, ev.moved_m, proposal, searched)
+            self.state = "doubtful" if self.statistic >= self.doubtful_level else "tracking"
+        out = WatchStep(stamp, self.state, reason, True, ev.total, self.statistic, stack_pose, ev.refined,
+                        ev.fit, ev.moved_m)
+        request, why = self.request(stack_pose, stamp, odom_pose)
+        if request is None:
+            return replace(out, reason=f"{reason}; {why}" if why else reason)
+        if not search:
+            return replace(out, reason=f"{reason}; {why}", request=request)
+        proposal, what = self.resolve(request, self.search(request))
+        return replace(out, state=self.state, statistic=self.statistic, reason=f"{reason}; {what}",
+                       proposal=proposal, searched=True)
 
     def _reason(self, ev: Evidence) -> str:
         fit = f"fit {ev.fit:.1f} spreads beyond the map's own scans" if self.profile is not None \
@@ -276,37 +327,64 @@ class Watchdog:
         moved = f"the map moves the pose {ev.moved_m:.2f} m, {math.degrees(ev.moved_yaw):.0f}°"
         return f"{fit}, {moved}; evidence {self.statistic:.1f} of {self.limits.threshold:.1f}"
 
-    def _recover(self, stack_pose: Pose, stamp: float) -> tuple[Proposal | None, bool, str]:
-        """Search the last seconds as a drive; a trusted answer distinct from the stack's pose is proposed."""
-        from .api import localize
+    def request(self, stack_pose: Pose, stamp: float, odom_pose: Pose | None) -> tuple[SearchRequest | None, str]:
+        """The search due now, if any, and why (or why not).
 
+        ``doubtful`` asks the global search whether another place explains the doubt's
+        scans (those since the statistic's climb began, at most `WatchConfig.recover_s`
+        back): a trusted answer elsewhere is evidence enough to call the pose lost at once,
+        one at the stack's pose clears the doubt. ``lost`` keeps asking, at most every
+        `WatchConfig.retry_s`, until a proposal (then none for `WatchConfig.hold_off_s`).
+        """
+        if self.state == "tracking":
+            return None, ""
         if stamp - self._last_proposal < self.config.hold_off_s:
-            return None, False, f"held off ({self.config.hold_off_s:g} s after the last proposal)"
+            return None, f"held off ({self.config.hold_off_s:g} s after the last proposal)"
         if stamp - self._last_search < self.config.retry_s:
-            return None, False, f"searched {stamp - self._last_search:.1f} s ago"
-        scans = [k.scan for k in self._recent if stamp - k.stamp <= self.config.recover_s]
+            return None, f"searched {stamp - self._last_search:.1f} s ago"
+        since = max(min(self._onset, stamp), stamp - self.config.recover_s)
+        scans = [k.scan for k in self._recent if k.stamp >= since]
         if len(scans) < self.config.recover_min_scans:
             scans = [k.scan for k in self._recent][-self.config.recover_min_scans:]
         self._last_search = stamp
+        why = "checking the doubt by a global search" if self.state == "doubtful" else "searching where the robot is"
+        return SearchRequest(tuple(scans), stack_pose, stamp, odom_pose, why), why
+
+    def search(self, request: SearchRequest) -> Hypotheses | LocalizerError:
+        """The global search of ``request`` (no state touched: safe in a worker thread)."""
+        from .api import localize
+
         try:
-            hyps = localize(self.prepared, scans, self.settings, T_base_lidar=self.T_base_lidar,
+            return localize(self.prepared, request.scans, self.settings, T_base_lidar=self.T_base_lidar,
                             profile=self.profile)
         except LocalizerError as err:
-            return None, True, f"the search over the last {len(scans)} scans gave nothing: {err}"
-        if not hyps.candidates:
-            return None, True, "the search found no pose"
-        best = hyps.best.pose
-        if not hyps.trusted:
-            return None, True, f"the search's answer is not trusted ({_why(hyps)}): no proposal"
-        if not self.config.distinct(best, stack_pose):
-            self.statistic = 0.0
-            self.state = "tracking"
-            return None, True, "the search over the last scans confirms the stack's pose"
-        self._last_proposal = stamp
-        return (Proposal(best, stamp, len(scans), hyps.best.probability,
-                         f"a trusted answer over {len(scans)} scans, "
-                         f"{math.hypot(best[0] - stack_pose[0], best[1] - stack_pose[1]):.1f} m from the stack's pose"),
-                True, "proposed a pose")
+            return err
+
+    def resolve(self, request: SearchRequest, answer: Hypotheses | LocalizerError) -> tuple[Proposal | None, str]:
+        """Take a search's answer: propose a trusted one distinct from the stack's pose (and call
+        the pose ``lost``), clear the doubt when it confirms the stack's pose; say what happened.
+        """
+        n = len(request.scans)
+        if isinstance(answer, LocalizerError):
+            return None, f"the search over the last {n} scans gave nothing: {answer}"
+        if not answer.candidates:
+            return None, "the search found no pose"
+        best = answer.best.pose
+        if not answer.trusted:
+            return None, f"the search's answer is not trusted ({_why(answer)}): no proposal"
+        if not self.config.distinct(best, request.stack_pose):
+            self.statistic, self.state, self._onset = 0.0, "tracking", math.inf
+            return None, f"the search over the last {n} scans confirms the stack's pose"
+        if request.stamp - self._last_proposal < self.config.hold_off_s:
+            return None, f"held off ({self.config.hold_off_s:g} s after the last proposal)"
+        self._last_proposal = request.stamp
+        self.state = "lost"
+        self.statistic = max(self.statistic, self.limits.threshold)
+        away = math.hypot(best[0] - request.stack_pose[0], best[1] - request.stack_pose[1])
+        return (Proposal(best, request.stamp, n, answer.best.probability,
+                         f"a trusted answer over {n} scans, {away:.1f} m from the stack's pose",
+                         request.odom_pose),
+                "proposed a pose")
 
 
 def times_lost(steps: Sequence[WatchStep]) -> int:
