@@ -47,7 +47,7 @@ from .geometry import Pose
 from .hypotheses import Hypotheses, angle_diff, probabilities
 from .model import scan_points
 from .prepared import PreparedMap
-from .profile import MapProfile, Quantiles, seen_fit
+from .profile import MapProfile, Quantiles, hit_inliers, seen_fit
 from .rank import RayRanker
 from .scans import LaserScan
 from .settings import Settings
@@ -135,6 +135,7 @@ class _Measured:
 
     misfit: list[float] = field(default_factory=list)
     inliers: list[float] = field(default_factory=list)
+    inliers_seen: list[float] = field(default_factory=list)
     see_through: list[float] = field(default_factory=list)
     sigma_xy: list[float] = field(default_factory=list)
     sigma_yaw: list[float] = field(default_factory=list)
@@ -198,6 +199,7 @@ def calibrate_map(
         misfit, through, inliers = seen_fit(at_truth, crossings.transparent(without=k))
         got.misfit.append(misfit)
         got.inliers.append(inliers)
+        got.inliers_seen.append(hit_inliers(at_truth, inliers))
         got.see_through.append(through)
         cov = np.asarray(at_truth.covariance)
         got.sigma_xy.append(math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0)))
@@ -233,7 +235,7 @@ def calibrate_map(
         kappa_scale=scale, nees=Quantiles.of(nees), in95=float(np.mean([v <= CHI2_3_95 for v in nees])) if nees
         else math.nan, effective_points=neff, n_global=len(outcomes),
         global_right=sum(r == 0 for _, r, _ in outcomes), transparent=tuple(int(c) for c in crossings.transparent()),
-        tracked=tracked,
+        tracked=tracked, inliers_seen=Quantiles.of(got.inliers_seen),
     )
 
 

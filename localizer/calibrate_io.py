@@ -130,13 +130,15 @@ def profile_from_dict(doc: Any, where: str) -> MapProfile:
     out: dict[str, Any] = {}
     for name, spec in MapProfile.__dataclass_fields__.items():
         if name not in doc:
-            if name in ("margin", "min_p1", "transparent", "tracked", "version"):
+            if name in ("margin", "min_p1", "transparent", "tracked", "inliers_seen", "version"):
                 continue
             raise ProfileError(f"{where}: profile has no '{name}'")
         value = doc[name]
         kind = str(spec.type)
-        if kind == "Quantiles":
+        if kind == "Quantiles" or (kind == "Quantiles | None" and value is not None):
             out[name] = _quantiles(value, f"{where}: {name}")
+        elif kind == "Quantiles | None":
+            out[name] = None
         elif kind == "str":
             if not isinstance(value, str) or len(value) > 4096:
                 raise ProfileError(f"{where}: {name} must be a short text")

@@ -40,7 +40,8 @@ MARGIN = 3.0
 #: The measures the consistency score sums, and whether more is worse.
 SCORED = (("misfit", True), ("see_through", True), ("inliers", False))
 #: Least spreads, so that a map whose scans all fit alike still allows ordinary noise.
-MIN_SPREAD = {"misfit": 0.08, "inliers": 0.05, "see_through": 0.02, "sigma_xy": 0.02, "sigma_yaw": math.radians(0.3)}
+MIN_SPREAD = {"misfit": 0.08, "inliers": 0.05, "inliers_seen": 0.05, "see_through": 0.02,
+               "sigma_xy": 0.02, "sigma_yaw": math.radians(0.3)}
 #: Ambiguous when the calibrated p1 is below this: the level the verdicts promise (an
 #: unflagged answer with p1 >= 0.95 is right at least 98% of the time); a scan from another
 #: building that fits one place a little better than the next lands below it (chosen on
@@ -91,6 +92,8 @@ class MapProfile:
         scans see through, sorted.
     tracked : the poses were tracked on this map from odometry (`localizer.calibrate_poses`):
         they say nothing of κ, which stays 1.
+    inliers_seen : the inlier share over the beams that reached something (`hit_inliers`),
+        the one the watchdog reads; ``None`` in a profile from before it was kept.
     """
 
     map_hash: str
@@ -113,6 +116,7 @@ class MapProfile:
     min_p1: float = MIN_P1
     transparent: tuple[int, ...] = field(default=(), repr=False)
     tracked: bool = False
+    inliers_seen: Quantiles | None = None
     version: int = PROFILE_VERSION
 
     def __post_init__(self) -> None:
@@ -151,6 +155,13 @@ class MapProfile:
         q: Quantiles = getattr(self, name)
         below = q.share_below(value)
         return 1.0 - below if name == "inliers" else below
+
+    @property
+    def watched(self) -> tuple[tuple[str, bool], ...]:
+        """The measures the watchdog sums (`SCORED`, with the inlier share over the beams that
+        reached something when the profile kept it), and whether more is worse.
+        """
+        return (*SCORED[:2], ("inliers_seen" if self.inliers_seen is not None else "inliers", False))
 
     def score(self, misfit: float, see_through: float, inliers: float) -> dict[str, float]:
         """Each scored measure's excess (`excess`); their sum, against `margin`, is the verdict."""
@@ -234,6 +245,19 @@ def unpack_cells(text: str) -> tuple[int, ...]:
     if len(gaps) > 1 and not np.all(gaps[1:] > 0):
         raise ValueError("transparent cells must rise strictly")
     return tuple(int(c) for c in np.cumsum(gaps))
+
+
+def hit_inliers(candidate: Candidate, inliers: float) -> float:
+    """The inlier share over the beams that reached something: returns that end in the
+    map's free space, far from any wall (people, carts in front of the lidar), left out.
+    A crowd then does not make a right pose look wrong; a wrong pose still shows beams
+    through walls and a loose fit.
+    """
+    beams = candidate.beams
+    if beams is None or sum(beams) <= beams[2]:
+        return inliers
+    total = sum(beams)
+    return min(1.0, inliers * total / (total - beams[2]))
 
 
 def seen_fit(candidate: Candidate, transparent: IntArray) -> tuple[float, float, float]:

@@ -12,8 +12,10 @@ evidence against the pose (`evidence`):
   a little off; a pose the map moves by metres is not the robot's).
 
 One scan is noisy (a robot in a crowd, a spot the map fits badly), so the evidence is
-accumulated by a CUSUM, ``S ← clip(S + min(e, cap) − k, 0, 2h)``: ``doubtful`` once ``S``
-passes ``doubtful_share · h``, ``lost`` at ``h``. A robot standing still at a right pose
+accumulated by a CUSUM, ``S ← clip(S + min(e, cap, h) − k, 0, 2h)``: ``doubtful`` once ``S``
+passes ``doubtful_share · h``, ``lost`` at ``h``. One scan adds at most ``h − k``, so it
+takes two scans at least (a single glitched scan, rare as it is, stays a doubt), or a
+trusted answer elsewhere (below). A robot standing still at a right pose
 adds about ``−k`` a scan and never drifts up; a person in view cuts a few beams short, in
 the map's free space: the truncated loss bounds their cost, and the inlier share is taken
 over the other beams (a wrong pose shows beams through walls and a loose fit instead).
@@ -54,7 +56,7 @@ import numpy as np
 from ._validate import check_positive, check_range
 from .errors import ConfigError, LocalizerError
 from .geometry import Pose, wrap_angle
-from .profile import MapProfile
+from .profile import MapProfile, hit_inliers
 from .scans import LaserScan
 from .settings import Settings
 from .watch_limits import thresholds
@@ -148,11 +150,9 @@ def evidence(candidate: Candidate, stack_pose: Pose, profile: MapProfile | None,
 
     if profile is not None:
         misfit, through, inliers = profile.fit(candidate)
-        if candidate.beams is not None and sum(candidate.beams) > candidate.beams[2]:
-            # people, carts: returns short of the wall, in the map's free space, do not count against the pose
-            total = sum(candidate.beams)
-            inliers = min(1.0, inliers * total / (total - candidate.beams[2]))
-        fit = sum(profile.score(misfit, through, inliers).values())
+        values = {"misfit": misfit, "see_through": through, "inliers": inliers,
+                  "inliers_seen": hit_inliers(candidate, inliers)}
+        fit = sum(profile.excess(name, values[name], up) for name, up in profile.watched)
     else:  # uncalibrated: the global consistency rule, one spread a reason
         fit = 3.0 * len(verdicts.consistency_reasons(candidate, settings.hypotheses))
     if not math.isfinite(fit):
@@ -228,8 +228,9 @@ class Watchdog:
         lim = self.limits
         if self.statistic <= 0.0:
             self._onset = stamp
-        self.statistic = min(max(self.statistic + min(ev.total, self.config.cap) - lim.drift, 0.0),
-                             2.0 * lim.threshold)
+        # one scan adds at most h − k: lost takes two scans at least (or a trusted answer elsewhere)
+        gain = min(ev.total, self.config.cap, lim.threshold)
+        self.statistic = min(max(self.statistic + gain - lim.drift, 0.0), 2.0 * lim.threshold)
         if self.statistic <= 0.0:
             self._onset = math.inf
         reason = self._reason(ev)

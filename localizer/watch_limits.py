@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import ConfigError
-from .profile import SCORED, MapProfile
+from .profile import MapProfile
 
 if TYPE_CHECKING:
     from .watch import WatchConfig
@@ -89,7 +89,7 @@ def thresholds(profile: MapProfile | None, config: WatchConfig) -> Thresholds:
     dy = y[1] - y[0]
     steps = round(1.0 / WEIGHT_STEP)
     surv = [{j: excess_survival(profile, name, up, j * WEIGHT_STEP * y) for j in range(1, steps)}
-            for name, up in SCORED]
+            for name, up in profile.watched]
 
     def mgf(theta: float, weights: tuple[int, ...]) -> float:  # E exp(θ(min(e, cap) − k)), bounded as above
         grow = theta * np.exp(theta * y) * dy

@@ -316,3 +316,34 @@ def test_an_uploaded_map_is_never_looked_up_beside_a_file_of_its_name(mapped, tm
     assert uploaded.yaml_path == "" and load_map(map_path).yaml_path == str(map_path)
     calibration = find_profile(prepare(uploaded), cache=None)
     assert not calibration.calibrated
+
+
+def test_the_inlier_share_the_watchdog_reads_is_kept_and_an_older_profile_reads_without_it(mapped, tmp_path):
+    """The profile keeps the inlier share over the beams that reached something (people left
+    out: `hit_inliers`), which the watchdog sums; a profile written before it reads, and the
+    watchdog then falls back to the plain inlier share. A malformed one is refused in one line."""
+    _, _, _, _, profile = mapped
+    assert profile.inliers_seen is not None and profile.watched[-1] == ("inliers_seen", False)
+    assert profile.inliers_seen.at(0.5) >= profile.inliers.at(0.5)
+    doc = {k: v for k, v in profile.to_dict().items() if k != "inliers_seen"}
+    path = tmp_path / "old.globloc-profile.yaml"
+    path.write_text("# globloc map profile: old\n" + json.dumps(doc))
+    old = read_profile(path)
+    assert old.inliers_seen is None and old.watched[-1] == ("inliers", False)
+    path.write_text(json.dumps(profile.to_dict() | {"inliers_seen": None}))
+    assert read_profile(path).inliers_seen is None
+    for bad in ({"levels": [0.5], "values": [float("nan")]}, "many", {"levels": [0.5]}, [1e300]):
+        path.write_text(json.dumps(profile.to_dict() | {"inliers_seen": bad}))
+        with pytest.raises(ProfileError, match="inliers_seen") as err:
+            read_profile(path)
+        assert "\n" not in str(err.value)
+
+
+def test_hit_inliers_leaves_out_the_beams_that_end_in_free_space():
+    from localizer.profile import hit_inliers
+
+    cand = Candidate(pose=(0.0, 0.0, 0.0), cost=0.0, probability=1.0, inlier_fraction=0.6, inlier_rms=0.02,
+                     covariance=None, covariance_ok=False, beams=(60, 0, 40, 0))
+    assert hit_inliers(cand, 0.6) == pytest.approx(1.0)
+    assert hit_inliers(dataclasses.replace(cand, beams=(0, 0, 10, 0)), 0.0) == 0.0  # nothing reached a wall
+    assert hit_inliers(dataclasses.replace(cand, beams=None), 0.6) == 0.6

@@ -119,6 +119,55 @@ def test_the_rate_bound_scores_a_few_scans_a_second(room):
     assert scored == 4
 
 
+def test_one_glitched_scan_is_a_doubt_not_a_lost_robot(room):
+    """A scan half of whose beams are garbage scores far past h alone; with no trusted answer
+    elsewhere it stays doubtful (one scan is not enough), and the next scans clear it."""
+    grid, prepared, profile = room
+    dog = Watchdog(prepared, profile, WatchConfig(threshold=6.0))
+    rng = np.random.default_rng(7)
+    states = []
+    for k, pose in enumerate(PATH[:10]):
+        scan = _scan(grid, pose, 600 + k)
+        if k == 4:
+            ranges = scan.ranges.copy()
+            ranges[::2] = rng.uniform(0.2, scan.range_max, len(ranges[::2]))
+            scan = dataclasses.replace(scan, ranges=ranges)
+        step = dog.step(scan, pose, pose, float(k))
+        states.append(step.state)
+        if k == 4:
+            assert step.score > 6.0 + dog.limits.drift, step.reason
+            assert step.state == "doubtful" and step.proposal is None, step.reason
+            assert step.statistic == pytest.approx(6.0 - dog.limits.drift)
+    assert "lost" not in states and states[-1] == "tracking", states
+
+
+def test_a_search_can_run_outside_step_and_its_proposal_is_carried_forward(room):
+    """``step(search=False)`` hands the search over (a live node runs it in a worker thread);
+    `resolve` takes the answer back; the proposal is carried by odometry to a later scan."""
+    from localizer.geometry import compose, invert
+
+    grid, prepared, profile = room
+    dog = Watchdog(prepared, profile)
+    request = None
+    for k, pose in enumerate(PATH[:12]):
+        stack = pose if k < 4 else (pose[0] + 3.0, pose[1] - 1.0, pose[2] + 1.5)
+        step = dog.step(_scan(grid, pose, 700 + k), stack, pose, float(k), search=False)
+        assert step.proposal is None and not step.searched
+        if step.request is not None:
+            request, truth = step.request, pose
+            break
+    assert request is not None and request.scans and request.stack_pose != truth
+    proposal, what = dog.resolve(request, dog.search(request))
+    assert proposal is not None, what
+    assert dog.state == "lost" and dog.statistic >= dog.limits.threshold
+    assert math.hypot(proposal.pose[0] - truth[0], proposal.pose[1] - truth[1]) <= 0.25
+    later = PATH[k + 3]
+    carried = proposal.carried_to(later)  # the odometry here is the true path
+    want = compose(proposal.pose, compose(invert(truth), later))
+    assert carried == pytest.approx(want) and math.hypot(carried[0] - later[0], carried[1] - later[1]) <= 0.3
+    assert proposal.carried_to(None) == proposal.pose
+
+
 def test_the_thresholds_state_the_false_alarm_rate_asked_for(room):
     _, _, profile = room
     lim = thresholds(profile, WatchConfig(false_alarms_per_hour=0.05))
