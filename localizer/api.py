@@ -2,11 +2,13 @@
 
 The data flow, one direction (`docs/architecture.md`)::
 
-    OccupancyMap ─ prepare ─► PreparedMap ─┐
-    LaserScans ─ scan_points ─► ScanPoints ─┴─ search (grid | bnb) ─► SearchResult
-        ─ probabilities, covariance, ambiguity ─► Hypotheses
+    OccupancyMap ─ prepare ─► PreparedMap (+ the map's profile) ─────────┐
+    LaserScans ─ scanset.scan_set ─► ScanSet (a stack, or a drive) ─ points ┴─ search (grid | bnb)
+        ─► SearchResult ─ the set's check at the answer (a drive may be searched again)
+        ─ probabilities, covariance, verdicts ─► Hypotheses
 
-Each stage gets only its own config from the `Settings`.
+`localize` is these stages, the same for every mode; what a mode does differently is its
+scan set's (`localizer.scanset`). Each stage gets only its own config from the `Settings`.
 """
 
 from __future__ import annotations
@@ -23,7 +25,6 @@ from . import frames, verdicts
 from ._types import FloatArray, IntArray
 from .cache import MapCache
 from .covariance import pose_covariance
-from .drive import DriveError, check_at, moved_much, plan_drive
 from .geometry import Pose, transform_points
 from .hypotheses import Candidate, Hypotheses, probabilities
 from .maps import OccupancyMap
@@ -31,9 +32,9 @@ from .model import ModelConfig, ScanPoints, fit_quality, scan_points
 from .prepared import PreparedMap, prepare
 from .rank import RayRanker
 from .scans import LaserScan
+from .scanset import ScanSet, scan_set
 from .search import Progress, SearchResult, bnb_search, grid_search, local_refine
 from .settings import Settings
-from .stack import check_stack
 
 if TYPE_CHECKING:
     from .calibrate_io import Calibration
@@ -90,6 +91,43 @@ def _search(
     return grid_search(prepared, points, s.model, s.search, s.grid, s.hypotheses, ranker, progress)
 
 
+def _search_set(
+    prepared: PreparedMap, chosen: ScanSet, settings: Settings, progress: Progress | None
+) -> tuple[SearchResult, ScanSet]:
+    """The search on the set's points, then the set's check at the answer: once more on the set
+    as the map placed it when the check asks (it then settles or refuses). Returns the result and
+    the set as checked (what `Hypotheses` reports); a second search adds ``first_*`` timings.
+    """
+    result = _search(prepared, chosen.points(settings), settings, progress)
+    chosen, again = chosen.check(prepared, result, settings)
+    if again:
+        first = result.timing
+        result = _search(prepared, chosen.points(settings), settings, progress)
+        result.timing.update({f"first_{k}": v for k, v in first.items()})
+        result.timing["search_s"] += first["search_s"]  # the user waits for both
+        chosen, _ = chosen.check(prepared, result, settings)
+    return result, chosen
+
+
+def _candidates(
+    prepared: PreparedMap, result: SearchResult, settings: Settings, profile: MapProfile | None
+) -> tuple[list[Candidate], FloatArray]:
+    """The search's poses as candidates, best first, and their probabilities (tempered as the
+    map's profile says, else as the settings do).
+    """
+    fine = result.points
+    ranked = result.ranked_cost
+    tempered = profile.effective_points if profile else settings.hypotheses.effective_points
+    probs = probabilities(ranked, len(fine), tempered)
+    beams = [None] * len(ranked) if result.beams is None else [tuple(int(v) for v in b) for b in result.beams]
+    candidates = [
+        _candidate(prepared, fine, settings, (float(p[0]), float(p[1]), float(p[2])), float(c), float(pr), "search",
+                   float(rc), b)  # type: ignore[arg-type]
+        for p, c, pr, rc, b in zip(result.poses, result.cost, probs, ranked, beams, strict=True)
+    ]
+    return candidates, probs
+
+
 def localize(
     map_: OccupancyMap | PreparedMap,
     scans: Sequence[LaserScan],
@@ -132,50 +170,11 @@ def localize(
     settings = settings.with_profile(calibration.profile)
     t_edt = time.perf_counter() - t0
     t1 = time.perf_counter()
-    drive = plan_drive(scans, settings.model, T_base_lidar, settings.drive)
-    check = drive is None and settings.stack.enabled and len(scans) > 1
-    stack = check_stack(scans, settings.model, T_base_lidar, settings.stack) if check else None
-    if stack is not None and stack.moved:
-        # never search a smear: search the scans that agree with the first, and say so
-        moved = set(stack.moved_scans)  # a set: a stack of thousands of scans stays linear
-        scans = [s for k, s in enumerate(scans) if k not in moved]
+    chosen = scan_set(scans, settings, T_base_lidar)  # the mode: a drive's plan, or a stack's check
     t_stack = time.perf_counter() - t1
-    if drive is not None:
-        points = scan_points(drive.scans, settings.model, T_base_lidar, drive.poses)
-    else:
-        points = scan_points(scans, settings.model, T_base_lidar)
-    result = _search(prepared, points, settings, progress)
-    if drive is not None and len(result.poses):
-        # the drive against the map at the answer: odometry that drifted beyond the bound is
-        # refused; one corrected by more than a little is searched again, placed as the map says
-        p0 = result.poses[0]
-        checked = check_at(prepared.field, drive, (float(p0[0]), float(p0[1]), float(p0[2])), settings.model,
-                           T_base_lidar, settings.drive)
-        if moved_much(drive, checked):
-            points = scan_points(checked.scans, settings.model, T_base_lidar, checked.poses)
-            first = result.timing
-            result = _search(prepared, points, settings, progress)
-            result.timing.update({f"first_{k}": v for k, v in first.items()})
-            result.timing["search_s"] += first["search_s"]  # the user waits for both
-            p1 = result.poses[0]
-            again = check_at(prepared.field, checked, (float(p1[0]), float(p1[1]), float(p1[2])), settings.model,
-                             T_base_lidar, settings.drive)
-            if moved_much(checked, again):
-                raise DriveError("the drive's scans do not settle in the map: placed where the map put them, "
-                                 "the answer moved and the map moves them again (odometry far off, or a map "
-                                 "that does not fit): pick a shorter span, or --stationary for the last scan alone")
-        drive = checked
+    result, chosen = _search_set(prepared, chosen, settings, progress)
     t2 = time.perf_counter()
-    fine = result.points
-    ranked = result.ranked_cost
-    tempered = calibration.profile.effective_points if calibration.profile else settings.hypotheses.effective_points
-    probs = probabilities(ranked, len(fine), tempered)
-    beams = [None] * len(ranked) if result.beams is None else [tuple(int(v) for v in b) for b in result.beams]
-    candidates = [
-        _candidate(prepared, fine, settings, (float(p[0]), float(p[1]), float(p[2])), float(c), float(pr), "search",
-                   float(rc), b)  # type: ignore[arg-type]
-        for p, c, pr, rc, b in zip(result.poses, result.cost, probs, ranked, beams, strict=True)
-    ]
+    candidates, probs = _candidates(prepared, result, settings, calibration.profile)
     t_cov = time.perf_counter() - t2
     h = settings.hypotheses
     why = verdicts.ambiguity_reasons(candidates, probs, result.flat, h, calibration.profile)
@@ -185,9 +184,9 @@ def localize(
     if progress is not None:
         progress(1.0, "done")
     return Hypotheses(
-        candidates, bool(why), " ".join(r.text for r in why), timing, result.stats, len(fine),
+        candidates, bool(why), " ".join(r.text for r in why), timing, result.stats, len(result.points),
         ambiguity_reasons=tuple(why), consistent=not inconsistent, consistency_reasons=tuple(inconsistent),
-        moved=stack is not None and stack.moved, stack=stack, certified=result.certified, motion=drive,
+        moved=chosen.moved, stack=chosen.stack, certified=result.certified, motion=chosen.motion,
         calibration=calibration,
     )
 

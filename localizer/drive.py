@@ -41,6 +41,7 @@ from .errors import LocalizerError
 from .field import DistanceField, build_field
 from .geometry import Pose, compose, invert, transform_points, wrap_angle
 from .model import ModelConfig, costs, inlier_fraction, scan_points
+from .scan_checks import Drive as Drive
 from .scans import LaserScan
 from .search.common import local_refine
 from .search.config import GridConfig
@@ -107,58 +108,6 @@ class DriveConfig:
         check_range("drive_correction_yaw_per_m", self.correction_yaw_per_m, 0.0, math.pi)
         check_range("drive_min_overlap", self.min_overlap, 0.0, 1.0)
         check_range("drive_max_scans", self.max_scans, 2, 100)
-
-
-@dataclass(frozen=True)
-class Drive:
-    """The scans of a drive, placed in the frame of the last scan's base.
-
-    Attributes
-    ----------
-    scans : the scans used, in time order; the last is where the robot is now.
-    poses : each scan's base pose in the last scan's base frame, corrected.
-    odometry : the same poses as odometry alone gave them.
-    registered : whether each scan's pose was corrected by registration.
-    span_scans : scans in the span (``scans`` keeps at most ``max_scans`` of them).
-    distance_m, turn, duration_s : the path length, summed turn [rad] and time of the span.
-    odometry_source : where the odometry came from, in words.
-    """
-
-    scans: tuple[LaserScan, ...]
-    poses: tuple[Pose, ...]
-    odometry: tuple[Pose, ...]
-    registered: tuple[bool, ...]
-    span_scans: int
-    distance_m: float
-    turn: float
-    duration_s: float
-    odometry_source: str
-
-    @property
-    def corrections(self) -> list[tuple[float, float]]:
-        """Each scan's correction from its odometry pose: (metres, radians)."""
-        return [(math.hypot(p[0] - o[0], p[1] - o[1]), abs(wrap_angle(p[2] - o[2])))
-                for p, o in zip(self.poses, self.odometry, strict=True)]
-
-    @property
-    def note(self) -> str:
-        """The drive in words, for the user."""
-        return (f"{self.span_scans} scans over {self.distance_m:.1f} m (turning {math.degrees(self.turn):.0f}°), "
-                f"odometry from {self.odometry_source}")
-
-    def to_dict(self) -> dict[str, object]:
-        """As ``--json`` prints it under ``"motion"``."""
-        return {
-            "scans": self.span_scans,
-            "scans_used": len(self.scans),
-            "distance_m": self.distance_m,
-            "turn_deg": math.degrees(self.turn),
-            "duration_s": self.duration_s,
-            "odometry_source": self.odometry_source,
-            "max_correction_m": max(c[0] for c in self.corrections),
-            "max_correction_deg": math.degrees(max(c[1] for c in self.corrections)),
-            "registered": sum(self.registered),
-        }
 
 
 def _relative(a: Pose, b: Pose) -> Pose:

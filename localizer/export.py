@@ -41,7 +41,7 @@ from .fileio import atomic_write
 from .geometry import Pose, wrap_angle, yaw_to_quaternion
 
 if TYPE_CHECKING:
-    from .hypotheses import Candidate
+    from .candidate import Candidate
 
 #: Indices of x, y and yaw in the row-major 6x6 covariance ``(x, y, z, roll, pitch, yaw)``.
 COVARIANCE_INDEX = (0, 1, 5)

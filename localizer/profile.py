@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._types import IntArray
-from .hypotheses import Candidate, misfit_of
+from .candidate import Candidate, misfit_of
 
 #: Profile format version, bumped when its fields change meaning (2: the spread from the
 #: 95th percentile, `min_p1` kept; a version-1 file is read with today's margin and p1 floor).

@@ -23,6 +23,7 @@ from .frames import GridFrame
 from .geometry import Pose, wrap_angle
 from .maps import FREE, OCCUPIED, OccupancyMap
 from .model import ModelConfig, inlier_fraction, scan_points
+from .scan_checks import StackCheck as StackCheck
 from .scans import LaserScan
 from .search.common import local_refine
 from .search.config import GridConfig
@@ -60,58 +61,6 @@ class StackConfig:
         check_positive("stack_tolerance_m", self.tolerance_m)
         check_positive("stack_tolerance_yaw", self.tolerance_yaw)
         check_range("stack_min_overlap", self.min_overlap, 0.0, 1.0)
-
-
-@dataclass(frozen=True)
-class StackCheck:
-    """How the stacked scans agree with the first one.
-
-    Attributes
-    ----------
-    moved : whether any scan disagrees with the first beyond the tolerance.
-    spread_m, spread_yaw : the largest offset of a scan from the first [m, rad].
-    offsets : each scan's pose in the first scan's base frame (the first is zero).
-    overlaps : each scan's share of points near the first scan's endpoints.
-    moved_scans : indices of the scans that disagree.
-    """
-
-    moved: bool
-    spread_m: float
-    spread_yaw: float
-    offsets: tuple[Pose, ...]
-    overlaps: tuple[float, ...]
-    moved_scans: tuple[int, ...]
-
-    @property
-    def note(self) -> str:
-        """The verdict in words, for the user (scans numbered from 1, the first one checked)."""
-        return self.describe()
-
-    def describe(self, first: int = 1) -> str:
-        """The verdict in words, the scans numbered as the user numbers them: the first checked is ``first``.
-
-        The CLI passes its ``--span`` start, so that its numbers are the GUI's (the file's, from 1).
-        """
-        if not self.moved:
-            return ""
-        which = ", ".join(f"#{k + first}" for k in self.moved_scans)
-        verb = "sits" if len(self.moved_scans) == 1 else "sit"
-        return (
-            f"the robot moved while the scans were taken: scan {which} {verb} up to "
-            f"{self.spread_m:.2f} m and {math.degrees(self.spread_yaw):.1f}° from scan #{first} "
-            "(or sees little of the same); the candidates come from the scans that agree with "
-            f"scan #{first} only: check them, or use scans taken standing still"
-        )
-
-    def to_dict(self) -> dict[str, object]:
-        """As ``--json`` prints it under ``"stack"``."""
-        return {
-            "moved": self.moved,
-            "spread_m": self.spread_m,
-            "spread_deg": math.degrees(self.spread_yaw),
-            "moved_scans": list(self.moved_scans),
-            "overlaps": list(self.overlaps),
-        }
 
 
 def endpoint_map(xy: FloatArray, resolution: float = STACK_RESOLUTION, range_m: float = STACK_RANGE_M,
