@@ -24,6 +24,8 @@ odometry (``LaserScan.odom_pose``) and, when it shows motion:
 The search then runs on all the scans' endpoints together (`localizer.model.scan_points`
 with ``base_poses``); the heading step shrinks with the wider footprint by itself, since
 it is set by the farthest point (`localizer.search.headings.heading_count`).
+`localizer.scanset.DriveSet` runs these steps for `localize`; the `Drive` it reports is
+`localizer.scan_checks`' (re-exported here).
 """
 
 from __future__ import annotations

@@ -110,8 +110,8 @@ class Hypotheses:
     n_points : scan points the costs and covariances are over.
     ambiguity_reasons : why it is ambiguous (`localizer.verdicts`).
     consistent, consistency_reasons : whether the best pose explains the scan, and why not.
-    moved, stack : whether stacked scans disagree (`localizer.stack.StackCheck`).
-    motion : the drive the scans were taken on (`localizer.drive.Drive`), ``None`` for a
+    moved, stack : whether stacked scans disagree (`localizer.scan_checks.StackCheck`).
+    motion : the drive the scans were taken on (`localizer.scan_checks.Drive`), ``None`` for a
         robot standing still; the poses are then those of its last scan.
     certified : whether the search proved that #1 has the least ranked cost over the whole
         map (the branch and bound's pool covered it); not a verdict: a search that cannot

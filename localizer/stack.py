@@ -4,7 +4,9 @@
 `check_stack` registers every scan against the first one, in the first scan's own frame
 (a small map made of its endpoints), before any search: if a scan sits more than the
 tolerance away, or overlaps the first too little, the robot moved and the result says so
-(`Hypotheses.moved`) instead of returning a confident pose from a smear.
+(`Hypotheses.moved`) instead of returning a confident pose from a smear. The scan set
+of a robot standing still (`localizer.scanset.StationarySet`) runs it and leaves the scans
+that moved out; `StackCheck` lives in `localizer.scan_checks` (re-exported here).
 """
 
 from __future__ import annotations
