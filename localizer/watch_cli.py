@@ -2,8 +2,10 @@
 
 The stack's pose is the log's own: a CARMEN log's corrected pose fields, or a bag's
 ``/tf`` map → base (else ``/amcl_pose``), read as ``globloc calibrate`` reads them
-(`localizer.calibrate_cli.log_map_poses`). Loaded when the parser is built; numpy and the
-search load only when the command runs.
+(`localizer.calibrate_cli.log_map_poses`). ``globloc watch --ros`` watches a live robot
+instead (`localizer.ros.watch.WatchLink`: ``/scan``, ``/odom`` and ``/amcl_pose``) and
+prints the same timeline; it publishes on ``/initialpose`` only with ``--auto-recover``.
+Loaded when the parser is built; numpy, rclpy and the search load only when the command runs.
 """
 
 from __future__ import annotations
@@ -18,19 +20,25 @@ from .errors import ConfigError, LocalizerError
 
 if TYPE_CHECKING:
     from .geometry import Pose
+    from .prepared import PreparedMap
+    from .profile import MapProfile
     from .scans import LaserScan, ScanRead
+    from .settings import Settings
+    from .watch import Watchdog, WatchStep
 
 
 def add_watch_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """The ``watch`` subcommand's flags."""
     from .cli import _add_model_args, add_limit_args
+    from .ros.cli import add_ros_args
 
-    w = sub.add_parser("watch", help="replay a log through the lost-robot watchdog: does the navigation stack's "
-                                     "pose fit the map, and where is the robot when it does not")
+    w = sub.add_parser("watch", help="replay a log (or watch a live robot, --ros) through the lost-robot watchdog: "
+                                     "does the navigation stack's pose fit the map, and where is the robot when it "
+                                     "does not")
     w.add_argument("--map", type=Path, required=True, help="map_server YAML (calibrated: globloc calibrate)")
-    w.add_argument("--log", type=Path, required=True,
+    w.add_argument("--log", type=Path, default=None,
                    help="a CARMEN log (the stack's pose: its corrected poses) or a bag (/tf map -> base or "
-                        "/amcl_pose)")
+                        "/amcl_pose); required unless --ros")
     w.add_argument("--topic", default=None, help="LaserScan topic, for a bag")
     w.add_argument("--calibrate-from", type=Path, default=None, metavar="LOG",
                    help="calibrate an uncalibrated map from this mapping log first (kept in the cache)")
@@ -40,6 +48,15 @@ def add_watch_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
     w.add_argument("--no-cache", action="store_true", help="neither read nor write the prepared-map cache")
     _add_model_args(w)
     add_limit_args(w)
+    add_ros_args(w, headless=False)
+    g = w.add_argument_group("watching a live robot (with --ros)")
+    g.add_argument("--amcl-topic", default="/amcl_pose",
+                   help="the stack's pose, geometry_msgs/PoseWithCovarianceStamped (/amcl_pose)")
+    g.add_argument("--auto-recover", action="store_true",
+                   help="publish a trusted proposal on /initialpose, at most once per hold-off (never without "
+                        "this flag)")
+    g.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds and print the summary (default: until Ctrl-C)")
 
 
 def _stack_poses(args: argparse.Namespace, read: ScanRead, scans: Sequence[LaserScan]) -> tuple[list[Pose | None], str]:
@@ -56,39 +73,17 @@ def _stack_poses(args: argparse.Namespace, read: ScanRead, scans: Sequence[Laser
     return list(found.poses), found.source
 
 
-def cmd_watch(args: argparse.Namespace) -> int:
-    """``globloc watch --map MAP --log FILE``."""
-    import json
-    import sys
-
+def _watched(args: argparse.Namespace, settings: Settings) -> tuple[PreparedMap, MapProfile]:
+    """The map and its profile (calibrated first with ``--calibrate-from``); `ConfigError` when uncalibrated."""
     from .api import calibrate
     from .cache import MapCache
     from .calibrate_io import find_profile
-    from .cli import _OUT, _settings, apply_limit_args, input_files
-    from .cli_output import _warn
-    from .fileio import Guard, atomic_write, check_target, is_bench_json
-    from .hypotheses import json_safe
+    from .cli import _OUT
     from .maps import load_map
     from .prepared import prepare
     from .scans import read_scans
-    from .watch import WatchConfig, Watchdog, replay_clock, times_lost
 
-    apply_limit_args(args)
-    if args.rate is not None and not (math.isfinite(args.rate) and 0.0 < args.rate <= 100.0):
-        raise ConfigError(f"--rate must be in (0, 100] Hz, got {args.rate}")
-    config = WatchConfig() if args.rate is None else WatchConfig(rate_hz=args.rate)
-    settings = _settings(args)
-    guard = Guard(is_bench_json, "watch JSON", [*input_files(args.map, None), ("--log", args.log)], args.force)
-    if args.json is not None:
-        check_target(args.json, guard=guard)  # fail before the work, not after
     grid = load_map(args.map)
-    read = read_scans(args.log, topic=args.topic)
-    for warning in read.warnings:
-        _warn(warning)
-    scans = list(read)
-    if not scans:
-        raise LocalizerError(f"{args.log}: no scans to watch")
-    poses, where = _stack_poses(args, read, scans)
     cache = None if args.no_cache else MapCache.default(quiet=True)
     prepared = prepare(grid, cache=cache)
     profile = find_profile(prepared, cache).profile
@@ -100,11 +95,54 @@ def cmd_watch(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.map}: the map is not calibrated, so the watchdog has no yardstick for its fit: run "
                           f"globloc calibrate --map {args.map} --log MAPPING_LOG --beside (or add --calibrate-from "
                           "MAPPING_LOG)")
+    return prepared, profile
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    """``globloc watch --map MAP --log FILE`` (a replay) or ``--ros`` (a live robot)."""
+    import json
+    import sys
+
+    from .cli import _OUT, _settings, apply_limit_args, input_files
+    from .cli_output import _warn
+    from .fileio import Guard, atomic_write, check_target, is_bench_json
+    from .hypotheses import json_safe
+    from .scans import read_scans
+    from .watch import WatchConfig, Watchdog, replay_clock, times_lost
+
+    apply_limit_args(args)
+    if args.rate is not None and not (math.isfinite(args.rate) and 0.0 < args.rate <= 100.0):
+        raise ConfigError(f"--rate must be in (0, 100] Hz, got {args.rate}")
+    if (args.log is None) == (not args.ros):
+        raise ConfigError("watch needs --log FILE (a replay) or --ros (a live robot): give one")
+    if not args.ros:
+        for flag, given in (("--auto-recover", args.auto_recover), ("--duration", args.duration is not None)):
+            if given:
+                raise ConfigError(f"{flag} is for a live robot: add --ros (a replay never publishes)")
+    if args.duration is not None and not (math.isfinite(args.duration) and 0.0 < args.duration <= 1e7):
+        raise ConfigError(f"--duration must be in (0, 1e7] s, got {args.duration}")
+    config = WatchConfig() if args.rate is None else WatchConfig(rate_hz=args.rate)
+    settings = _settings(args)
+    if args.ros:
+        from .ros.watch_cli import watch_live
+
+        prepared, profile = _watched(args, settings)
+        return watch_live(args, Watchdog(prepared, profile, config, settings))
+    guard = Guard(is_bench_json, "watch JSON", [*input_files(args.map, None), ("--log", args.log)], args.force)
+    if args.json is not None:
+        check_target(args.json, guard=guard)  # fail before the work, not after
+    read = read_scans(args.log, topic=args.topic)
+    for warning in read.warnings:
+        _warn(warning)
+    scans = list(read)
+    if not scans:
+        raise LocalizerError(f"{args.log}: no scans to watch")
+    poses, where = _stack_poses(args, read, scans)
+    prepared, profile = _watched(args, settings)
     dog = Watchdog(prepared, profile, config, settings)
     lim = dog.limits
     _OUT.print(f"watching {len(scans)} scans of {args.log.name}; the stack's pose: {where}")
-    _OUT.print(f"CUSUM k {lim.drift:.2f}, h {lim.threshold:.2f} spreads: at most {lim.false_alarms_per_hour:.2g} "
-               f"false alarms per hour at {lim.rate_hz:g} Hz, by the map's own scans")
+    _OUT.print(thresholds_line(dog))
     stamps, clock = replay_clock(scans)
     steps = []
     state = "tracking"
@@ -114,11 +152,9 @@ def cmd_watch(args: argparse.Namespace) -> int:
         step = dog.step(scan, pose, scan.odom_pose, float(t))
         steps.append(step)
         if step.state != state or step.proposal is not None:
-            line = f"{t:9.2f} s  {step.state:9s} {step.reason}"
+            line = timeline_line(float(t), step)
             if step.proposal is not None:
-                p = step.proposal.pose
-                line += f"\n{'':13s}proposal: x {p[0]:.3f} y {p[1]:.3f} yaw {math.degrees(p[2]):.1f}° " \
-                        f"({step.proposal.reason})"
+                line += "\n" + proposal_line(step.proposal.pose, step.proposal.reason)
             _OUT.print(line)
             state = step.state
     if not steps:
@@ -132,3 +168,20 @@ def cmd_watch(args: argparse.Namespace) -> int:
         atomic_write(args.json, json.dumps(json_safe(doc), allow_nan=False).encode(), guard=guard)
     _OUT.flush()
     return 0
+
+
+def thresholds_line(dog: Watchdog) -> str:
+    """The CUSUM's limits and the false-alarm rate they promise, as the timeline's header says them."""
+    lim = dog.limits
+    return (f"CUSUM k {lim.drift:.2f}, h {lim.threshold:.2f} spreads: at most {lim.false_alarms_per_hour:.2g} "
+            f"false alarms per hour at {lim.rate_hz:g} Hz, by the map's own scans")
+
+
+def timeline_line(t: float, step: WatchStep) -> str:
+    """One line of the timeline: the time, the state and its reason."""
+    return f"{t:9.2f} s  {step.state:9s} {step.reason}"
+
+
+def proposal_line(pose: Pose, reason: str) -> str:
+    """The timeline's line under a proposal."""
+    return f"{'':13s}proposal: x {pose[0]:.3f} y {pose[1]:.3f} yaw {math.degrees(pose[2]):.1f}° ({reason})"

@@ -289,6 +289,20 @@ class RosLink:
         track = odometry_track(odom, f"{self.config.odom_topic} (nav_msgs/Odometry)")
         return out if track is None else attach_odometry(out, track, self.config.odom_topic)[0]
 
+    def odometry(self, stamp: float | None = None) -> Pose | None:
+        """The odometry pose at ``stamp`` (interpolated, ``None`` outside what arrived); the last one when ``None``."""
+        with self._lock:
+            odom = list(self._odom)
+        if stamp is None:
+            return odom[-1][1] if odom else None
+        track = odometry_track(odom, self.config.odom_topic)
+        return None if track is None else track.at(stamp)
+
+    @property
+    def node(self) -> Any:
+        """The rclpy node, for a companion that adds its own topics (`localizer.ros.watch`)."""
+        return self._node
+
     def wait(self, scans: int = 1, need_map: bool = True, timeout: float = 30.0) -> bool:
         """Block until a map (if ``need_map``) and ``scans`` scans arrived; ``False`` on timeout."""
         deadline = time.monotonic() + timeout
