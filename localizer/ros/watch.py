@@ -68,7 +68,8 @@ class WatchView:
 
     ``scan`` and ``stack_pose`` are the last scored scan's; ``proposal_now`` is the proposal
     carried by the odometry since its scan (what would be sent), ``proposal_scan`` the last
-    scan its search took; ``cpu_per_scored_s`` the watch thread's CPU time per scored scan.
+    scan its search took; ``cpu_per_scored_s`` the process's CPU time per scored scan (over
+    those scored while no search ran).
     """
 
     state: str
@@ -163,7 +164,7 @@ class WatchLink:
         self._last_scan: LaserScan | None = None
         self._last_stamp = -math.inf
         self._seen: dict[float, float] = {}
-        self._counts = {"steps": 0, "scored": 0, "searches": 0, "published": 0}
+        self._counts = {"steps": 0, "scored": 0, "timed": 0, "searches": 0, "published": 0}
         self._cpu_scored = 0.0
         self._proposal: tuple[Proposal, Candidate, LaserScan | None] | None = None
         self._last_publish = -math.inf
@@ -259,15 +260,15 @@ class WatchLink:
             with self._lock:
                 self._note = f"waiting for the stack's pose on {self.stack_topic}"
             return False
-        before = self.dog.state
-        cpu = time.thread_time()
+        before, alone = self.dog.state, self._search is None
+        cpu = time.process_time()  # the process's: Numba's kernels run in threads of their own
         try:
             step = self.dog.step(scan, stack, scan.odom_pose, scan.stamp, search=False)
         except LocalizerError as err:
             with self._lock:
                 self._note = format_error(err)
             return False
-        cpu = time.thread_time() - cpu
+        cpu = time.process_time() - cpu
         if step.request is not None and self._search is None:
             self._search = (step.request, self._pool.submit(self.dog.search, step.request))
             with self._lock:
@@ -278,8 +279,10 @@ class WatchLink:
             self._counts["steps"] += 1
             if step.scored:
                 self._counts["scored"] += 1
-                self._cpu_scored += cpu
                 self._last_scan = scan
+            if step.scored and alone:  # no search in flight: the CPU is the step's own
+                self._counts["timed"] += 1
+                self._cpu_scored += cpu
             if self._note.startswith(("waiting for the stack", "watch:")):
                 self._note = ""
         if self.on_step is not None:
@@ -301,7 +304,7 @@ class WatchLink:
         answer = future.result()
         before = self.dog.state
         proposal, what = self.dog.resolve(request, answer)
-        self._log(f"search over {len(request.scans)} scans: {what}")
+        self._log(f"search over {len(request.scans)} scan(s): {what}")
         if proposal is not None and isinstance(answer, Hypotheses) and answer.trusted:
             with self._lock:
                 self._proposal = (proposal, answer.best, request.scans[-1] if request.scans else None)
@@ -361,7 +364,7 @@ class WatchLink:
             proposal_scan=None if proposal is None else proposal[2], searching=self._search is not None,
             steps=counts["steps"], scored=counts["scored"], searches=counts["searches"],
             published=counts["published"], note=note,
-            cpu_per_scored_s=cpu / counts["scored"] if counts["scored"] else math.nan)
+            cpu_per_scored_s=cpu / counts["timed"] if counts["timed"] else math.nan)
 
     def _steps_copy(self) -> list[WatchStep]:
         with self._lock:
