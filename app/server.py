@@ -44,6 +44,7 @@ from .warmup import start_warm_up
 if TYPE_CHECKING:
     from localizer.fileio import Guard
     from localizer.ros import RosLink
+    from localizer.ros.watch import WatchLink
 
     from .panels.ros import RosPanel
     from .panels.search import SearchPanel
@@ -98,6 +99,8 @@ class GloblocApp:
         self.out_guard = out_guard
         self.ros = ros
         self.follow_robot_map = follow_robot_map
+        self.watch_link: WatchLink | None = None  # the lost-robot watchdog (`app.panels.watch.start_watch`)
+        self.watch_note = ""
         self.maps = SharedMaps()
         self.sessions: dict[str, Session] = {}
         self._by_client: dict[int, Session] = {}
@@ -282,6 +285,10 @@ def start(map_path: Path | None, scans: Sequence[Path], topic: str | None = None
         app = GloblocApp(server, inputs, out=out, ros=ros, follow_robot_map=ros is not None and map_path is None,
                          out_guard=out_guard)
         app.maps = maps
+        if ros is not None:
+            from .panels.watch import start_watch
+
+            app.watch_link, app.watch_note = start_watch(ros, inputs.prepared, map_path)
         return app
     except BaseException:
         server.stop()
@@ -301,6 +308,8 @@ def serve(map_path: Path | None, scans: list[Path], topic: str | None = None, ho
             time.sleep(3600.0)
     finally:
         app.server.stop()
+        if app.watch_link is not None:
+            app.watch_link.close()
         if ros is not None:
             ros.close()
 

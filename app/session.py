@@ -46,10 +46,12 @@ if TYPE_CHECKING:
     from localizer.fileio import Guard
     from localizer.profile import MapProfile
     from localizer.ros import RosLink
+    from localizer.ros.watch import WatchLink
 
     from .maps import SharedMaps
     from .panels.calibrate import CalibratePanel
     from .panels.ros import RosPanel
+    from .panels.watch import WatchPanel
 
 _log = logging.getLogger(__name__)
 F = TypeVar("F", bound=Callable[..., Any])
@@ -64,6 +66,8 @@ class Hub(Protocol):
     maps: SharedMaps
     ros: RosLink | None
     follow_robot_map: bool
+    watch_link: WatchLink | None
+    watch_note: str
 
 
 class Session:
@@ -87,6 +91,7 @@ class Session:
         self._scene: viser.SceneApi | None = None
         self._server: viser.ViserServer | None = None
         self.ros_panel: RosPanel | None = None
+        self.watch_panel: WatchPanel | None = None
         #: How many pages this session was drawn on (1 + reloads).
         self.attached = 0
 
@@ -124,6 +129,10 @@ class Session:
 
                 self.ros_panel = RosPanel(self, gui, self.hub.ros, self.scans_panel.show_scans,
                                           follow_map=self.hub.follow_robot_map)
+                from .panels.watch import WatchPanel
+
+                self.watch_panel = WatchPanel(self, gui, self.hub.watch_link, self.hub.watch_note,
+                                              self.hub.ros.config.pose_topic)
             scene.on_click()(self.guard(self.gestures.on_click))
             self.map_panel.show_map()
             self.refresh_candidates()
@@ -140,6 +149,9 @@ class Session:
         if self.ros_panel is not None:
             self.ros_panel.stop()
             self.ros_panel = None
+        if self.watch_panel is not None:
+            self.watch_panel.stop()
+            self.watch_panel = None
         self.client = None
 
     def forget(self) -> None:

@@ -67,9 +67,10 @@ class WatchView:
     """What the watchdog says now, for a page or a log line (`WatchLink.view`).
 
     ``scan`` and ``stack_pose`` are the last scored scan's; ``proposal_now`` is the proposal
-    carried by the odometry since its scan (what would be sent), ``proposal_scan`` the last
-    scan its search took; ``cpu_per_scored_s`` the process's CPU time per scored scan (over
-    those scored while no search ran).
+    carried by the odometry since its scan (what would be sent), ``proposal_search`` the
+    search that found it (its scans, and the stack's pose at the last one);
+    ``cpu_per_scored_s`` the process's CPU time per scored scan (over those scored while no
+    search ran).
     """
 
     state: str
@@ -86,7 +87,7 @@ class WatchView:
     scan: LaserScan | None
     proposal: Proposal | None
     proposal_now: Pose | None
-    proposal_scan: LaserScan | None
+    proposal_search: SearchRequest | None
     searching: bool
     steps: int
     scored: int
@@ -166,7 +167,7 @@ class WatchLink:
         self._seen: dict[float, float] = {}
         self._counts = {"steps": 0, "scored": 0, "timed": 0, "searches": 0, "published": 0}
         self._cpu_scored = 0.0
-        self._proposal: tuple[Proposal, Candidate, LaserScan | None] | None = None
+        self._proposal: tuple[Proposal, Candidate, SearchRequest] | None = None
         self._last_publish = -math.inf
         self._map_generation = -1
         self._map_note = map_note(dog.prepared.grid, None, map_name)
@@ -307,7 +308,7 @@ class WatchLink:
         self._log(f"search over {len(request.scans)} scan(s): {what}")
         if proposal is not None and isinstance(answer, Hypotheses) and answer.trusted:
             with self._lock:
-                self._proposal = (proposal, answer.best, request.scans[-1] if request.scans else None)
+                self._proposal = (proposal, answer.best, request)
             p = self.carried(proposal)
             self._log(f"proposal: x {p[0]:.3f} y {p[1]:.3f} yaw {math.degrees(p[2]):.1f}° ({proposal.reason})")
             if self.auto_recover:
@@ -315,7 +316,7 @@ class WatchLink:
         return self.dog.state != before
 
     def _auto_publish(self) -> None:
-        result = self.send_proposal(wait_s=2.0, why="--auto-recover")
+        result = self.send_proposal(wait_s=2.0, auto=True)
         self._log(result.text)
 
     def _log(self, line: str) -> None:
@@ -361,7 +362,7 @@ class WatchLink:
             map_note=map_text, stack_pose=shown.stack_pose if shown is not None else None, scan=scan,
             proposal=None if proposal is None else proposal[0],
             proposal_now=None if proposal is None else self.carried(proposal[0]),
-            proposal_scan=None if proposal is None else proposal[2], searching=self._search is not None,
+            proposal_search=None if proposal is None else proposal[2], searching=self._search is not None,
             steps=counts["steps"], scored=counts["scored"], searches=counts["searches"],
             published=counts["published"], note=note,
             cpu_per_scored_s=cpu / counts["timed"] if counts["timed"] else math.nan)
@@ -375,14 +376,17 @@ class WatchLink:
         kept = self._steps_copy()
         return kept if n is None else kept[-n:]
 
-    def send_proposal(self, wait_s: float = 2.0, why: str = "the page") -> PublishResult:
-        """Publish the proposal, carried to the odometry now, once on ``/initialpose`` (the one way)."""
+    def send_proposal(self, wait_s: float = 2.0, auto: bool = False) -> PublishResult:
+        """Publish the proposal, carried to the odometry now, once on ``/initialpose`` (the one way).
+
+        ``auto`` (``--auto-recover``): not within a hold-off of the last publish, and said so.
+        """
         with self._lock:
             proposal = self._proposal
             since = time.monotonic() - self._last_publish
         if proposal is None:
             return PublishResult(False, 0, "No proposal to send: the watchdog has not proposed a pose.")
-        if why == "--auto-recover" and since < self.dog.config.hold_off_s:
+        if auto and since < self.dog.config.hold_off_s:
             return PublishResult(False, 0, f"Not published: held off ({self.dog.config.hold_off_s:g} s after the "
                                            "last publish).")
         candidate = dataclasses.replace(proposal[1], pose=self.carried(proposal[0]))
@@ -394,7 +398,7 @@ class WatchLink:
             with self._lock:
                 self._last_publish = time.monotonic()
                 self._counts["published"] += 1
-        return dataclasses.replace(result, text=f"{why}: {result.text}")
+        return dataclasses.replace(result, text=f"--auto-recover: {result.text}") if auto else result
 
     def close(self) -> None:
         """Stop the watch thread and the search worker (the node stays with its owner)."""
