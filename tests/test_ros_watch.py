@@ -284,3 +284,38 @@ def test_watch_ros_refuses_bad_flags_in_one_line(room, capsys, tmp_path) -> None
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip()
         assert "\n" not in err and err.startswith("globloc: error:") and words in err, err
+
+
+def _tf(parent: str, child: str, pose, stamp: tuple[int, int] = (5, 0)):
+    """A ``TFMessage``'s fields (tf2_msgs is not on the package index: the callback reads fields only)."""
+    from types import SimpleNamespace as Ns
+
+    qx, qy, qz, qw = yaw_to_quaternion(pose[2])
+    return Ns(transforms=[Ns(header=Ns(frame_id=parent, stamp=Ns(sec=stamp[0], nanosec=stamp[1])),
+                             child_frame_id=child,
+                             transform=Ns(translation=Ns(x=pose[0], y=pose[1], z=0.0),
+                                          rotation=Ns(x=qx, y=qy, z=qz, w=qw)))])
+
+
+def test_tf_map_to_odom_is_the_stack_pose_where_it_arrives_and_says_so(room) -> None:
+    """TF map -> odom, composed with the scan's odometry, is taken before /amcl_pose; a NaN transform is one line."""
+    _, _, _, prepared, profile, _ = room
+    with RosLink(RosConfig(domain_id=claim_domain())) as link:
+        watch = WatchLink(link, Watchdog(prepared, profile), "room.yaml")
+        try:
+            tf_read = find_spec("tf2_msgs") is not None
+            assert ("TF map -> base not read" in watch.pose_source) != tf_read
+            assert watch.stack_pose_at(5.0, (1.0, 0.0, 0.0)) is None  # nothing yet
+            watch._on_tf(_tf("map", "base_link", (2.0, 1.0, 0.0)))
+            assert watch.pose_source.startswith("TF map -> base_link (the last one")
+            assert watch.stack_pose_at(5.0, None) == pytest.approx((2.0, 1.0, 0.0))
+            watch._on_tf(_tf("map", "odom", (1.0, 2.0, math.pi / 2)))
+            assert watch.pose_source.startswith("TF map -> odom")
+            assert watch.stack_pose_at(5.0, (1.0, 0.0, 0.0)) == pytest.approx((1.0, 3.0, math.pi / 2))
+            watch._on_tf(_tf("odom", "base_link", (9.0, 9.0, 0.0)))  # not the stack's: odometry is /odom's
+            assert watch.stack_pose_at(5.0, (1.0, 0.0, 0.0)) == pytest.approx((1.0, 3.0, math.pi / 2))
+            watch._on_tf(_tf("map", "odom", (math.nan, 2.0, 0.0)))
+            note = watch.view().note
+            assert "not finite" in note and "\n" not in note and note.startswith("/tf")
+        finally:
+            watch.close()

@@ -24,7 +24,8 @@ from localizer import LocalizerError, PreparedMap
 from localizer.api import scan_endpoints_in_map
 from localizer.geometry import Pose, compose, invert, transform_points
 from localizer.ros import RosLink
-from localizer.ros.watch import WatchLink, WatchView
+from localizer.ros.watch import WatchLink
+from localizer.ros.watch_view import WatchView
 
 from .host import Host
 

@@ -1,10 +1,15 @@
 """The lost-robot watchdog on a live robot: `WatchLink` runs a `localizer.watch.Watchdog` over a `RosLink`.
 
 It takes each scan the node receives (``/scan``, with its ``/odom`` pose) and the
-navigation stack's pose: the last ``/amcl_pose`` (geometry_msgs/PoseWithCovarianceStamped),
-carried to the scan's time by the odometry between them (AMCL publishes only after the
-robot moved; without odometry the last pose as it is). TF ``map`` → base is not read:
-``tf2_msgs`` is not on the package index, and ``/amcl_pose`` is what nav2's AMCL gives.
+navigation stack's pose at it, from whichever is there (`WatchLink.pose_source` says which):
+
+- TF ``map`` → ``odom`` on ``/tf`` (the last one), composed with the scan's ``/odom`` pose;
+- else the last TF ``map`` → base or the last ``/amcl_pose``
+  (geometry_msgs/PoseWithCovarianceStamped), carried to the scan's time by the odometry
+  between them (AMCL publishes only after the robot moved; without odometry, as it is).
+
+``/tf`` is read only where ``tf2_msgs`` is installed (a ROS install has it; the package
+index does not), so a pip-only install watches ``/amcl_pose``.
 
 One thread (``globloc-watch``) steps the watchdog, scan by scan; the global search a doubt
 asks for runs in one worker thread (``step(search=False)``, `Watchdog.search`), and its
@@ -30,21 +35,19 @@ import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
 from typing import Any
-
-import numpy as np
 
 from ..errors import LocalizerError, format_error, one_line
 from ..geometry import Pose, compose, invert
-from ..hypotheses import Candidate, Hypotheses, json_safe
-from ..maps import OccupancyMap
+from ..hypotheses import Candidate, Hypotheses
 from ..scans.laserscan import LaserScan
-from ..scans.odom import odometry_pose
+from ..scans.odom import _planar, odometry_pose
+from ..scans.tf import _BASE_FRAMES, _frame
 from ..watch import Proposal, SearchRequest, Watchdog, WatchStep
 from .convert import stamp_seconds
 from .node import RosLink
 from .status import PublishResult
+from .watch_view import WatchView, map_note
 
 AMCL_TOPIC = "/amcl_pose"
 DIAGNOSTICS_TOPIC = "/diagnostics"
@@ -60,78 +63,6 @@ ODOM_WAIT_S = 0.3
 #: How often the watch thread looks for new scans and the diagnostics go out [s].
 POLL_S, REPORT_S = 0.02, 1.0
 _LEVELS = {"tracking": 0, "doubtful": 1, "lost": 2}
-
-
-@dataclass(frozen=True)
-class WatchView:
-    """What the watchdog says now, for a page or a log line (`WatchLink.view`).
-
-    ``scan`` and ``stack_pose`` are the last scored scan's; ``proposal_now`` is the proposal
-    carried by the odometry since its scan (what would be sent), ``proposal_search`` the
-    search that found it (its scans, and the stack's pose at the last one);
-    ``cpu_per_scored_s`` the process's CPU time per scored scan (over those scored while no
-    search ran).
-    """
-
-    state: str
-    reason: str
-    score: float
-    statistic: float
-    threshold: float
-    doubtful_level: float
-    false_alarms_per_hour: float
-    rate_hz: float
-    pose_source: str
-    map_note: str
-    stack_pose: Pose | None
-    scan: LaserScan | None
-    proposal: Proposal | None
-    proposal_now: Pose | None
-    proposal_search: SearchRequest | None
-    searching: bool
-    steps: int
-    scored: int
-    searches: int
-    published: int
-    note: str
-    cpu_per_scored_s: float
-
-    def to_dict(self) -> dict[str, Any]:
-        """The JSON of ``/globloc/watch``."""
-        p = self.proposal_now
-        doc: dict[str, Any] = json_safe({
-            "state": self.state, "reason": self.reason, "score": self.score, "statistic": self.statistic,
-            "threshold": self.threshold, "false_alarms_per_hour": self.false_alarms_per_hour,
-            "pose_source": self.pose_source, "map": self.map_note,
-            "stack_pose": None if self.stack_pose is None else list(self.stack_pose),
-            "proposal": None if p is None or self.proposal is None else
-            {**self.proposal.to_dict(), "x": p[0], "y": p[1], "yaw": p[2]},
-            "searching": self.searching, "steps": self.steps, "scored": self.scored, "published": self.published,
-            "note": self.note})
-        return doc
-
-    def key_values(self) -> list[tuple[str, str]]:
-        """The key values of the ``/diagnostics`` status."""
-        p = self.proposal_now
-        kv = [("state", self.state), ("score", f"{self.score:.2f}"), ("statistic", f"{self.statistic:.2f}"),
-              ("threshold", f"{self.threshold:.2f}"), ("false alarms/h promised", f"{self.false_alarms_per_hour:.3g}"),
-              ("pose source", self.pose_source), ("map", self.map_note)]
-        if p is not None:
-            kv += [("proposal x", f"{p[0]:.3f}"), ("proposal y", f"{p[1]:.3f}"),
-                   ("proposal yaw", f"{math.degrees(p[2]):.1f}")]
-        return kv + ([("note", self.note)] if self.note else [])
-
-
-def map_note(watched: OccupancyMap, robot: OccupancyMap | None, name: str) -> str:
-    """Whether the robot's ``/map`` is the map watched against, in words."""
-    if robot is None:
-        return f"watching against {name}; no /map from the robot yet"
-    same = (robot.shape == watched.shape and math.isclose(robot.resolution, watched.resolution, rel_tol=1e-6)
-            and np.allclose(robot.origin, watched.origin, atol=1e-6) and np.array_equal(robot.data, watched.data))
-    if same:
-        return f"watching against {name}; the robot's /map is the same"
-    return (f"watching against {name}; the robot's /map differs ({robot.shape[1]} x {robot.shape[0]} cells at "
-            f"{robot.resolution:g} m): the watchdog keeps to {name}")
 
 
 class WatchLink:
@@ -157,7 +88,8 @@ class WatchLink:
         self.stack_topic = stack_topic
         self.on_step, self.on_log = on_step, on_log
         self._lock = threading.Lock()
-        self._stack: tuple[float, Pose] | None = None
+        self._stack: tuple[float, Pose, str] | None = None  # stamp, pose, whence: /amcl_pose or TF map -> base
+        self._map_odom: tuple[float, Pose] | None = None
         self._stack_note = ""
         self._note = ""
         self._steps: deque[WatchStep] = deque(maxlen=KEEP_STEPS)
@@ -177,11 +109,24 @@ class WatchLink:
         # reliable and volatile: matches AMCL's reliable, transient-local publisher and a plain one
         node.create_subscription(PoseWithCovarianceStamped, stack_topic, self._on_stack_pose,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self._tf = self._subscribe_tf()
         self._diag = self._publisher("diagnostic_msgs", "DiagnosticArray", DIAGNOSTICS_TOPIC)
         self._status = self._publisher("std_msgs", "String", STATUS_TOPIC)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="globloc-watch", daemon=True)
         self._thread.start()
+
+    def _subscribe_tf(self) -> bool:
+        """``/tf`` as tf2's listener takes it, where tf2_msgs is installed; whether it is read."""
+        try:
+            from tf2_msgs.msg import TFMessage
+        except ImportError:
+            return False
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        self.link.node.create_subscription(TFMessage, "/tf", self._on_tf,
+                                           QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        return True
 
     def _publisher(self, package: str, name: str, topic: str) -> tuple[Any, type] | None:
         """A publisher of ``package/name`` on ``topic``, or ``None`` (said once in the note) when it is missing."""
@@ -206,7 +151,30 @@ class WatchLink:
                 self._stack_note = format_error(err)
             return
         with self._lock:
-            self._stack, self._stack_note = (stamp, pose), ""
+            self._stack, self._stack_note = (stamp, pose, self.stack_topic), ""
+
+    def _on_tf(self, msg: Any) -> None:
+        """``map`` → ``odom`` and ``map`` → base links of a ``tf2_msgs/TFMessage``; the others are not ours."""
+        where = "/tf"
+        try:
+            for tf in getattr(msg, "transforms", ()):
+                parent, child = _frame(tf.header.frame_id), _frame(tf.child_frame_id)
+                if parent != "map" or (child != "odom" and child not in _BASE_FRAMES):
+                    continue
+                pose = _planar(tf.transform.translation, tf.transform.rotation, where, f"transform map -> {child}")
+                stamp = stamp_seconds(tf, where)
+                with self._lock:
+                    if child == "odom":
+                        self._map_odom = (stamp, pose)
+                    else:
+                        self._stack = (stamp, pose, f"TF map -> {child}")
+                    self._stack_note = ""
+        except LocalizerError as err:
+            with self._lock:
+                self._stack_note = format_error(err)
+        except AttributeError:
+            with self._lock:
+                self._stack_note = f"{where}: a transform without the fields of geometry_msgs/TransformStamped"
 
     # ------------------------------------------------------------------ watch thread
     def _run(self) -> None:
@@ -227,7 +195,9 @@ class WatchLink:
     def stack_pose_at(self, stamp: float, odom: Pose | None) -> Pose | None:
         """The stack's last pose, carried to ``stamp`` by the odometry since it (as it is without odometry)."""
         with self._lock:
-            stack = self._stack
+            stack, map_odom = self._stack, self._map_odom
+        if map_odom is not None and odom is not None:
+            return compose(map_odom[1], odom)
         if stack is None:
             return None
         then = self.link.odometry(stack[0]) if odom is not None else None
@@ -236,7 +206,15 @@ class WatchLink:
     @property
     def pose_source(self) -> str:
         """Where the stack's pose comes from, in words."""
-        return f"{self.stack_topic} (the last one, carried to each scan by {self.link.config.odom_topic})"
+        odom = self.link.config.odom_topic
+        with self._lock:
+            stack, map_odom = self._stack, self._map_odom
+        if map_odom is not None:
+            return f"TF map -> odom (/tf, the last one) with each scan's {odom}"
+        if stack is not None:
+            return f"{stack[2]} (the last one, carried to each scan by {odom})"
+        tf = "" if self._tf else "; TF map -> base not read (tf2_msgs is not installed here)"
+        return f"waiting for {self.stack_topic}{' or TF map -> odom' if self._tf else ''}{tf}"
 
     def _take_scans(self) -> bool:
         """Step the watchdog over the scans that arrived; whether the state changed."""
