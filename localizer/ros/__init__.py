@@ -4,7 +4,8 @@ Installed with the ``globloc[ros]`` extra (rclpy, Fast DDS and the message packa
 the package index; no ROS installation needed). Importing this package is cheap and
 imports no rclpy: names load on first use, as in `localizer`; `localizer.ros.convert`
 and `localizer.ros.status` are plain Python, and `localizer.ros.node.RosLink` imports
-rclpy when it starts (a `RosError` naming the install command when it is missing).
+rclpy when it starts (a `RosError` naming the install command when it is missing), as
+`localizer.ros.watch.WatchLink`, the lost-robot watchdog over it, needs it running.
 `localizer.ros.cli` (the ``--ros`` flags) loads neither NumPy nor rclpy to build a parser.
 """
 
@@ -18,6 +19,7 @@ _LAZY = {
     ".convert": ("fill_message", "grid_from_message", "pose_message_values", "scan_from_message"),
     ".node": ("INSTALL", "RosConfig", "RosLink", "require_rclpy"),
     ".status": ("PublishResult", "RosStatus"),
+    ".watch": ("WatchLink",),
 }
 __getattr__, __dir__ = lazy_names(__name__, globals(), _LAZY)
 
@@ -26,6 +28,7 @@ if TYPE_CHECKING:
     from .convert import fill_message, grid_from_message, pose_message_values, scan_from_message
     from .node import INSTALL, RosConfig, RosLink, require_rclpy
     from .status import PublishResult, RosStatus
+    from .watch import WatchLink
 
 __all__ = [
     "INSTALL",
@@ -33,6 +36,7 @@ __all__ = [
     "RosConfig",
     "RosLink",
     "RosStatus",
+    "WatchLink",
     "fill_message",
     "grid_from_message",
     "pose_message_values",

@@ -138,6 +138,7 @@ class RosLink:
         self._times: collections.deque[float] = collections.deque(maxlen=50)
         self._scan_error = ""
         self.first_scan_time: float | None = None
+        self.scans_received = 0  # a cheap "anything new?" for a poller (`localizer.ros.watch`)
         self._static_tf = _StaticTf({})
         self._tf_note = "waiting"
         self._started = time.monotonic()
@@ -207,6 +208,7 @@ class RosLink:
             if self.first_scan_time is None:
                 self.first_scan_time = now
             self._scans.append(scan)
+            self.scans_received += 1
             self._times.append(now)
             self._scan_error = ""
 

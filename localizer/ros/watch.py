@@ -61,7 +61,7 @@ POLL_SCANS = 50
 #: A scan whose odometry has not arrived yet waits this long for it [s] (then goes without).
 ODOM_WAIT_S = 0.3
 #: How often the watch thread looks for new scans and the diagnostics go out [s].
-POLL_S, REPORT_S = 0.02, 1.0
+POLL_S, REPORT_S = 0.03, 1.0
 _LEVELS = {"tracking": 0, "doubtful": 1, "lost": 2}
 
 
@@ -97,6 +97,8 @@ class WatchLink:
         self._last_scan: LaserScan | None = None
         self._last_stamp = -math.inf
         self._seen: dict[float, float] = {}
+        self._received = 0
+        self._stack_odom: tuple[float, Pose] | None = None  # the odometry at the stack pose's stamp, once known
         self._counts = {"steps": 0, "scored": 0, "timed": 0, "searches": 0, "published": 0}
         self._cpu_scored = 0.0
         self._proposal: tuple[Proposal, Candidate, SearchRequest] | None = None
@@ -200,7 +202,12 @@ class WatchLink:
             return compose(map_odom[1], odom)
         if stack is None:
             return None
-        then = self.link.odometry(stack[0]) if odom is not None else None
+        then = None
+        if odom is not None:
+            known = self._stack_odom  # the watch thread's own: one interpolation per stack pose, not per scan
+            then = known[1] if known is not None and known[0] == stack[0] else self.link.odometry(stack[0])
+            if then is not None:
+                self._stack_odom = (stack[0], then)
         return stack[1] if then is None or odom is None else compose(stack[1], compose(invert(then), odom))
 
     @property
@@ -220,6 +227,10 @@ class WatchLink:
         """Step the watchdog over the scans that arrived; whether the state changed."""
         changed = False
         now = time.monotonic()
+        received = self.link.scans_received
+        if received == self._received and not self._seen:
+            return False  # nothing new: completing the kept scans again costs milliseconds
+        self._received = received
         for scan in self.link.scans(POLL_SCANS):
             if scan.stamp <= self._last_stamp:
                 continue
