@@ -124,8 +124,10 @@ def cmd_watch(args: argparse.Namespace) -> int:
     config = WatchConfig() if args.rate is None else WatchConfig(rate_hz=args.rate)
     settings = _settings(args)
     if args.ros:
+        from .ros.node import require_rclpy
         from .ros.watch_cli import watch_live
 
+        require_rclpy()  # the one line naming the install, before any calibrating
         prepared, profile = _watched(args, settings)
         return watch_live(args, Watchdog(prepared, profile, config, settings))
     guard = Guard(is_bench_json, "watch JSON", [*input_files(args.map, None), ("--log", args.log)], args.force)

@@ -319,3 +319,13 @@ def test_tf_map_to_odom_is_the_stack_pose_where_it_arrives_and_says_so(room) -> 
             assert "not finite" in note and "\n" not in note and note.startswith("/tf")
         finally:
             watch.close()
+
+
+def test_watch_ros_without_the_extra_is_one_line_naming_the_install() -> None:
+    from app.cli import DEMO_MAP
+    from tests.test_ros_missing import _run  # rclpy hidden, as a core-only install sees it
+
+    proc = _run("watch", "--ros", "--map", str(DEMO_MAP))
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("globloc: error: ROS 2 support is not installed") and "globloc[ros]" in lines[0]

@@ -22,6 +22,7 @@ import viser
 
 from localizer import LocalizerError, PreparedMap
 from localizer.api import scan_endpoints_in_map
+from localizer.errors import format_error
 from localizer.geometry import Pose, compose, invert, transform_points
 from localizer.ros import RosLink
 from localizer.ros.watch import WatchLink
@@ -44,11 +45,14 @@ def start_watch(link: RosLink, prepared: PreparedMap, map_path: Path | None) -> 
     if map_path is None:
         return None, ("Not watching: the watchdog needs a calibrated map file; start with globloc serve --ros "
                       "--map MAP.yaml.")
-    profile = find_profile(prepared).profile
-    if profile is None:
-        return None, (f"Not watching: {map_path} is not calibrated: run globloc calibrate --map {map_path} "
-                      "--log MAPPING_LOG --beside.")
-    return WatchLink(link, Watchdog(prepared, profile), map_path.name), ""
+    try:
+        profile = find_profile(prepared).profile
+        if profile is None:
+            return None, (f"Not watching: {map_path} is not calibrated: run globloc calibrate --map {map_path} "
+                          "--log MAPPING_LOG --beside.")
+        return WatchLink(link, Watchdog(prepared, profile), map_path.name), ""
+    except LocalizerError as err:  # a profile that cannot set the thresholds: the page still serves
+        return None, f"Not watching: {format_error(err)}"
 
 
 def view_markdown(v: WatchView, topic: str) -> str:
