@@ -4,12 +4,15 @@ The robot drives the calibrated synthetic room of `tests.test_ros_watch` and its
 pose jumps 3 m away; the folder must show the watchdog turning lost and its proposal,
 publish nothing until **Send proposal to /initialpose** is clicked, then deliver the
 proposal (carried to where the robot is) to the robot's ``/initialpose`` subscriber once.
-A screenshot of the page at 1366 x 768 is kept as ``docs/watch_panel.png``.
+A screenshot of the page at 1366 x 768 is taken; with ``GLOBLOC_WATCH_SHOT=1`` it replaces
+``docs/watch_panel.png`` (the one the docs show), else it stays in the test's folder.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import shutil
 from collections.abc import Iterator
 from importlib.util import find_spec
 from pathlib import Path
@@ -55,7 +58,7 @@ def served(room) -> Iterator[tuple[GloblocApp, FakeRobot, Drive]]:  # noqa: F811
     fake.close()
 
 
-def test_the_watch_folder_shows_the_proposal_and_the_click_sends_it(served) -> None:
+def test_the_watch_folder_shows_the_proposal_and_the_click_sends_it(served, tmp_path) -> None:
     app, fake, drive = served
     assert app.watch_link is not None, app.watch_note
     with sync_api.sync_playwright() as p:
@@ -78,8 +81,11 @@ def test_the_watch_folder_shows_the_proposal_and_the_click_sends_it(served) -> N
         _near(view.proposal.pose, drive.truth_at(view.proposal.stamp))
         page.get_by_text("Watch · lost-robot watchdog").first.evaluate("e => e.scrollIntoView({block: 'start'})")
         page.wait_for_timeout(500)  # a frame for the drawing (the screenshot only: nothing is checked on it)
-        SHOT.parent.mkdir(exist_ok=True)
-        page.screenshot(path=str(SHOT))
+        shot = tmp_path / SHOT.name
+        page.screenshot(path=str(shot))
+        assert shot.stat().st_size > 10_000
+        if os.environ.get("GLOBLOC_WATCH_SHOT") == "1":
+            shutil.copyfile(shot, SHOT)
         assert fake.received == []  # nothing before the click
         send.click()
         wait_until(lambda: len(fake.received) == 1, what="/initialpose at the robot")
