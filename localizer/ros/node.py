@@ -294,9 +294,9 @@ class RosLink:
     def odometry(self, stamp: float | None = None) -> Pose | None:
         """The odometry pose at ``stamp`` (interpolated, ``None`` outside what arrived); the last one when ``None``."""
         with self._lock:
+            if stamp is None:
+                return self._odom[-1][1] if self._odom else None
             odom = list(self._odom)
-        if stamp is None:
-            return odom[-1][1] if odom else None
         track = odometry_track(odom, self.config.odom_topic)
         return None if track is None else track.at(stamp)
 
