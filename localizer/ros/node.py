@@ -138,6 +138,7 @@ class RosLink:
         self._times: collections.deque[float] = collections.deque(maxlen=50)
         self._scan_error = ""
         self.first_scan_time: float | None = None
+        self.scans_received = 0  # a cheap "anything new?" for a poller (`localizer.ros.watch`)
         self._static_tf = _StaticTf({})
         self._tf_note = "waiting"
         self._started = time.monotonic()
@@ -207,6 +208,7 @@ class RosLink:
             if self.first_scan_time is None:
                 self.first_scan_time = now
             self._scans.append(scan)
+            self.scans_received += 1
             self._times.append(now)
             self._scan_error = ""
 
@@ -288,6 +290,20 @@ class RosLink:
                for s in kept]
         track = odometry_track(odom, f"{self.config.odom_topic} (nav_msgs/Odometry)")
         return out if track is None else attach_odometry(out, track, self.config.odom_topic)[0]
+
+    def odometry(self, stamp: float | None = None) -> Pose | None:
+        """The odometry pose at ``stamp`` (interpolated, ``None`` outside what arrived); the last one when ``None``."""
+        with self._lock:
+            if stamp is None:
+                return self._odom[-1][1] if self._odom else None
+            odom = list(self._odom)
+        track = odometry_track(odom, self.config.odom_topic)
+        return None if track is None else track.at(stamp)
+
+    @property
+    def node(self) -> Any:
+        """The rclpy node, for a companion that adds its own topics (`localizer.ros.watch`)."""
+        return self._node
 
     def wait(self, scans: int = 1, need_map: bool = True, timeout: float = 30.0) -> bool:
         """Block until a map (if ``need_map``) and ``scans`` scans arrived; ``False`` on timeout."""
