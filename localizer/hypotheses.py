@@ -63,8 +63,8 @@ class HypothesisConfig:
     max_misfit : not consistent when the best pose's misfit, its inliers' RMS in σ plus
         1.5 times its see-through share (`Candidate.misfit`), exceeds this.
 
-    The thresholds were chosen on the shared logs (README, "Verdicts"); the verdicts and
-    their reasons are `localizer.verdicts`.
+    The thresholds were chosen on the shared logs (docs/how-it-works.md, "Hypotheses and
+    verdicts"); the verdicts and their reasons are `localizer.verdicts`.
     """
 
     nms_radius: float = 0.5

@@ -23,7 +23,7 @@ returns in known free space (their endpoint term is already in J; :math:`w_f` pr
 the extra evidence that the space was mapped free). Because :math:`C \ge J`, a pool that
 holds every distinct pose with :math:`J \le C_{best}` holds the pose of least C: the
 branch and bound widens its margin until it does (`localizer.search.bnb`).
-The weights are chosen by `globloc bench` on the shared logs (see the README).
+The weights are chosen by `globloc bench` on the shared logs (see docs/how-it-works.md, "Ray model").
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """``globloc bench --calibrated`` end to end on two small synthetic buildings (issue 17):
 the before/after table, the leave-one-building-out checks and the held-out drives run and
-count what they say; the real-log figures are the README's, from the bench itself."""
+count what they say; the real-log figures are docs/calibration.md's, from the bench itself."""
 
 from __future__ import annotations
 

@@ -71,7 +71,7 @@ def _real_pixels(name: str) -> tuple[dict[str, Any], np.ndarray, str]:
 
 
 def _reference_masks(doc: dict[str, Any], pixels: np.ndarray, mode: str) -> tuple[np.ndarray, ...]:
-    """Trinary classes by the README's rule: p = (255 - mean of RGB) / 255, strict thresholds."""
+    """Trinary classes by docs/formats.md's rule: p = (255 - mean of RGB) / 255, strict thresholds."""
     assert mode in ("L", "RGB"), f"reference handles 8-bit gray and RGB only, not {mode}"
     mean = pixels.astype(np.float64) if pixels.ndim == 2 else pixels.astype(np.float64).mean(axis=2)
     p = (255.0 - mean) / 255.0
@@ -166,7 +166,7 @@ def test_building_31_yaml_quirks() -> None:
     path = _real_yaml("mit_building_31")
     text = path.read_text(encoding="utf-8")
     assert "origin:  [" in text  # two spaces
-    # The README says both MIT YAMLs lack a final newline; only Stata's does.
+    # ../shared/data/README.md says both MIT YAMLs lack a final newline; only Stata's does.
     stata = _real_yaml("mit_stata_basement").read_text(encoding="utf-8")
     assert "origin:  [" in stata and not stata.endswith("\n")
     grid = _real_map("mit_building_31")

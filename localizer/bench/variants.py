@@ -9,7 +9,7 @@ a seeded sample of odd scans is taken. Every picked scan is localized:
 - ``mount_x`` / ``mount_yaw``: given with a lidar mount that misses 0.3 m forward / 5° of
   yaw (a forgotten mount). No scan can reveal a forgotten mount: the answer is the pose
   the given mount implies (the lidar's pose composed with the inverse of that mount),
-  and that is what is scored; the base is then off by the mount, which the README says;
+  and that is what is scored; the base is then off by the mount, which docs/benchmark.md says;
 - ``stationary``: three copies with fresh range noise (1 cm) and dropouts (3 %), as a
   robot standing still takes them; expected: not ``moved``, and right;
 - ``moving``: three consecutive scans of the log over which the logged pose moved more
