@@ -88,8 +88,12 @@ def _watched(args: argparse.Namespace, settings: Settings) -> tuple[PreparedMap,
     prepared = prepare(grid, cache=cache)
     profile = find_profile(prepared, cache).profile
     if profile is None and args.calibrate_from is not None:
-        mapping = list(read_scans(args.calibrate_from))
-        profile = calibrate(prepared, mapping, settings, source=args.calibrate_from.name, cache=cache)
+        from .calibrate_cli import log_map_poses
+
+        mapping_read = read_scans(args.calibrate_from)
+        mapping = list(mapping_read)
+        profile = calibrate(prepared, mapping, settings, source=args.calibrate_from.name, cache=cache,
+                            map_poses=log_map_poses(args.calibrate_from, mapping_read, mapping, False))
         _OUT.print(f"calibrated {args.map} from {args.calibrate_from}")
     if profile is None:
         raise ConfigError(f"{args.map}: the map is not calibrated, so the watchdog has no yardstick for its fit: run "

@@ -400,3 +400,29 @@ def test_the_intel_log_tracked_from_odometry_agrees_with_its_corrected_poses():
     errors = np.array([math.hypot(a.reference_pose[0] - b.reference_pose[0], a.reference_pose[1] - b.reference_pose[1])
                        for a, b in zip(scans, posed.scans, strict=True) if b.reference_pose is not None])
     assert np.mean(errors <= 0.25) >= 0.95 and np.median(errors) < 0.05
+
+
+def test_watch_calibrates_from_a_bag_with_its_tf_poses_and_watches_it(tmp_path, room, drive, capsys, monkeypatch):
+    """``globloc watch --calibrate-from BAG`` learns the profile at the bag's /tf poses (not by
+    tracking, which would leave κ at 1), and watches the same bag at those poses: all tracking."""
+    grid, _ = room
+    truth, scans = drive
+    scans = [dataclasses.replace(s, odom_pose=None, odom_source="") for s in scans]
+    ts = ros2_store()
+    bag = write_bag(tmp_path / "run", scans, tf=[_tf(ts, t, "map", "base_link", p) for t, p in _samples(truth, scans)])
+    map_path = save_map(grid, tmp_path / "room.yaml")
+    monkeypatch.setenv("GLOBLOC_CACHE_DIR", str(tmp_path / "cache"))
+    assert main(["watch", "--map", str(map_path), "--log", str(bag), "--calibrate-from", str(bag),
+                 "--json", str(tmp_path / "w.json")]) == 0
+    out = capsys.readouterr().out
+    assert "calibrated" in out and "/tf map->base_link" in out and "turned lost 0 times" in out
+    doc = json.loads((tmp_path / "w.json").read_text())
+    assert {s["state"] for s in doc["steps"]} <= {"tracking", "doubtful"}
+    from localizer.cache import MapCache
+    from localizer.calibrate_io import find_profile
+    from localizer.maps import load_map
+    from localizer.prepared import prepare
+
+    cache = MapCache(tmp_path / "cache")
+    found = find_profile(prepare(load_map(map_path), cache=cache), cache).profile
+    assert found is not None and "/tf map->base_link" in found.source and not found.tracked
