@@ -269,7 +269,8 @@ class Watchdog:
         if self.state == "tracking":
             return None, ""
         if stamp - self._last_proposal < self.config.hold_off_s:
-            return None, f"held off ({self.config.hold_off_s:g} s after the last proposal)"
+            return None, (f"proposed a pose {stamp - self._last_proposal:.0f} s ago: held off, no other search for "
+                          f"{self.config.hold_off_s:g} s")
         if stamp - self._last_search < self.config.retry_s:
             return None, f"searched {stamp - self._last_search:.1f} s ago"
         since = max(min(self._onset, stamp), stamp - self.config.recover_s)

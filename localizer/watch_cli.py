@@ -179,8 +179,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
 def thresholds_line(dog: Watchdog) -> str:
     """The CUSUM's limits and the false-alarm rate they promise, as the timeline's header says them."""
     lim = dog.limits
-    return (f"CUSUM k {lim.drift:.2f}, h {lim.threshold:.2f} spreads: at most {lim.false_alarms_per_hour:.2g} "
-            f"false alarms per hour at {lim.rate_hz:g} Hz, by the map's own scans")
+    return f"CUSUM k {lim.drift:.2f}, h {lim.threshold:.2f} spreads: {lim.promise()}, by the map's own scans"
 
 
 def timeline_line(t: float, step: WatchStep) -> str:

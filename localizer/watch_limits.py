@@ -44,10 +44,22 @@ class Thresholds:
         """Lundberg's bound: ``rate · 3600 · exp(−θh)`` (independent scans, stack within tolerance)."""
         return self.rate_hz * 3600.0 * math.exp(-self.theta * self.threshold)
 
+    def promise(self) -> str:
+        """The bound in words: "at most 0.01 false alarms per hour at 3 Hz" (a bound far below
+        what any log could show is said as "fewer than 0.001").
+        """
+        return promise(self.false_alarms_per_hour, self.rate_hz)
+
     def to_dict(self) -> dict[str, float]:
         """For ``--json``."""
         return {"drift": self.drift, "threshold": self.threshold, "theta": self.theta, "rate_hz": self.rate_hz,
                 "false_alarms_per_hour": self.false_alarms_per_hour}
+
+
+def promise(per_hour: float, rate_hz: float) -> str:
+    """`Thresholds.promise` of a rate per hour at ``rate_hz`` scored scans a second."""
+    amount = "fewer than 0.001" if per_hour < 1e-3 else f"at most {per_hour:.2g}"
+    return f"{amount} false alarms per hour at {rate_hz:g} Hz"
 
 
 def excess_survival(profile: MapProfile, name: str, worse_up: bool, x: np.ndarray) -> np.ndarray:

@@ -7,7 +7,7 @@ wall time per step (all, and scored ones) and how many steps missed their 100 ms
 
 Usage::
 
-    .venv/bin/python scripts/watch_keepup.py [LOG] [--seconds 60]
+    .venv/bin/python scripts/watch_keepup.py [LOG] [--seconds 60] [--rate 10]
 
 Needs ``../shared/data``. A timing: run it on a quiet machine and quote the load average.
 """
@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from localizer.api import localize, warm_up  # noqa: E402
 from localizer.bench.kidnap import load_site  # noqa: E402
 from localizer.settings import Settings  # noqa: E402
-from localizer.watch import Watchdog  # noqa: E402
+from localizer.watch import WatchConfig, Watchdog  # noqa: E402
 
 
 def main() -> int:
@@ -38,6 +38,7 @@ def main() -> int:
     ap.add_argument("log", nargs="?", type=Path, default=None)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--hz", type=float, default=10.0)
+    ap.add_argument("--rate", type=float, default=None, help="scans scored per second (the watchdog's 3)")
     args = ap.parse_args()
     log = args.log
     if log is None:
@@ -47,7 +48,8 @@ def main() -> int:
     settings = Settings()
     site = load_site(log, settings)
     warm_up()
-    dog = Watchdog(site.prepared, site.profile, settings=settings)
+    config = WatchConfig() if args.rate is None else WatchConfig(rate_hz=args.rate)
+    dog = Watchdog(site.prepared, site.profile, config, settings)
     stop = threading.Event()
     searches = [0]
 

@@ -27,6 +27,7 @@ from localizer.geometry import Pose, compose, invert, transform_points
 from localizer.ros import RosLink
 from localizer.ros.watch import WatchLink
 from localizer.ros.watch_view import WatchView
+from localizer.watch_limits import promise
 
 from .host import Host
 
@@ -60,7 +61,7 @@ def view_markdown(v: WatchView, topic: str) -> str:
     lines = [f"**{_STATE_WORD.get(v.state, v.state)}**: {v.reason}.", "",
              f"- score {v.score:.1f}; evidence {v.statistic:.1f} against the threshold {v.threshold:.1f} "
              f"(doubtful from {v.doubtful_level:.1f})",
-             f"- promised: at most {v.false_alarms_per_hour:.2g} false alarms per hour at {v.rate_hz:g} Hz",
+             f"- promised: {promise(v.false_alarms_per_hour, v.rate_hz)}",
              f"- the stack's pose: {v.pose_source}",
              f"- {v.map_note}",
              f"- {v.steps} scans, {v.scored} scored, {v.searches} search(es); sent to {topic}: {v.published}"]
