@@ -17,9 +17,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from localizer.bench.kidnap import WITHIN_S, run_kidnap  # noqa: E402
-from localizer.bench_cli import DEFAULT_BENCH_LOGS  # noqa: E402
-from localizer.watch import WatchConfig  # noqa: E402
+from localizer.bench.kidnap import WITHIN_S, run_kidnap
+from localizer.bench_cli import DEFAULT_BENCH_LOGS
+from localizer.watch import WatchConfig
 
 GRID: list[dict[str, float]] = [
     {}, {"doubtful_share": 0.2}, {"doubtful_share": 0.5}, {"drift": 1.0}, {"drift": 3.0},
