@@ -24,6 +24,10 @@ from .field import DistanceField
 from .geometry import Pose, transform_points
 from .model import ModelConfig, ScanPoints, costs, point_distances
 
+#: Step factors the Hessian is taken again over when it is not positive definite at the
+#: configured steps (`pose_covariance`).
+WIDER_STEPS = (2.0, 4.0)
+
 
 @dataclass(frozen=True)
 class CovarianceConfig:
@@ -146,8 +150,21 @@ def pose_covariance(
     pose: Pose,
     config: CovarianceConfig,
 ) -> CovarianceResult:
-    """Hessian at ``pose`` and the calibrated covariance it implies (`calibration_scale`)."""
-    result = covariance_from_hessian(fd_hessian(field, points, model, pose, config.steps(field.resolution)))
+    """Hessian at ``pose`` and the calibrated covariance it implies (`calibration_scale`).
+
+    When the Hessian over the configured steps is not positive definite, it is taken again
+    over `WIDER_STEPS` times them: the bilinear distance field has kinks at cell edges, and
+    a real scan's J can be rough at one cell while clearly curved over a few. A direction
+    that is flat at every scale (a featureless corridor) stays without a covariance.
+    """
+    steps = config.steps(field.resolution)
+    result = covariance_from_hessian(fd_hessian(field, points, model, pose, steps))
+    for wider in WIDER_STEPS:
+        if result.covariance is not None:
+            break
+        retry = covariance_from_hessian(fd_hessian(field, points, model, pose,
+                                                    (wider * steps[0], wider * steps[1], wider * steps[2])))
+        result = retry if retry.covariance is not None else result
     if result.covariance is None:
         return result
     scale = calibration_scale(field, points, model, pose, config) * config.kappa_scale

@@ -81,3 +81,35 @@ def test_fd_steps_must_be_positive():
     points = ScanPoints(np.zeros((1, 2)), np.ones(1), np.ones(1))
     with pytest.raises(ConfigError, match="steps"):
         fd_hessian(field, points, ModelConfig(), (1.0, 1.0, 0.0), (0.0, 0.05, 0.01))
+
+
+def test_a_hessian_rough_at_one_cell_is_taken_again_over_wider_steps(monkeypatch):
+    """J with kinks at cell edges can curve the wrong way over one cell and clearly over two:
+    `pose_covariance` then takes the Hessian over 2x (then 4x) the steps; a direction flat at
+    every scale stays without a covariance, and a positive definite one is never retaken."""
+    import localizer.covariance as cov
+
+    grid = _wall_map()
+    field = build_field(grid, pad_m=1.0)
+    points = ScanPoints(np.array([[1.0, 0.0]]), np.array([1.0]), np.array([0.01]))
+    config = cov.CovarianceConfig(calibration="none")
+    seen = []
+
+    def fake(curved_from):
+        def hessian(field_, points_, model_, pose_, steps):
+            seen.append(steps[0] / field.resolution)
+            return np.diag([400.0, 400.0, 900.0]) if steps[0] >= curved_from * field.resolution - 1e-12 \
+                else np.diag([400.0, -5.0, 900.0])
+        return hessian
+
+    monkeypatch.setattr(cov, "fd_hessian", fake(2.0))
+    got = cov.pose_covariance(field, points, ModelConfig(), (5.0, 4.0, 0.0), config)
+    assert got.ok and got.covariance is not None and seen == [1.0, 2.0]
+    assert got.covariance[1, 1] == pytest.approx(1 / 400.0)
+    seen.clear()
+    monkeypatch.setattr(cov, "fd_hessian", fake(math.inf))  # flat at every scale: a corridor
+    got = cov.pose_covariance(field, points, ModelConfig(), (5.0, 4.0, 0.0), config)
+    assert not got.ok and got.covariance is None and "not positive definite" in got.reason and seen == [1.0, 2.0, 4.0]
+    seen.clear()
+    monkeypatch.setattr(cov, "fd_hessian", fake(0.0))  # curved at once: one Hessian only
+    assert cov.pose_covariance(field, points, ModelConfig(), (5.0, 4.0, 0.0), config).ok and seen == [1.0]
