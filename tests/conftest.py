@@ -9,6 +9,17 @@ from rosbags.typesys.store import Typestore
 from tests.test_scans_bag import ros1_store, ros2_store
 
 
+@pytest.fixture
+def robot() -> Iterator[Any]:
+    """A fake robot (`tests.ros_fixtures.FakeRobot`) in a ROS domain of its own: ``(domain, robot)``."""
+    from tests.ros_fixtures import FakeRobot, claim_domain
+
+    domain = claim_domain()
+    fake = FakeRobot(domain)
+    yield domain, fake
+    fake.close()
+
+
 @pytest.fixture(scope="module")
 def ts2() -> Typestore:
     """The ROS 2 message types (rosbags typestore)."""

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from localizer import OccupancyMap
-from localizer.geometry import Pose, yaw_to_quaternion
+from localizer.geometry import Pose, wrap_angle, yaw_to_quaternion
 from localizer.scans import LaserScan
 from localizer.simulate import ScanSimConfig, simulate_scan
 
@@ -31,6 +31,12 @@ SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
 INTEL_LOG = SHARED / "logs" / "radish_gmapping_corrected" / "intel-corrected.log.gz"
 DEPOT = SHARED / "maps" / "nav2_depot" / "depot.yaml"
 _LOCKS: list[Any] = []
+
+
+def assert_near(pose: Pose, truth: Pose, metres: float = 0.25, degrees: float = 3.0) -> None:
+    """``pose`` within ``metres`` and ``degrees`` of ``truth`` (a right answer, by default)."""
+    assert math.hypot(pose[0] - truth[0], pose[1] - truth[1]) < metres, (pose, truth)
+    assert abs(wrap_angle(pose[2] - truth[2])) < math.radians(degrees), (pose, truth)
 
 
 def claim_domain() -> int:

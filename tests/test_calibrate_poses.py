@@ -271,13 +271,19 @@ def test_a_bag_with_amcl_pose_and_odometry(tmp_path, bag_scans):
     assert len(near) >= 20 and all(f == pytest.approx(p, abs=1e-3) for f, p in near)
 
 
-def test_calibrate_cli_reads_the_bag_map_poses(tmp_path, room, drive, capsys):
+@pytest.fixture
+def tf_bag(tmp_path, room, drive) -> tuple[Path, Path]:
+    """A bag of the drive's scans with /tf map -> base_link (no odometry), and the room's map YAML."""
     grid, _ = room
     truth, scans = drive
     scans = [dataclasses.replace(s, odom_pose=None, odom_source="") for s in scans]
     ts = ros2_store()
     bag = write_bag(tmp_path / "run", scans, tf=[_tf(ts, t, "map", "base_link", p) for t, p in _samples(truth, scans)])
-    map_path = save_map(grid, tmp_path / "room.yaml")
+    return bag, save_map(grid, tmp_path / "room.yaml")
+
+
+def test_calibrate_cli_reads_the_bag_map_poses(tf_bag, capsys):
+    bag, map_path = tf_bag
     args = ["calibrate", "--map", str(map_path), "--log", str(bag), "--scans", "20", "--global-scans", "2",
             "--no-cache"]
     assert main(args) == 0
@@ -402,15 +408,10 @@ def test_the_intel_log_tracked_from_odometry_agrees_with_its_corrected_poses():
     assert np.mean(errors <= 0.25) >= 0.95 and np.median(errors) < 0.05
 
 
-def test_watch_calibrates_from_a_bag_with_its_tf_poses_and_watches_it(tmp_path, room, drive, capsys, monkeypatch):
+def test_watch_calibrates_from_a_bag_with_its_tf_poses_and_watches_it(tf_bag, tmp_path, capsys, monkeypatch):
     """``globloc watch --calibrate-from BAG`` learns the profile at the bag's /tf poses (not by
     tracking, which would leave κ at 1), and watches the same bag at those poses: all tracking."""
-    grid, _ = room
-    truth, scans = drive
-    scans = [dataclasses.replace(s, odom_pose=None, odom_source="") for s in scans]
-    ts = ros2_store()
-    bag = write_bag(tmp_path / "run", scans, tf=[_tf(ts, t, "map", "base_link", p) for t, p in _samples(truth, scans)])
-    map_path = save_map(grid, tmp_path / "room.yaml")
+    bag, map_path = tf_bag
     monkeypatch.setenv("GLOBLOC_CACHE_DIR", str(tmp_path / "cache"))
     assert main(["watch", "--map", str(map_path), "--log", str(bag), "--calibrate-from", str(bag),
                  "--json", str(tmp_path / "w.json")]) == 0

@@ -8,7 +8,6 @@ scans are a shared CARMEN log's, published as a lidar driver does.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from importlib.util import find_spec
@@ -25,12 +24,12 @@ from app.cli import DEMO_MAP  # noqa: E402
 from localizer import Settings, load_map, localize, prepare  # noqa: E402
 from localizer.cli import main  # noqa: E402
 from localizer.export import candidate_pose_yaml, covariance_6x6  # noqa: E402
-from localizer.geometry import quaternion_to_yaw, wrap_angle  # noqa: E402
+from localizer.geometry import quaternion_to_yaw  # noqa: E402
 from localizer.ros import RosConfig, RosLink  # noqa: E402
 from localizer.scans import read_scans  # noqa: E402
 from localizer.scans.pointcloud import CloudConfig  # noqa: E402
 from localizer.simulate import random_free_poses  # noqa: E402
-from tests.ros_fixtures import DEPOT, INTEL_LOG, FakeRobot, claim_domain, lidar_16  # noqa: E402
+from tests.ros_fixtures import DEPOT, INTEL_LOG, FakeRobot, assert_near, claim_domain, lidar_16  # noqa: E402
 from tests.wait import wait_until  # noqa: E402
 
 SCAN_INDEX = 15  # odd: not used to build the demo map
@@ -42,19 +41,6 @@ def intel():
         pytest.skip("shared data (../shared/data) is absent")
     scan = read_scans(INTEL_LOG)[SCAN_INDEX]
     return load_map(DEMO_MAP), scan
-
-
-@pytest.fixture
-def robot():
-    domain = claim_domain()
-    fake = FakeRobot(domain)
-    yield domain, fake
-    fake.close()
-
-
-def _near(pose, truth, metres: float = 0.25, degrees: float = 3.0) -> None:
-    assert math.hypot(pose[0] - truth[0], pose[1] - truth[1]) < metres, (pose, truth)
-    assert abs(wrap_angle(pose[2] - truth[2])) < math.radians(degrees), (pose, truth)
 
 
 def _publish_scans(fake: FakeRobot, scan, link: RosLink, n: int) -> None:
@@ -85,7 +71,7 @@ def test_map_and_scans_arrive_the_search_finds_the_pose_and_send_publishes_it(ro
         assert status.scan_age_s is not None and status.scan_age_s < 2.0 and status.scan_rate_hz is not None
         assert "/map" in dict(status.topics) and "fake_robot" in status.nodes and status.hints == ()
         hyps = localize(prepare(got), scans, Settings())
-        _near(hyps.best.pose, scan.reference_pose)
+        assert_near(hyps.best.pose, scan.reference_pose)
         time.sleep(0.3)
         assert fake.received == []  # nothing is published before Send
         result = link.send_pose(hyps.best)
@@ -143,7 +129,7 @@ def test_localize_ros_publishes_only_with_publish(robot, intel, capsys) -> None:
     err = capsys.readouterr().err
     assert "candidates" in err and "after the first scan arrived" in err and "1 subscriber(s) matched" in err
     msg = fake.received[0]
-    _near((msg.pose.pose.position.x, msg.pose.pose.position.y,
+    assert_near((msg.pose.pose.position.x, msg.pose.pose.position.y,
            quaternion_to_yaw(0.0, 0.0, msg.pose.pose.orientation.z, msg.pose.pose.orientation.w)),
           scan.reference_pose)
 
@@ -175,7 +161,7 @@ def test_live_pointcloud2_localizes(robot) -> None:
         scans, live = link.scans(1), link.map()
         assert scans and live is not None and link.status().scan_topic == "/points"
     hyps = localize(prepare(live), scans, Settings())
-    _near(hyps.best.pose, pose, 0.1, 2.0)
+    assert_near(hyps.best.pose, pose, 0.1, 2.0)
 
 
 def test_a_live_drive_with_odom_resolves_the_corridor(robot) -> None:

@@ -27,14 +27,14 @@ pytestmark = pytest.mark.skipif(
 
 from localizer.calibrate import calibrate_map  # noqa: E402
 from localizer.cli import main  # noqa: E402
-from localizer.geometry import quaternion_to_yaw, wrap_angle, yaw_to_quaternion  # noqa: E402
+from localizer.geometry import quaternion_to_yaw, yaw_to_quaternion  # noqa: E402
 from localizer.maps import load_map, save_map  # noqa: E402
 from localizer.prepared import prepare  # noqa: E402
 from localizer.ros import RosConfig, RosLink  # noqa: E402
 from localizer.ros.watch import DIAGNOSTICS_TOPIC, STATUS_TOPIC, WatchLink  # noqa: E402
 from localizer.scans import read_scans  # noqa: E402
 from localizer.watch import Watchdog  # noqa: E402
-from tests.ros_fixtures import FakeRobot, claim_domain, fill_scan  # noqa: E402
+from tests.ros_fixtures import FakeRobot, assert_near, claim_domain, fill_scan  # noqa: E402
 from tests.synth import room_map, write_carmen  # noqa: E402
 from tests.test_watch import POSES, _scan  # noqa: E402
 from tests.wait import wait_until  # noqa: E402
@@ -56,19 +56,6 @@ def room(tmp_path_factory):
     profile = calibrate_map(prepared, list(read_scans(mapping)), source="room log", n_scans=20, n_global=3)
     scans = [_scan(grid, p, 1000 + k, fov=math.pi) for k, p in enumerate(ROUTE)]
     return map_path, mapping, grid, prepared, profile, scans
-
-
-@pytest.fixture
-def robot():
-    domain = claim_domain()
-    fake = FakeRobot(domain)
-    yield domain, fake
-    fake.close()
-
-
-def _near(pose, truth, metres: float = 0.25, degrees: float = 3.0) -> None:
-    assert math.hypot(pose[0] - truth[0], pose[1] - truth[1]) < metres, (pose, truth)
-    assert abs(wrap_angle(pose[2] - truth[2])) < math.radians(degrees), (pose, truth)
 
 
 class Drive:
@@ -188,7 +175,7 @@ def test_a_lost_stack_is_caught_the_proposal_is_right_and_only_the_send_publishe
             view = watch.view()
             assert view.state == "lost" and view.statistic >= view.threshold
             assert drive.k > 40  # proposed after the jump
-            _near(view.proposal.pose, drive.truth_at(view.proposal.stamp))
+            assert_near(view.proposal.pose, drive.truth_at(view.proposal.stamp))
             assert view.proposal_now is not None
             if HAVE_DIAGNOSTICS:
                 def proposed() -> list:
@@ -210,7 +197,7 @@ def test_a_lost_stack_is_caught_the_proposal_is_right_and_only_the_send_publishe
             assert result.sent, result.text
             wait_until(lambda: len(fake.received) == 1, what="/initialpose at the fake AMCL")
             sent = _msg_pose(fake.received[0])
-            _near(sent, drive.pose(drive.k - 1)[0], 0.3, 3.0)  # carried forward: where the robot is now
+            assert_near(sent, drive.pose(drive.k - 1)[0], 0.3, 3.0)  # carried forward: where the robot is now
             assert fake.received[0].header.frame_id == "map"
             wait_until(lambda: watch.view().state == "tracking", timeout=60, what="tracking once the stack took it")
             assert len(fake.received) == 1 and watch.view().published == 1
