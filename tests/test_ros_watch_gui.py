@@ -30,8 +30,8 @@ from app.server import GloblocApp, start  # noqa: E402
 from localizer.calibrate_io import beside, write_profile  # noqa: E402
 from localizer.ros import RosConfig, RosLink  # noqa: E402
 from tests.gui_harness import ARGS, CHROMIUM, dismiss_webgl_notice, open_folder, sync_api  # noqa: E402
-from tests.ros_fixtures import FakeRobot, claim_domain  # noqa: E402
-from tests.test_ros_watch import Drive, _msg_pose, _near, room  # noqa: E402, F401 (room: the fixture)
+from tests.ros_fixtures import FakeRobot, assert_near, claim_domain  # noqa: E402
+from tests.test_ros_watch import Drive, _msg_pose, room  # noqa: E402, F401 (room: the fixture)
 from tests.wait import wait_until  # noqa: E402
 
 SHOT = Path(__file__).resolve().parent.parent / "docs" / "watch_panel.png"
@@ -78,7 +78,7 @@ def test_the_watch_folder_shows_the_proposal_and_the_click_sends_it(served, tmp_
         wait_until(lambda: send.is_enabled(), what="the Send button enabled")
         view = app.watch_link.view()
         assert view.proposal is not None
-        _near(view.proposal.pose, drive.truth_at(view.proposal.stamp))
+        assert_near(view.proposal.pose, drive.truth_at(view.proposal.stamp))
         page.get_by_text("Watch · lost-robot watchdog").first.evaluate("e => e.scrollIntoView({block: 'start'})")
         page.wait_for_timeout(500)  # a frame for the drawing (the screenshot only: nothing is checked on it)
         shot = tmp_path / SHOT.name
@@ -90,7 +90,7 @@ def test_the_watch_folder_shows_the_proposal_and_the_click_sends_it(served, tmp_
         send.click()
         wait_until(lambda: len(fake.received) == 1, what="/initialpose at the robot")
         page.get_by_text("1 subscriber(s) matched").first.wait_for(timeout=10000)
-        _near(_msg_pose(fake.received[0]), drive.pose(drive.k - 1)[0], 0.3, 3.0)  # where the robot is now
+        assert_near(_msg_pose(fake.received[0]), drive.pose(drive.k - 1)[0], 0.3, 3.0)  # where the robot is now
         page.get_by_text("✓ tracking").first.wait_for(timeout=60000)  # the stack took it
         page.get_by_text("Last proposal:").first.wait_for(timeout=5000)
         assert len(fake.received) == 1 and math.isfinite(app.watch_link.view().statistic)
