@@ -99,9 +99,11 @@ class Verdict:
         moved = tuple(first_scan + k for k in stack.moved_scans) if hyps.moved and stack is not None else ()
         best = hyps.candidates[0] if hyps.candidates else None
         profile = hyps.calibration.profile if hyps.calibration is not None else None
-        # the measures as the verdict read them: on a calibrated map, its own scans' glass not counted
-        misfit, through, inliers = (math.nan, math.nan, math.nan) if best is None else profile.fit(best) \
-            if profile is not None else (best.misfit, best.see_through, best.inlier_fraction)
+        # the measures as the verdict read them (a drive's: its last scan's): on a calibrated map,
+        # its own scans' glass not counted
+        fitted = hyps.judged or best
+        misfit, through, inliers = (math.nan, math.nan, math.nan) if fitted is None else profile.fit(fitted) \
+            if profile is not None else (fitted.misfit, fitted.see_through, fitted.inlier_fraction)
         return cls(
             ambiguity=ambiguity,
             consistency=tuple(r.text for r in hyps.consistency_reasons) if not hyps.consistent else (),

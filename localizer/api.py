@@ -178,7 +178,10 @@ def localize(
     t_cov = time.perf_counter() - t2
     h = settings.hypotheses
     why = verdicts.ambiguity_reasons(candidates, probs, result.flat, h, calibration.profile)
-    inconsistent = verdicts.consistency_reasons(candidates[0], h, calibration.profile) if candidates else []
+    own = chosen.judged_scans()
+    judged = measure_at(prepared, own, candidates[0].pose, settings, T_base_lidar=T_base_lidar) \
+        if own is not None and candidates else None
+    inconsistent = verdicts.consistency_reasons(judged or candidates[0], h, calibration.profile) if candidates else []
     timing = {"edt_s": t_edt, "stack_s": t_stack, **result.timing, "covariance_s": t_cov,
               "total_s": time.perf_counter() - t0}
     if progress is not None:
@@ -187,7 +190,7 @@ def localize(
         candidates, bool(why), " ".join(r.text for r in why), timing, result.stats, len(result.points),
         ambiguity_reasons=tuple(why), consistent=not inconsistent, consistency_reasons=tuple(inconsistent),
         moved=chosen.moved, stack=chosen.stack, certified=result.certified, motion=chosen.motion,
-        calibration=calibration,
+        calibration=calibration, judged=judged,
     )
 
 

@@ -116,6 +116,8 @@ class Hypotheses:
     certified : whether the search proved that #1 has the least ranked cost over the whole
         map (the branch and bound's pool covered it); not a verdict: a search that cannot
         prove it is still usually right, and the grid method never proves it.
+    judged : the fit the consistency verdict reads when it is not #1's own: for a drive, its
+        last scan alone, measured at #1 (`localizer.scanset.DriveSet.judged_scans`).
     """
 
     candidates: list[Candidate]
@@ -132,6 +134,7 @@ class Hypotheses:
     certified: bool = False
     motion: Drive | None = None
     calibration: Calibration | None = None
+    judged: Candidate | None = None
 
     @property
     def consistency_note(self) -> str:
@@ -166,6 +169,7 @@ class Hypotheses:
             "motion": None if self.motion is None else self.motion.to_dict(),
             "certified": self.certified,
             "calibration": None if self.calibration is None else self.calibration.to_dict(),
+            "consistency_judged_on": "the drive's last scan at #1" if self.judged is not None else "#1",
         }
 
 

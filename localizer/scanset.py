@@ -63,6 +63,9 @@ class ScanSet(Protocol):
         A set that was searched again answers ``False`` or raises (it never asks a third time).
         """
 
+    def judged_scans(self) -> tuple[LaserScan, ...] | None:
+        """The scans whose fit at the answer the consistency verdict reads, when not all of them."""
+
 
 @dataclass(frozen=True)
 class StationarySet:
@@ -108,6 +111,10 @@ class StationarySet:
         """Nothing to check at the answer: the stack check ran before the search."""
         return self, False
 
+    def judged_scans(self) -> None:
+        """All of them: a stack is scans at one pose, as the map's own scans were measured."""
+        return None
+
 
 @dataclass(frozen=True)
 class DriveSet:
@@ -144,6 +151,14 @@ class DriveSet:
     def points(self, settings: Settings) -> ScanPoints:
         """Every scan's endpoints, each scan placed at its pose in the last scan's base frame."""
         return scan_points(self.drive.scans, settings.model, self.T_base_lidar, self.drive.poses)
+
+    def judged_scans(self) -> tuple[LaserScan, ...]:
+        """The last scan alone, whose base the answer places: the map's profile learned single
+        scans at their true poses, and the drive's other scans add the odometry's registration
+        error, which it never saw (right drives would read as fitting loosely). Whether the
+        drive itself fits is the check's (`check`).
+        """
+        return (self.drive.scans[-1],)
 
     def check(self, prepared: PreparedMap, result: SearchResult, settings: Settings) -> tuple[DriveSet, bool]:
         """The drive against the map at the answer (`check_at`): odometry that drifted beyond

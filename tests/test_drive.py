@@ -247,3 +247,31 @@ def test_the_drive_bench_row_and_table() -> None:
     assert row["drift_refused"] == 1 and row["drift_confidently_wrong"] == 1
     assert row["ratio"] == pytest.approx(0.625 / 0.5)
     assert "| test | 2 | 100.0% | 100.0% | 50.0% | 1 → 1 |" in format_drive_table([row])
+
+
+def _garbled(scan: LaserScan, rng: np.random.Generator, share: float = 0.4) -> LaserScan:
+    ranges = scan.ranges.copy()
+    hit = rng.random(len(ranges)) < share
+    ranges[hit] = rng.uniform(0.3, LIDAR.range_max, hit.sum())
+    return dataclasses.replace(scan, ranges=ranges)
+
+
+def test_a_drive_is_judged_consistent_by_its_last_scan_at_the_answer(corridor) -> None:
+    """The map's profile (and the global rule) judge single scans at their pose; a drive's
+    other scans add its registration error, so the verdict reads the last scan alone, at #1:
+    garbled early scans do not make a right drive inconsistent, a garbled last scan does."""
+    grid, prepared = corridor
+    rng = np.random.default_rng(3)
+    clean = drive_scans(grid, 2.0, 10.0)
+    early = [_garbled(s, rng) if k < 12 else s for k, s in enumerate(clean)]
+    hyps = localize(prepared, early)
+    assert hyps.motion is not None and close(hyps.best.pose, clean[-1].reference_pose)
+    assert hyps.judged is not None and hyps.judged.inlier_fraction > hyps.best.inlier_fraction
+    assert hyps.consistent, hyps.consistency_note
+    assert hyps.to_dict()["consistency_judged_on"] == "the drive's last scan at #1"
+    late = [*clean[:-1], _garbled(clean[-1], rng, 0.5)]
+    worse = localize(prepared, late)
+    assert worse.judged is not None and worse.judged.inlier_fraction < 0.6 < worse.best.inlier_fraction
+    assert not worse.consistent and "few_inliers" in {r.code for r in worse.consistency_reasons}
+    still = localize(prepared, clean[-1:])
+    assert still.judged is None and still.to_dict()["consistency_judged_on"] == "#1"
