@@ -104,7 +104,8 @@ def _print_human(hyps: Hypotheses, rule: HypothesisConfig, first_number: int = 1
         sx, sy, st = (f"{sig[0]:.3f}", f"{sig[1]:.3f}", f"{math.degrees(sig[2]):.2f}") if sig else ("-",) * 3
         out(
             f"{k:>2} {c.pose[0]:9.3f} {c.pose[1]:9.3f} {math.degrees(c.pose[2]):7.2f} "
-            f"{sx:>7} {sy:>7} {st:>6} {c.probability:6.3f} {c.inlier_fraction:5.2f} {fit_word(c, rule, profile):>5}"
+            f"{sx:>7} {sy:>7} {st:>6} {c.probability:6.3f} {c.inlier_fraction:5.2f} "
+            f"{fit_word(hyps.judged if k == 1 and hyps.judged is not None else c, rule, profile):>5}"
         )
     out(TABLE_LEGEND)
     for reason in hyps.ambiguity_reasons:

@@ -188,6 +188,7 @@ class Watchdog:
         self._last_proposal = -math.inf
         self._last_search = -math.inf
         self._onset = math.inf  # the first scored scan of the statistic's current climb from 0
+        self._now: tuple[Pose, Pose | None] = ((0.0, 0.0, 0.0), None)  # the last scored scan's stack and odometry
         self._recent: deque[_Kept] = deque(maxlen=200)
         self.settings = self.settings.with_profile(self.profile)
 
@@ -197,11 +198,12 @@ class Watchdog:
         return self.config.doubtful_share * self.limits.threshold
 
     def step(self, scan: LaserScan, stack_pose: Pose, odom_pose: Pose | None, stamp: float, *,
-             search: bool = True) -> WatchStep:
+             search: bool = True, in_flight: bool = False) -> WatchStep:
         """Take one scan with the stack's pose and odometry at ``stamp`` [s]; say the state.
 
         When a search is due (`request`), ``search=True`` runs it here; ``search=False``
-        returns it in `WatchStep.request` for the caller to run (`search`, `resolve`).
+        returns it in `WatchStep.request` for the caller to run (`search`, `resolve`);
+        ``in_flight``: the caller's search is still running, so none is asked for.
         """
         from .api import measure_at
 
@@ -210,7 +212,8 @@ class Watchdog:
         scan = replace(scan, odom_pose=odom_pose, stamp=stamp)
         if stamp < self._last_scored:  # a clock that went back (a replay restarted): start over in time
             self._last_scored = self._last_proposal = self._last_search = -math.inf
-            self._onset = math.inf
+            self._recent.clear()  # scans of the old timeline are no drive with this one
+            self._onset = stamp if self.statistic > 0.0 else math.inf
         keep_s = max(self.config.recover_s, 1.0)
         self._recent.append(_Kept(scan, stamp))
         while len(self._recent) > self.config.recover_min_scans and stamp - self._recent[0].stamp > keep_s:
@@ -219,6 +222,7 @@ class Watchdog:
             return WatchStep(stamp, self.state, "not scored (rate bound)", False, math.nan, self.statistic,
                              stack_pose)
         self._last_scored = stamp
+        self._now = (stack_pose, odom_pose)
         try:
             cand = measure_at(self.prepared, [scan], stack_pose, self.settings,
                               T_base_lidar=self.T_base_lidar or scan.T_base_lidar)
@@ -242,7 +246,8 @@ class Watchdog:
             self.state = "doubtful" if self.statistic >= self.doubtful_level else "tracking"
         out = WatchStep(stamp, self.state, reason, True, ev.total, self.statistic, stack_pose, ev.refined,
                         ev.fit, ev.moved_m)
-        request, why = self.request(stack_pose, stamp, odom_pose)
+        request, why = (None, "a search is running") if in_flight and self.state != "tracking" \
+            else self.request(stack_pose, stamp, odom_pose)
         if request is None:
             return replace(out, reason=f"{reason}; {why}" if why else reason)
         if not search:
@@ -279,7 +284,7 @@ class Watchdog:
             scans = [k.scan for k in self._recent][-self.config.recover_min_scans:]
         self._last_search = stamp
         why = "checking the doubt by a global search" if self.state == "doubtful" else "searching where the robot is"
-        return SearchRequest(tuple(scans), stack_pose, stamp, odom_pose, why), why
+        return SearchRequest(tuple(scans), stack_pose, stamp, odom_pose, why, self.statistic), why
 
     def search(self, request: SearchRequest) -> Hypotheses | LocalizerError:
         """The global search of ``request`` (no state touched: safe in a worker thread)."""
@@ -294,6 +299,11 @@ class Watchdog:
     def resolve(self, request: SearchRequest, answer: Hypotheses | LocalizerError) -> tuple[Proposal | None, str]:
         """Take a search's answer: propose a trusted one distinct from the stack's pose (and call
         the pose ``lost``), clear the doubt when it confirms the stack's pose; say what happened.
+
+        A live node resolves a search after later scans were scored: a confirmation takes back
+        only the evidence that the search covered (``request.statistic``), and a proposal is
+        judged against the stack's pose now (its own, carried to now by the odometry), none
+        when the stack's pose fits again since the search began.
         """
         n = len(request.scans)
         if isinstance(answer, LocalizerError):
@@ -304,8 +314,19 @@ class Watchdog:
         if not answer.trusted:
             return None, f"the search's answer is not trusted ({_why(answer)}): no proposal"
         if not self.config.distinct(best, request.stack_pose):
-            self.statistic, self.state, self._onset = 0.0, "tracking", math.inf
+            self.statistic = max(self.statistic - request.statistic, 0.0)
+            if self.statistic < self.doubtful_level:
+                self.state = "tracking"
+            if self.statistic <= 0.0:
+                self._onset = math.inf
             return None, f"the search over the last {n} scans confirms the stack's pose"
+        later = self._last_scored > request.stamp
+        stack_now, odom_now = self._now if later else (request.stack_pose, request.odom_pose)
+        if later and self.state == "tracking":
+            return None, "the stack's pose fits again since the search began: no proposal"
+        carried = Proposal(best, request.stamp, n, answer.best.probability, "", request.odom_pose).carried_to(odom_now)
+        if later and not self.config.distinct(carried, stack_now):
+            return None, "the stack's pose came to the search's answer meanwhile: no proposal"
         if request.stamp - self._last_proposal < self.config.hold_off_s:
             return None, f"held off ({self.config.hold_off_s:g} s after the last proposal)"
         self._last_proposal = request.stamp

@@ -123,6 +123,9 @@ def cmd_watch(args: argparse.Namespace) -> int:
         for flag, given in (("--auto-recover", args.auto_recover), ("--duration", args.duration is not None)):
             if given:
                 raise ConfigError(f"{flag} is for a live robot: add --ros (a replay never publishes)")
+    elif args.json is not None:
+        raise ConfigError("--json is for a replay (--log); a live watch publishes its state on /globloc/watch and "
+                          "/diagnostics")
     if args.duration is not None and not (math.isfinite(args.duration) and 0.0 < args.duration <= 1e7):
         raise ConfigError(f"--duration must be in (0, 1e7] s, got {args.duration}")
     config = WatchConfig() if args.rate is None else WatchConfig(rate_hz=args.rate)

@@ -54,6 +54,7 @@ class SearchRequest:
     stamp: float
     odom_pose: Pose | None
     why: str
+    statistic: float = 0.0
 
 
 @dataclass(frozen=True)

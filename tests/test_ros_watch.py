@@ -267,6 +267,7 @@ def test_watch_ros_refuses_bad_flags_in_one_line(room, capsys, tmp_path) -> None
         (["watch", "--map", str(map_path), "--log", str(mapping), "--auto-recover"], "add --ros"),
         (["watch", "--ros", "--map", str(map_path), "--calibrate-from", str(mapping), "--no-cache",
           "--duration", "nan"], "--duration"),
+        (["watch", "--ros", "--map", str(map_path), "--json", str(tmp_path / "w.json")], "--json is for a replay"),
     ):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip()
@@ -304,6 +305,10 @@ def test_tf_map_to_odom_is_the_stack_pose_where_it_arrives_and_says_so(room) -> 
             watch._on_tf(_tf("map", "odom", (math.nan, 2.0, 0.0)))
             note = watch.view().note
             assert "not finite" in note and "\n" not in note and note.startswith("/tf")
+            both = _tf("map", "odom", (math.nan, 2.0, 0.0))
+            both.transforms += _tf("map", "odom", (4.0, 2.0, 0.0)).transforms  # one bad transform, then a good one
+            watch._on_tf(both)
+            assert watch.stack_pose_at(5.0, (0.0, 0.0, 0.0)) == pytest.approx((4.0, 2.0, 0.0))
         finally:
             watch.close()
 

@@ -168,6 +168,43 @@ def test_a_search_can_run_outside_step_and_its_proposal_is_carried_forward(room)
     assert proposal.carried_to(None) == proposal.pose
 
 
+def test_a_search_resolved_after_later_scans_judges_them_too(room):
+    """Live, scans are scored while a search runs: a confirmation takes back only the evidence
+    it covered, and no proposal is made once the stack's pose fits again meanwhile."""
+    grid, prepared, profile = room
+    lost_from = 4
+    dog = Watchdog(prepared, profile)
+    request = None
+    for k, pose in enumerate(PATH[:lost_from + 4]):
+        stack = pose if k < lost_from else (pose[0] + 3.0, pose[1] - 1.0, pose[2] + 1.5)
+        step = dog.step(_scan(grid, pose, 800 + k), stack, pose, float(k), search=False, in_flight=request is not None)
+        request = request or step.request
+    assert request is not None and dog.statistic > request.statistic
+    # the stack is set right before the answer arrives: several right scans bring the pose back to tracking
+    for k in range(lost_from + 4, lost_from + 14):
+        dog.step(_scan(grid, PATH[k], 800 + k), PATH[k], PATH[k], float(k), search=False, in_flight=True)
+    assert dog.state == "tracking"
+    proposal, what = dog.resolve(request, dog.search(request))
+    assert proposal is None and "fits again" in what and dog.state == "tracking"
+    # a confirmation of an early doubt takes back only what the search covered
+    dog2 = Watchdog(prepared, profile)
+    dog2.statistic, dog2.state = 5.0, "doubtful"
+    early = dataclasses.replace(request, stack_pose=PATH[lost_from], statistic=3.0, stamp=0.0)
+    dog2._last_scored = 10.0
+    confirm = dog2.search(early)
+    assert confirm.trusted
+    assert dog2.resolve(early, confirm)[0] is None and dog2.statistic == pytest.approx(2.0)
+
+
+def test_a_clock_that_goes_back_starts_the_window_over(room):
+    grid, prepared, profile = room
+    dog = Watchdog(prepared, profile)
+    for k, pose in enumerate(PATH[:6]):
+        dog.step(_scan(grid, pose, 900 + k), pose, pose, 100.0 + k)
+    dog.step(_scan(grid, PATH[0], 950), PATH[0], PATH[0], 0.0)
+    assert [k.stamp for k in dog._recent] == [0.0]
+
+
 def test_the_thresholds_state_the_false_alarm_rate_asked_for(room):
     _, _, profile = room
     lim = thresholds(profile, WatchConfig(false_alarms_per_hour=0.05))

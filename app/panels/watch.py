@@ -112,8 +112,9 @@ class WatchPanel:
         text = view_markdown(v, self.topic)
         if self.md_state.content != text:
             self.md_state.content = text
-        if v.proposal is not None and self.btn_send.disabled:
-            self.btn_send.disabled = False
+        sendable = v.proposal is not None and v.state != "tracking"  # tracking: the stack's pose fits again
+        if self.btn_send.disabled == sendable:
+            self.btn_send.disabled = not sendable
         if v.proposal is not None and v.proposal is not self._drawn:
             self._draw(v)
 

@@ -158,25 +158,27 @@ class WatchLink:
     def _on_tf(self, msg: Any) -> None:
         """``map`` → ``odom`` and ``map`` → base links of a ``tf2_msgs/TFMessage``; the others are not ours."""
         where = "/tf"
-        try:
-            for tf in getattr(msg, "transforms", ()):
+        for tf in getattr(msg, "transforms", ()):  # one bad transform does not cost the others
+            try:
                 parent, child = _frame(tf.header.frame_id), _frame(tf.child_frame_id)
                 if parent != "map" or (child != "odom" and child not in _BASE_FRAMES):
                     continue
                 pose = _planar(tf.transform.translation, tf.transform.rotation, where, f"transform map -> {child}")
                 stamp = stamp_seconds(tf, where)
+            except LocalizerError as err:
                 with self._lock:
-                    if child == "odom":
-                        self._map_odom = (stamp, pose)
-                    else:
-                        self._stack = (stamp, pose, f"TF map -> {child}")
-                    self._stack_note = ""
-        except LocalizerError as err:
+                    self._stack_note = format_error(err)
+                continue
+            except AttributeError:
+                with self._lock:
+                    self._stack_note = f"{where}: a transform without the fields of geometry_msgs/TransformStamped"
+                continue
             with self._lock:
-                self._stack_note = format_error(err)
-        except AttributeError:
-            with self._lock:
-                self._stack_note = f"{where}: a transform without the fields of geometry_msgs/TransformStamped"
+                if child == "odom":
+                    self._map_odom = (stamp, pose)
+                else:
+                    self._stack = (stamp, pose, f"TF map -> {child}")
+                self._stack_note = ""
 
     # ------------------------------------------------------------------ watch thread
     def _run(self) -> None:
@@ -231,7 +233,15 @@ class WatchLink:
         if received == self._received and not self._seen:
             return False  # nothing new: completing the kept scans again costs milliseconds
         self._received = received
-        for scan in self.link.scans(POLL_SCANS):
+        scans = self.link.scans(POLL_SCANS)
+        if scans and scans[-1].stamp < self._last_stamp:
+            # the newest scan is older than the last one watched: the clock went back (a bag
+            # replayed again, a simulation reset); watch the scans since the jump, on the new time
+            scans = scans[max((k for k in range(1, len(scans)) if scans[k].stamp < scans[k - 1].stamp), default=0):]
+            self._last_stamp = -math.inf
+            self._seen.clear()
+            self._log("the scans' clock went back (a bag replayed, a simulation reset): watching on the new time")
+        for scan in scans:
             if scan.stamp <= self._last_stamp:
                 continue
             first = self._seen.setdefault(scan.stamp, now)
@@ -253,7 +263,8 @@ class WatchLink:
         before, alone = self.dog.state, self._search is None
         cpu = time.process_time()  # the process's: Numba's kernels run in threads of their own
         try:
-            step = self.dog.step(scan, stack, scan.odom_pose, scan.stamp, search=False)
+            step = self.dog.step(scan, stack, scan.odom_pose, scan.stamp, search=False,
+                                 in_flight=self._search is not None)
         except LocalizerError as err:
             with self._lock:
                 self._note = format_error(err)
@@ -375,6 +386,9 @@ class WatchLink:
             since = time.monotonic() - self._last_publish
         if proposal is None:
             return PublishResult(False, 0, "No proposal to send: the watchdog has not proposed a pose.")
+        if self.dog.state == "tracking":
+            return PublishResult(False, 0, "Not published: the stack's pose fits the map again since the proposal "
+                                           "(someone set it, or it recovered); nothing to correct.")
         if auto and since < self.dog.config.hold_off_s:
             return PublishResult(False, 0, f"Not published: held off ({self.dog.config.hold_off_s:g} s after the "
                                            "last publish).")
