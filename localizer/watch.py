@@ -53,7 +53,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._validate import check_positive, check_range
+from ._validate import check_int_range, check_positive, check_range
 from .errors import ConfigError, LocalizerError
 from .geometry import Pose, wrap_angle
 from .profile import MapProfile, hit_inliers
@@ -116,8 +116,7 @@ class WatchConfig:
         check_range("watch_doubtful_share", self.doubtful_share, 0.0, 1.0, low_open=True)
         check_range("watch_hold_off_s", self.hold_off_s, 0.0, 1e6)
         check_range("watch_retry_s", self.retry_s, 0.0, 1e6)
-        if not 1 <= self.recover_min_scans <= 100:
-            raise ConfigError(f"watch_recover_min_scans must be 1..100, got {self.recover_min_scans}")
+        check_int_range("watch_recover_min_scans", self.recover_min_scans, 1, 100)
         if self.cap <= self.drift:
             raise ConfigError(f"watch_cap ({self.cap:g}) must exceed watch_drift ({self.drift:g})")
 
@@ -235,15 +234,8 @@ class Watchdog:
         # one scan adds at most h − k: lost takes two scans at least (or a trusted answer elsewhere)
         gain = min(ev.total, self.config.cap, lim.threshold)
         self.statistic = min(max(self.statistic + gain - lim.drift, 0.0), 2.0 * lim.threshold)
-        if self.statistic <= 0.0:
-            self._onset = math.inf
+        self._settle()
         reason = self._reason(ev)
-        if self.state == "lost" and self.statistic < self.doubtful_level:
-            self.state = "tracking"  # the stack's pose fits again (someone set it)
-        elif self.statistic >= lim.threshold:
-            self.state = "lost"
-        elif self.state != "lost":
-            self.state = "doubtful" if self.statistic >= self.doubtful_level else "tracking"
         out = WatchStep(stamp, self.state, reason, True, ev.total, self.statistic, stack_pose, ev.refined,
                         ev.fit, ev.moved_m)
         request, why = (None, "a search is running") if in_flight and self.state != "tracking" \
@@ -255,6 +247,19 @@ class Watchdog:
         proposal, what = self.resolve(request, self.search(request))
         return replace(out, state=self.state, statistic=self.statistic, reason=f"{reason}; {what}",
                        proposal=proposal, searched=True)
+
+    def _settle(self) -> None:
+        """The state the statistic says: ``lost`` at h, and it holds until the statistic falls
+        under the doubtful level (the stack's pose fits again: someone set it).
+        """
+        if self.statistic <= 0.0:
+            self._onset = math.inf
+        if self.state == "lost" and self.statistic < self.doubtful_level:
+            self.state = "tracking"
+        elif self.statistic >= self.limits.threshold:
+            self.state = "lost"
+        elif self.state != "lost":
+            self.state = "doubtful" if self.statistic >= self.doubtful_level else "tracking"
 
     def _reason(self, ev: Evidence) -> str:
         fit = f"fit {ev.fit:.1f} spreads beyond the map's own scans" if self.profile is not None \
@@ -315,28 +320,23 @@ class Watchdog:
             return None, f"the search's answer is not trusted ({_why(answer)}): no proposal"
         if not self.config.distinct(best, request.stack_pose):
             self.statistic = max(self.statistic - request.statistic, 0.0)
-            if self.statistic < self.doubtful_level:
-                self.state = "tracking"
-            if self.statistic <= 0.0:
-                self._onset = math.inf
+            self._settle()
             return None, f"the search over the last {n} scans confirms the stack's pose"
-        later = self._last_scored > request.stamp
-        stack_now, odom_now = self._now if later else (request.stack_pose, request.odom_pose)
-        if later and self.state == "tracking":
-            return None, "the stack's pose fits again since the search began: no proposal"
-        carried = Proposal(best, request.stamp, n, answer.best.probability, "", request.odom_pose).carried_to(odom_now)
-        if later and not self.config.distinct(carried, stack_now):
-            return None, "the stack's pose came to the search's answer meanwhile: no proposal"
+        away = math.hypot(best[0] - request.stack_pose[0], best[1] - request.stack_pose[1])
+        proposal = Proposal(best, request.stamp, n, answer.best.probability,
+                            f"a trusted answer over {n} scans, {away:.1f} m from the stack's pose", request.odom_pose)
+        if self._last_scored > request.stamp:  # scans were scored while the search ran: judge it against now
+            if self.state == "tracking":
+                return None, "the stack's pose fits again since the search began: no proposal"
+            stack_now, odom_now = self._now
+            if not self.config.distinct(proposal.carried_to(odom_now), stack_now):
+                return None, "the stack's pose came to the search's answer meanwhile: no proposal"
         if request.stamp - self._last_proposal < self.config.hold_off_s:
             return None, f"held off ({self.config.hold_off_s:g} s after the last proposal)"
         self._last_proposal = request.stamp
         self.state = "lost"
         self.statistic = max(self.statistic, self.limits.threshold)
-        away = math.hypot(best[0] - request.stack_pose[0], best[1] - request.stack_pose[1])
-        return (Proposal(best, request.stamp, n, answer.best.probability,
-                         f"a trusted answer over {n} scans, {away:.1f} m from the stack's pose",
-                         request.odom_pose),
-                "proposed a pose")
+        return proposal, "proposed a pose"
 
 
 def times_lost(steps: Sequence[WatchStep]) -> int:
