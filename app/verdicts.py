@@ -97,11 +97,10 @@ class Verdict:
             ambiguity = (hyps.ambiguity_note,) if hyps.ambiguity_note else ("several poses fit",)
         stack = hyps.stack
         moved = tuple(first_scan + k for k in stack.moved_scans) if hyps.moved and stack is not None else ()
-        best = hyps.candidates[0] if hyps.candidates else None
         profile = hyps.calibration.profile if hyps.calibration is not None else None
         # the measures as the verdict read them (a drive's: its last scan's): on a calibrated map,
         # its own scans' glass not counted
-        fitted = hyps.judged or best
+        fitted = hyps.verdict_fit if hyps.candidates else None
         misfit, through, inliers = (math.nan, math.nan, math.nan) if fitted is None else profile.fit(fitted) \
             if profile is not None else (fitted.misfit, fitted.see_through, fitted.inlier_fraction)
         return cls(

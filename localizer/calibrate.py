@@ -315,7 +315,7 @@ def rescore(hyps: Hypotheses, profile: MapProfile | None, settings: Settings | N
     flat = any(r.code == "flat" for r in hyps.ambiguity_reasons)
     h = settings.hypotheses
     why = verdicts.ambiguity_reasons(candidates, probs, flat, h, profile)
-    inconsistent = verdicts.consistency_reasons(hyps.judged or candidates[0], h, profile)
+    inconsistent = verdicts.consistency_reasons(hyps.verdict_fit, h, profile)
     return dataclasses.replace(
         hyps, candidates=candidates, ambiguous=bool(why), ambiguity_note=" ".join(r.text for r in why),
         ambiguity_reasons=tuple(why), consistent=not inconsistent, consistency_reasons=tuple(inconsistent),

@@ -105,7 +105,7 @@ def _print_human(hyps: Hypotheses, rule: HypothesisConfig, first_number: int = 1
         out(
             f"{k:>2} {c.pose[0]:9.3f} {c.pose[1]:9.3f} {math.degrees(c.pose[2]):7.2f} "
             f"{sx:>7} {sy:>7} {st:>6} {c.probability:6.3f} {c.inlier_fraction:5.2f} "
-            f"{fit_word(hyps.judged if k == 1 and hyps.judged is not None else c, rule, profile):>5}"
+            f"{fit_word(hyps.verdict_fit if k == 1 else c, rule, profile):>5}"
         )
     out(TABLE_LEGEND)
     for reason in hyps.ambiguity_reasons:

@@ -137,6 +137,11 @@ class Hypotheses:
     judged: Candidate | None = None
 
     @property
+    def verdict_fit(self) -> Candidate:
+        """The fit the consistency verdict reads: `judged` (a drive's last scan at #1), else #1."""
+        return self.judged if self.judged is not None else self.candidates[0]
+
+    @property
     def consistency_note(self) -> str:
         """Why the best pose does not explain the scan, in words ("" when it does)."""
         return " ".join(r.text for r in self.consistency_reasons)

@@ -197,8 +197,8 @@ class CandidatesPanel:
         rule = self._settings().hypotheses
         profile = state.verdict.profile if state.verdict is not None else None  # as the CLI's table
         rows = ["| | x | y | yaw° | σx | σy | σyaw° | p | fit |", "|" + "---|" * 9]
-        judged = state.result.judged if state.result is not None else None  # a drive's #1: as its verdict reads it
-        words = [verdicts.fit_word(judged if k == 0 and judged is not None else c, rule, profile)
+        result = state.result  # a drive's #1: its fit as its verdict reads it
+        words = [verdicts.fit_word(result.verdict_fit if k == 0 and result is not None else c, rule, profile)
                  for k, c in enumerate(state.candidates)]
         for k, (c, word) in enumerate(zip(state.candidates, words, strict=True)):
             sig = c.sigmas or (float("nan"),) * 3
