@@ -17,10 +17,10 @@ import importlib
 KERNEL_MODULES = ("common", "cost", "pyramid", "bnb", "ray", "edt")
 #: Seconds to load every kernel from the cache, and to compile them all (measured on the
 #: 2-core development machine: a cold compile of `localizer.warm_up`, empty NUMBA_CACHE_DIR,
-#: took 36 s wall, 35 CPU-s, after the bnb kernels were split; a quarter more for the
-#: server and page beside it).
+#: took 16 s wall once the kernels ran on plain threads (`kernels.threads`); a quarter more
+#: for the server and page beside it).
 LOAD_S = 2.0
-COMPILE_S = 45.0
+COMPILE_S = 20.0
 
 
 def _dispatchers() -> list[object]:

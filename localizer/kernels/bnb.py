@@ -56,14 +56,14 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .common import _bilinear, _rho
+from .threads import share, split
 
 
 class BnbProblem(NamedTuple):
-    """Everything one branch and bound reads, as one flat bundle (Numba's ``prange`` cannot
-    pass nested tuples into its threads).
+    """Everything one branch and bound reads, as one flat bundle (one argument for Numba).
 
     The padded field (`localizer.field.DistanceField`): ``dist``, ``pad``, ``n_rows``,
     ``n_cols`` (of the unpadded map), ``outside``. The pyramid (`localizer.pyramid.Pyramid`):
@@ -103,17 +103,23 @@ class BnbProblem(NamedTuple):
     root_u: np.ndarray
 
 
-@njit(cache=True, parallel=True)
-def _heading_tables(px, py, res, dtheta, toff, lo_r, lo_c, span, fr, fc):  # type: ignore[no-untyped-def]
+def _heading_tables(px: np.ndarray, py: np.ndarray, res: float, dtheta: float, toff: np.ndarray, lo_r: np.ndarray,
+                    lo_c: np.ndarray, span: np.ndarray, fr: np.ndarray, fc: np.ndarray) -> None:
     """Fill the heading tables of every heading node (see the module notes).
 
     ``toff`` (J + 2,) gives the first row of each level j and the total row count;
     ``lo_r``, ``lo_c``, ``span`` are (rows, N) int32; ``fr``, ``fc`` (T, N) float64.
-    Parallel over rows, each row written by one thread.
+    Shared over rows between threads, each row written by one.
     """
+    split(_heading_rows, int(toff[-1]), px, py, float(res), float(dtheta), toff, lo_r, lo_c, span, fr, fc)
+
+
+@share
+def _heading_rows(start, stride, px, py, res, dtheta, toff, lo_r, lo_c, span, fr, fc):  # type: ignore[no-untyped-def]
+    """The rows ``start, start + stride, ...`` of `_heading_tables`."""
     n = px.shape[0]
     n_lvl = toff.shape[0] - 1
-    for row in prange(toff[n_lvl]):
+    for row in range(start, toff[n_lvl], stride):
         j = 0
         while j + 1 < n_lvl and row >= toff[j + 1]:
             j += 1
@@ -140,7 +146,7 @@ def _heading_tables(px, py, res, dtheta, toff, lo_r, lo_c, span, fr, fc):  # typ
                 fc[u, i] = gc - c_lo
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _joint_bound(prob, k, r0, c0, lo_r, lo_c, span, tau):  # type: ignore[no-untyped-def]
     """Lower bound of J over a node from its heading-table row; stops at ``tau``.
 
@@ -198,7 +204,7 @@ def _joint_bound(prob, k, r0, c0, lo_r, lo_c, span, tau):  # type: ignore[no-unt
     return total, reads
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _leaf_cost(prob, r, c, dr, dc, fr, fc, tau):  # type: ignore[no-untyped-def]
     """J at the centre of map cell (r, c) by bilinear sampling, stopping at ``tau``.
 
@@ -262,7 +268,7 @@ def _has_free(prob, level, r0, c0):  # type: ignore[no-untyped-def]
     return prob.free[prob.foff[level] + br * prob.fw[level] + bc] != 0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _children(prob, k, j, r0, c0, u, ck, cj, cr, cc, cu):  # type: ignore[no-untyped-def]
     """Write the children of a node that hold allowed cells; returns their count."""
     nk = k - 1 if k > 0 else 0
@@ -291,7 +297,7 @@ def _children(prob, k, j, r0, c0, u, ck, cj, cr, cc, cu):  # type: ignore[no-unt
 @njit(cache=True)
 def _dive(prob, m, q_m, n, bounds, leaves, reads):  # type: ignore[no-untyped-def]
     """The greedy dive from root ``m`` into row ``q_m`` of the outputs of `_bnb_dives` (its
-    parallel loop's body, compiled once on its own, as `_bnb_chunk`).
+    share kernel's body, compiled once on its own).
     """
     b, nl, _ = _node_bound(prob, prob.depth, prob.top_j, prob.root_r[m], prob.root_c[m], prob.root_u[m], np.inf)
     bounds[q_m] = b
@@ -324,26 +330,31 @@ def _dive(prob, m, q_m, n, bounds, leaves, reads):  # type: ignore[no-untyped-de
     reads[q_m] = count
 
 
-@njit(cache=True, parallel=True)
-def _bnb_dives(prob, picks):  # type: ignore[no-untyped-def]
+def _bnb_dives(prob: BnbProblem, picks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Bounds of the roots ``picks``, and a greedy dive from each of them.
 
     A dive descends into the child of lowest bound down to a leaf. Returns ``(bounds,
     leaves, reads)`` per pick: ``leaves[q] = (cost, r, c, t)`` of the dive's leaf (cost
-    inf if it found none) and the pooled reads plus point samples. Parallel over picks;
-    each thread writes its own rows.
+    inf if it found none) and the pooled reads plus point samples. Shared over picks
+    between threads; each pick writes its own rows.
     """
     n_m = picks.shape[0]
     bounds = np.empty(n_m)
     leaves = np.full((n_m, 4), np.inf)
     reads = np.zeros(n_m, np.int64)
-    n = prob.w2.shape[0]
-    for q_m in prange(n_m):
-        _dive(prob, picks[q_m], q_m, n, bounds, leaves, reads)
+    split(_dive_share, n_m, prob, picks, bounds, leaves, reads, shares=8 * n_m)
     return bounds, leaves, reads
 
 
-@njit(cache=True, inline="always")
+@share
+def _dive_share(start, stride, prob, picks, bounds, leaves, reads):  # type: ignore[no-untyped-def]
+    """The dives ``start, start + stride, ...`` of `_bnb_dives`."""
+    n = prob.w2.shape[0]
+    for q_m in range(start, picks.shape[0], stride):
+        _dive(prob, picks[q_m], q_m, n, bounds, leaves, reads)
+
+
+@njit(cache=True)
 def _topk_insert(cost, r, c, t, kc, kr, kk, kt, n, k_max, rad2, yaw_steps, n_t):  # type: ignore[no-untyped-def]
     """Insert leaf (r, c, t) of ``cost`` into a list of mutually distinct leaves.
 
@@ -391,13 +402,10 @@ def _topk_insert(cost, r, c, t, kc, kr, kk, kt, n, k_max, rad2, yaw_steps, n_t):
     return m
 
 
-@njit(cache=True)
-def _bnb_chunk(prob, tasks, lo, hi, tau0, margin, k_max, rad2, yaw_steps, depth, out_c, out_r, out_k, out_t,
+@share
+def _bnb_share(start, stride, prob, tasks, tau0, margin, k_max, rad2, yaw_steps, depth, out_c, out_r, out_k, out_t,
                counters):  # type: ignore[no-untyped-def]
-    """The search below roots ``tasks[lo:hi]`` into their output rows: the body of
-    `_bnb_batch`'s parallel loop, a function of its own so that Numba compiles this large
-    body once, outside the parallel transform (which took most of the cold compile).
-    """
+    """The search below roots ``tasks[start::stride]`` into their output rows (`_bnb_batch`)."""
     top_k = prob.depth
     top_j = prob.top_j
     n_t = prob.fr.shape[0]
@@ -417,7 +425,7 @@ def _bnb_chunk(prob, tasks, lo, hi, tau0, margin, k_max, rad2, yaw_steps, depth,
     cc = np.empty(8, np.int64)
     cu = np.empty(8, np.int64)
     cb = np.empty(8)
-    for jb in range(lo, hi):
+    for jb in range(start, tasks.shape[0], stride):
         m = tasks[jb]
         n_kept = 0
         best = np.inf
@@ -499,8 +507,8 @@ def _bnb_chunk(prob, tasks, lo, hi, tau0, margin, k_max, rad2, yaw_steps, depth,
         counters[jb, 3] = n_leaves
 
 
-@njit(cache=True, parallel=True)
-def _bnb_batch(prob, tasks, tau0, margin, k_max, rad2, yaw_steps):  # type: ignore[no-untyped-def]
+def _bnb_batch(prob: BnbProblem, tasks: np.ndarray, tau0: float, margin: float, k_max: int, rad2: float,
+               yaw_steps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Depth-first branch and bound below the roots ``tasks``, each on its own.
 
     The root's own bound is computed first, and a root that reaches ``tau0`` is done.
@@ -509,22 +517,18 @@ def _bnb_batch(prob, tasks, tau0, margin, k_max, rad2, yaw_steps):  # type: igno
     leaf + ``margin``). Returns ``(cost, rows, cols, headings, counters)``: up to
     ``k_max`` mutually distinct leaves per task (cost inf in unused slots), and per task
     ``[pooled reads, point samples, nodes bounded, leaves scored, nodes at level
-    k = 0..depth]``. Parallel over chunks of tasks; each task writes its own rows and
-    depends on nothing but ``tau0``, so the output does not depend on the schedule.
+    k = 0..depth]``. Shared over tasks between threads (`threads.split`, interleaved
+    shares); each task writes its own rows and depends on nothing but ``tau0``, so the
+    output does not depend on the schedule.
     """
     top_k = prob.depth
-    top_j = prob.top_j
     nb = tasks.shape[0]
-    levels = max(top_k, top_j) + 1
-    depth = 8 * (levels + 1)
+    depth = 8 * (max(top_k, prob.top_j) + 2)
     out_c = np.full((nb, k_max), np.inf)
     out_r = np.full((nb, k_max), -1, np.int64)
     out_k = np.full((nb, k_max), -1, np.int64)
     out_t = np.full((nb, k_max), -1, np.int64)
     counters = np.zeros((nb, 4 + top_k + 1), np.int64)
-    # chunks of consecutive tasks, each with its own work arrays (allocated once per chunk)
-    n_chunks = min(nb, 512)
-    for ch in prange(n_chunks):
-        _bnb_chunk(prob, tasks, ch * nb // n_chunks, (ch + 1) * nb // n_chunks, tau0, margin, k_max, rad2,
-                   yaw_steps, depth, out_c, out_r, out_k, out_t, counters)
+    split(_bnb_share, nb, prob, tasks, float(tau0), float(margin), int(k_max), float(rad2), float(yaw_steps), depth,
+          out_c, out_r, out_k, out_t, counters, shares=min(nb, 64))
     return out_c, out_r, out_k, out_t, counters

@@ -10,9 +10,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from .common import _rho, _sample
+from .common import FieldView, LossView, PointsView, _rho, _sample
+from .threads import share, split
 
 
 @njit(cache=True)
@@ -31,30 +32,41 @@ def _pose_cost(field, pts, loss, x, y, th):  # type: ignore[no-untyped-def]
     return total
 
 
-@njit(cache=True, parallel=True)
-def _batch_costs(field, pts, loss, poses):  # type: ignore[no-untyped-def]
-    """J(q) for each row ``(x, y, th)`` of ``poses`` (N, 3); parallel over poses."""
-    n = poses.shape[0]
-    out = np.empty(n)
-    for k in prange(n):
-        out[k] = _pose_cost(field, pts, loss, poses[k, 0], poses[k, 1], poses[k, 2])
+def _batch_costs(field: FieldView, pts: PointsView, loss: LossView, poses: np.ndarray) -> np.ndarray:
+    """J(q) for each row ``(x, y, th)`` of ``poses`` (N, 3); shared over poses between threads."""
+    out = np.empty(poses.shape[0])
+    split(_pose_costs, poses.shape[0], field, pts, loss, poses, out, min_share=32)
     return out
 
 
-@njit(cache=True, parallel=True)
-def _grid_costs(field, pts, loss, positions, thetas):  # type: ignore[no-untyped-def]
+@share
+def _pose_costs(start, stride, field, pts, loss, poses, out):  # type: ignore[no-untyped-def]
+    """The rows ``start, start + stride, ...`` of `_batch_costs`."""
+    for k in range(start, poses.shape[0], stride):
+        out[k] = _pose_cost(field, pts, loss, poses[k, 0], poses[k, 1], poses[k, 2])
+
+
+def _grid_costs(field: FieldView, pts: PointsView, loss: LossView, positions: np.ndarray,
+                thetas: np.ndarray) -> np.ndarray:
     """J over the product of ``thetas`` (T,) and ``positions`` (M, 2); returns (T, M).
 
     The points are rotated once per heading, then translated to every position: the
-    coarse grid of method.md §6.1. Parallel over headings.
+    coarse grid of method.md §6.1. Shared over headings between threads.
     """
+    out = np.empty((thetas.shape[0], positions.shape[0]))
+    split(_heading_costs, thetas.shape[0], field, pts, loss, positions, thetas, out)
+    return out
+
+
+@share
+def _heading_costs(start, stride, field, pts, loss, positions, thetas, out):  # type: ignore[no-untyped-def]
+    """The headings ``start, start + stride, ...`` of `_grid_costs`."""
     n_t = thetas.shape[0]
     n_m = positions.shape[0]
     px = pts.px
     py = pts.py
     n_p = px.shape[0]
-    out = np.empty((n_t, n_m))
-    for t in prange(n_t):
+    for t in range(start, n_t, stride):
         c = math.cos(thetas[t])
         s = math.sin(thetas[t])
         rx = np.empty(n_p)
@@ -70,7 +82,6 @@ def _grid_costs(field, pts, loss, positions, thetas):  # type: ignore[no-untyped
                 d = _sample(field, x + rx[i], y + ry[i])
                 total += _rho(d * d / (2.0 * pts.sig2[i]), loss.loss_id, loss.param)
             out[t, m] = total
-    return out
 
 
 @njit(cache=True)

@@ -9,18 +9,24 @@ OpenCV's it is linear in the number of cells, one row or column per thread.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+
+from .threads import share, split
 
 
-@njit(cache=True, parallel=True)
-def _column_pass(obstacle, out):  # type: ignore[no-untyped-def]
+def _column_pass(obstacle: np.ndarray, out: np.ndarray) -> None:
     """``out[r, c]``: squared distance in cells to the nearest obstacle in column c, or a
     value larger than any squared distance in the grid when the column has none. Columns go
-    in blocks of 64, swept row by row, so that memory is read in order.
+    in blocks of 64, swept row by row, so that memory is read in order; a block per share.
     """
+    split(_column_blocks, (obstacle.shape[1] + 63) // 64, obstacle, out)
+
+
+@share
+def _column_blocks(start, stride, obstacle, out):  # type: ignore[no-untyped-def]
+    """The column blocks ``start, start + stride, ...`` of `_column_pass`."""
     rows, cols = obstacle.shape
     far = float(rows + cols)
-    for b in prange((cols + 63) // 64):
+    for b in range(start, (cols + 63) // 64, stride):
         c0, c1 = b * 64, min(cols, b * 64 + 64)
         d = np.full(c1 - c0, far)
         for r in range(rows):
@@ -34,11 +40,16 @@ def _column_pass(obstacle, out):  # type: ignore[no-untyped-def]
                 out[r, c] = min(out[r, c], d[c - c0]) ** 2
 
 
-@njit(cache=True, parallel=True)
-def _row_pass(f2, out):  # type: ignore[no-untyped-def]
+def _row_pass(f2: np.ndarray, out: np.ndarray) -> None:
     """The lower envelope of the parabolas ``(q - p)² + f2[r, p]`` along each row."""
+    split(_row_envelopes, f2.shape[0], f2, out)
+
+
+@share
+def _row_envelopes(start, stride, f2, out):  # type: ignore[no-untyped-def]
+    """The rows ``start, start + stride, ...`` of `_row_pass`."""
     rows, cols = f2.shape
-    for r in prange(rows):
+    for r in range(start, rows, stride):
         f = f2[r]
         v = np.empty(cols, np.int64)
         z = np.empty(cols + 1)

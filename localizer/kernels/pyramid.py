@@ -10,18 +10,24 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+
+from .threads import share, split
 
 
-@njit(cache=True, parallel=True)
-def _quantize_down(src, out, quantum, cap):  # type: ignore[no-untyped-def]
+def _quantize_down(src: np.ndarray, out: np.ndarray, quantum: float, cap: int) -> None:
     """``out`` = the largest integer q <= ``cap`` with ``q * quantum <= src``; JIT-compiled.
 
     NaN and values <= 0 become 0, +inf becomes ``cap``: ``out * quantum`` is never above
     ``src``, so every pooled value stays a lower bound.
     """
+    split(_quantize_rows, src.shape[0], src, out, float(quantum), int(cap), min_share=64)
+
+
+@share
+def _quantize_rows(start, stride, src, out, quantum, cap):  # type: ignore[no-untyped-def]
+    """The rows ``start, start + stride, ...`` of `_quantize_down`."""
     h, w = src.shape
-    for r in prange(h):
+    for r in range(start, h, stride):
         for c in range(w):
             v = src[r, c]
             if v != v or v <= 0.0:
@@ -35,17 +41,22 @@ def _quantize_down(src, out, quantum, cap):  # type: ignore[no-untyped-def]
                 out[r, c] = q
 
 
-@njit(cache=True, parallel=True)
-def _sliding_min_cols(src, out, window):  # type: ignore[no-untyped-def]
+def _sliding_min_cols(src: np.ndarray, out: np.ndarray, window: int) -> None:
     """``out[r, c] = min(src[r, c:c+window])``, truncated at the right edge; JIT-compiled.
 
     van Herk / Gil-Werman: the row is cut into blocks of ``window``; a prefix minimum
     ``g`` and a suffix minimum ``h`` per block give every window as ``min(h[c],
-    g[c+window-1])`` in three comparisons per cell, whatever the window. Parallel over
-    rows, each row written by one thread.
+    g[c+window-1])`` in three comparisons per cell, whatever the window. Shared over
+    rows between threads, each row written by one.
     """
+    split(_min_cols_rows, src.shape[0], src, out, int(window), min_share=16)
+
+
+@share
+def _min_cols_rows(start, stride, src, out, window):  # type: ignore[no-untyped-def]
+    """The rows ``start, start + stride, ...`` of `_sliding_min_cols`."""
     n_r, n_c = src.shape
-    for r in prange(n_r):
+    for r in range(start, n_r, stride):
         g = np.empty(n_c, src.dtype)
         h = np.empty(n_c, src.dtype)
         for start in range(0, n_c, window):
@@ -75,17 +86,22 @@ def _sliding_min_cols(src, out, window):  # type: ignore[no-untyped-def]
                 out[r, j] = v
 
 
-@njit(cache=True, parallel=True)
-def _sliding_min_rows(src, out, window):  # type: ignore[no-untyped-def]
+def _sliding_min_rows(src: np.ndarray, out: np.ndarray, window: int) -> None:
     """``out[r, c] = min(src[r:r+window, c])``, truncated at the bottom; JIT-compiled.
 
     The same van Herk / Gil-Werman scheme as `_sliding_min_cols` down the columns, run
-    on strips of 64 columns so that the inner loop stays contiguous. Parallel over
-    strips; each strip is written by one thread.
+    on strips of 64 columns so that the inner loop stays contiguous. Shared over strips
+    between threads; each strip is written by one.
     """
+    split(_min_rows_strips, (src.shape[1] + 63) // 64, src, out, int(window))
+
+
+@share
+def _min_rows_strips(start, stride, src, out, window):  # type: ignore[no-untyped-def]
+    """The strips ``start, start + stride, ...`` of `_sliding_min_rows`."""
     n_r, n_c = src.shape
     n_strips = (n_c + 63) // 64
-    for s in prange(n_strips):
+    for s in range(start, n_strips, stride):
         c0 = s * 64
         c1 = min(c0 + 64, n_c)
         g = np.empty((n_r, c1 - c0), src.dtype)

@@ -9,9 +9,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from .common import _sample
+from .common import FieldView, _sample
+from .threads import share, split
 
 
 @njit(cache=True)
@@ -76,7 +77,7 @@ def _class_at(cells, col, k):  # type: ignore[no-untyped-def]
     return cells[r, col]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _first_wall(cells, res, ax, ay, ex, ey, skip):  # type: ignore[no-untyped-def]
     """The first occupied cell that segment (ax, ay) → (ex, ey), less its last ``skip`` metres,
     meets, as a flat index ``row * n_cols + col`` in image order; -1 when it meets none.
@@ -143,7 +144,7 @@ def _beam_ends(x, y, c, s, ox, oy, px, py):  # type: ignore[no-untyped-def]
     return x + c * ox - s * oy, y + s * ox + c * oy, x + c * px - s * py, y + s * px + c * py
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _pose_beams(field, cells, x, y, th, ox, oy, px, py, far2, skip, out, row):  # type: ignore[no-untyped-def]
     """Classify every beam at grid-frame pose (x, y, th); count into ``out[row]``."""
     c = math.cos(th)
@@ -153,17 +154,23 @@ def _pose_beams(field, cells, x, y, th, ox, oy, px, py, far2, skip, out, row):  
         out[row, _beam_class(field, cells, ax, ay, ex, ey, far2[i], skip)] += 1
 
 
-@njit(cache=True, parallel=True)
-def _ray_counts(field, cells, poses, ox, oy, px, py, far2, skip):  # type: ignore[no-untyped-def]
+def _ray_counts(field: FieldView, cells: np.ndarray, poses: np.ndarray, ox: np.ndarray, oy: np.ndarray, px: np.ndarray,
+                py: np.ndarray, far2: np.ndarray, skip: float) -> np.ndarray:
     """Beams per class (inlier, through, free, unknown) at each grid-frame pose; (P, 4).
 
-    Base-frame beams: lidar origins (ox, oy), endpoints (px, py). Parallel over poses.
+    Base-frame beams: lidar origins (ox, oy), endpoints (px, py). Shared over poses
+    between threads.
     """
-    n = poses.shape[0]
-    out = np.zeros((n, 4), np.int64)
-    for k in prange(n):
-        _pose_beams(field, cells, poses[k, 0], poses[k, 1], poses[k, 2], ox, oy, px, py, far2, skip, out, k)
+    out = np.zeros((poses.shape[0], 4), np.int64)
+    split(_ray_poses, poses.shape[0], field, cells, poses, ox, oy, px, py, far2, float(skip), out, min_share=4)
     return out
+
+
+@share
+def _ray_poses(start, stride, field, cells, poses, ox, oy, px, py, far2, skip, out):  # type: ignore[no-untyped-def]
+    """The poses ``start, start + stride, ...`` of `_ray_counts`."""
+    for k in range(start, poses.shape[0], stride):
+        _pose_beams(field, cells, poses[k, 0], poses[k, 1], poses[k, 2], ox, oy, px, py, far2, skip, out, k)
 
 
 @njit(cache=True)

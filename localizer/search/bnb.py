@@ -31,12 +31,13 @@ FastCorrelativeScanMatcher2D (Hess et al. 2016, §V):
    exact. The margin defaults to what the ambiguity check can flag
    (`HypothesisConfig.default_margin` per point); if a round's threshold cut into it,
    one more round runs up to it. Greedy dives fill the list when fewer than K distinct
-   poses lie below the threshold (`BnbResult.n_exact` counts the rest).
+   poses lie below the threshold (`BnbResult.n_exact` counts the rest); they run only then.
 5. **Parallel and deterministic.** The roots (blocks of ``2^L`` cells times ``2^J``
-   headings) are searched in parallel (Numba ``prange``, dynamic chunks of one root),
-   each depth first, best child first, into its own output rows; the rows are merged
-   serially with a fixed tie-break, and the threshold is shared only between kernel
-   calls, so the result does not depend on the thread schedule or count.
+   headings) are searched in parallel (`localizer.kernels.threads`: interleaved shares
+   of the roots, taken by the threads one after another), each depth first, best child
+   first, into its own output rows; the rows are merged serially with a fixed
+   tie-break, and the threshold is shared only between kernel calls, so the result does
+   not depend on the thread schedule or count.
 6. **Free space.** Only free cells (inside ``region``) are leaves; an "any free cell in
    the block" pyramid skips every block without one before its bound is computed.
 
@@ -65,7 +66,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 
 from .. import frames
@@ -197,18 +197,14 @@ def branch_and_bound(
     pool = k_root if pool is None else max(pool, k_root)
     sub_tree = Tree(problem(prepared, sub, tables.first_points(n_sub), model, search.region, roots),
                     n_roots, k_root, k_root, nms, hypotheses, to_poses)
-    with numba.parallel_chunksize(1):
-        sub_poses, sub_cost, _ = rounds(sub_tree, config.tau_start * n_sub, True, 0.0, _max_cost(model, len(sub)),
-                                        counters, progress, (0.02, 0.3))
+    sub_poses, sub_cost, _ = rounds(sub_tree, config.tau_start * n_sub, True, 0.0, _max_cost(model, len(sub)),
+                                    counters, progress, (0.02, 0.3))
     sub_rounds, sub_lookups = counters.rounds, counters.lookups
     timing["sub_s"] = time.perf_counter() - t1
 
     # 2. the full J of those poses bounds J*: one full search from there
     tree = Tree(problem(prepared, pts, tables, model, search.region, roots),
                 n_roots, k_root, pool, nms, hypotheses, to_poses)
-    picks = np.unique(np.linspace(0, n_roots - 1, min(n_roots, config.dives)).astype(np.int64))
-    _, dive_leaf, reads = _bnb_dives(tree.problem, np.ascontiguousarray(picks))
-    counters.lookups += int(reads.sum())
     incumbent, incumbent_pose = math.inf, None
     rows, cols = frames.cell_containing(frame, sub_poses[:, 0], sub_poses[:, 1])
     for pose, r, c in zip(sub_poses, rows, cols, strict=True):
@@ -228,18 +224,21 @@ def branch_and_bound(
         target = incumbent + widen
         tau0 = max(tau0, target * (1 + 1e-12) + 1e-12)
         kernel_margin = max(margin, tau0 - float(sub_cost[0]))
-    with numba.parallel_chunksize(1):
-        cand_poses, cand_cost, exact_below = rounds(
-            tree, tau0, True, margin, worst, counters, progress, (0.3, 0.8), target, kernel_margin
-        )
+    cand_poses, cand_cost, exact_below = rounds(
+        tree, tau0, True, margin, worst, counters, progress, (0.3, 0.8), target, kernel_margin
+    )
     n_exact = len(cand_cost)
-    found = np.nonzero(np.isfinite(dive_leaf[:, 0]))[0]
-    if len(cand_cost) < search.top_k and len(found):
-        extra_poses = to_poses(dive_leaf[found, 1], dive_leaf[found, 2], dive_leaf[found, 3])
-        all_poses = np.vstack([cand_poses, extra_poses])
-        all_cost = np.concatenate([cand_cost, dive_leaf[found, 0]])
-        keep, _ = distinct(tree, all_poses, all_cost)
-        cand_poses, cand_cost = all_poses[keep], all_cost[keep]
+    if n_exact < search.top_k and config.dives:  # too few below the threshold: dives fill the list
+        picks = np.unique(np.linspace(0, n_roots - 1, min(n_roots, config.dives)).astype(np.int64))
+        _, dive_leaf, reads = _bnb_dives(tree.problem, np.ascontiguousarray(picks))
+        counters.lookups += int(reads.sum())
+        found = np.nonzero(np.isfinite(dive_leaf[:, 0]))[0]
+        if len(found):
+            extra_poses = to_poses(dive_leaf[found, 1], dive_leaf[found, 2], dive_leaf[found, 3])
+            all_poses = np.vstack([cand_poses, extra_poses])
+            all_cost = np.concatenate([cand_cost, dive_leaf[found, 0]])
+            keep, _ = distinct(tree, all_poses, all_cost)
+            cand_poses, cand_cost = all_poses[keep], all_cost[keep]
     if not len(cand_cost):
         raise LocalizerError("branch and bound found no pose (no free cell could be scored)")
     timing["coarse_s"] = time.perf_counter() - t1
