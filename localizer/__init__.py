@@ -18,7 +18,7 @@ from .errors import ConfigError, ExportError, LocalizerError, MapError, OutputEr
 _LAZY = {
     "._types": ("Region",),
     "._validate": ("check_lidar_pose",),
-    ".api": ("localize", "refine_pose", "scan_endpoints_in_map", "warm_up"),
+    ".api": ("localize", "refine_pose", "scan_endpoints_in_map"),
     ".covariance": ("CovarianceConfig",),
     ".drive": ("Drive", "DriveConfig", "DriveError"),
     ".field": ("DistanceField", "build_field"),
@@ -33,6 +33,7 @@ _LAZY = {
     ".scans": ("LaserScan",),
     ".search": ("METHODS", "BnbConfig", "GridConfig", "SearchCancelled", "SearchConfig", "SearchStats"),
     ".settings": ("Settings",),
+    ".warm": ("warm_up",),
 }
 __getattr__, __dir__ = lazy_names(__name__, globals(), _LAZY)
 
@@ -40,7 +41,7 @@ __getattr__, __dir__ = lazy_names(__name__, globals(), _LAZY)
 if TYPE_CHECKING:
     from ._types import Region
     from ._validate import check_lidar_pose
-    from .api import localize, refine_pose, scan_endpoints_in_map, warm_up
+    from .api import localize, refine_pose, scan_endpoints_in_map
     from .covariance import CovarianceConfig
     from .drive import Drive, DriveConfig, DriveError
     from .field import DistanceField, build_field
@@ -63,6 +64,7 @@ if TYPE_CHECKING:
     from .scans import LaserScan
     from .search import METHODS, BnbConfig, GridConfig, SearchCancelled, SearchConfig, SearchStats
     from .settings import Settings
+    from .warm import warm_up
 
 __all__ = [
     "LOSSES",

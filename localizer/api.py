@@ -363,26 +363,3 @@ def beam_fit(
     ranker = RayRanker(prepared, settings.model, settings.rank)
     classes = ranker.beam_classes(points, (float(pose_grid[0]), float(pose_grid[1]), float(pose_grid[2])))
     return transform_points(pose, points.xy), classes
-
-
-def warm_up() -> bool:
-    """Run a tiny search of each method so that Numba loads (or compiles) every kernel now.
-
-    The first search in a process pays for loading the kernels from Numba's cache
-    (about 1 s on 2 cores) or compiling them (a minute after the library changed); a
-    server calls this in a background thread while its page loads. Returns whether it
-    worked; a failure is logged, never raised: the first real search then pays instead.
-    """
-    try:
-        data = np.zeros((5, 5), np.int8)
-        data[[0, -1], :] = 100
-        data[:, [0, -1]] = 100
-        prepared = prepare(OccupancyMap(data, 0.1, (0.0, 0.0, 0.0), source="warm-up"))
-        n = 8
-        scan = LaserScan(np.full(n, 0.15), -math.pi, 2.0 * math.pi / n, 0.01, 1.0, source="warm-up")
-        localize(prepared, [scan])
-        refine_pose(prepared, [scan], (0.25, 0.25, 0.0))
-    except Exception:  # a warm-up must never take the caller down
-        _log.warning("search warm-up failed; the first search will be slower", exc_info=True)
-        return False
-    return True

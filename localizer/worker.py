@@ -336,7 +336,7 @@ def cmd_worker(args: argparse.Namespace, run: Callable[[list[str]], int]) -> int
     if status():  # before the warm-up: say it at once
         raise ConfigError(f"a globloc worker already runs for this user ({socket_path()}); globloc worker --stop "
                           "ends it")
-    from .api import warm_up
+    from .warm import warm_up
 
     warm_up()  # load (or compile) the kernels once, before the first request
 

@@ -26,9 +26,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from localizer.api import localize, warm_up  # noqa: E402
+from localizer.api import localize  # noqa: E402
 from localizer.bench.kidnap import load_site  # noqa: E402
 from localizer.settings import Settings  # noqa: E402
+from localizer.warm import warm_up  # noqa: E402
 from localizer.watch import WatchConfig, Watchdog  # noqa: E402
 
 

@@ -43,7 +43,7 @@ def _private_map_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
 
 @pytest.fixture(scope="session", autouse=True)
 def _kernels_loaded() -> None:
-    """Load (on a fresh machine: compile, about 1.5 min) the search kernels before any test.
+    """Load (on a fresh machine: compile, about 20 s) the search kernels before any test.
 
     Tests that wait for a search with a timeout, like the GUI's, would otherwise pay the
     first compile inside that timeout.
