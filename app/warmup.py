@@ -11,15 +11,10 @@ estimate (`localizer.warm_up_estimate_s`: a load from the cache, or a compile).
 from __future__ import annotations
 
 import functools
-import logging
-import math
 import threading
 import time
 
-import numpy as np
-
-from localizer import LaserScan, OccupancyMap, warm_up, warm_up_estimate_s
-from localizer.api import beam_fit
+from localizer import warm_up, warm_up_estimate_s
 from localizer.kernel_cache import LOAD_S
 
 #: Set once the background warm-up has ended (successfully or not).
@@ -41,27 +36,13 @@ def expected_s() -> float:
     return warm_up_estimate_s()
 
 
-def _warm_up_beam_fit() -> None:
-    """Load the ray model's per-beam kernel too (the page colours the scan by fit with it)."""
-    data = np.zeros((5, 5), np.int8)
-    data[[0, -1], :] = 100
-    data[:, [0, -1]] = 100
-    grid = OccupancyMap(data, 0.1, (0.0, 0.0, 0.0), source="warm-up")
-    scan = LaserScan(np.full(8, 0.15), -math.pi, math.pi / 4, 0.01, 1.0, source="warm-up")
-    beam_fit(grid, [scan], (0.25, 0.25, 0.0))
-
-
 def warm_up_kernels() -> None:
     """Run `localizer.warm_up` (which logs a failure and never raises), then set `KERNELS_WARM`."""
     if _times["start"] is None:
         _times["start"] = time.monotonic()
     try:
         expected_s()  # before the kernels load (see there)
-        if warm_up():
-            try:
-                _warm_up_beam_fit()
-            except Exception:  # a warm-up must never take the page down
-                logging.getLogger(__name__).warning("beam-fit warm-up failed", exc_info=True)
+        warm_up()  # the beam fit the page colours scans with included
     finally:
         _times["end"] = time.monotonic()
         KERNELS_WARM.set()

@@ -14,6 +14,7 @@ nothing but the time: whatever it did not compile is compiled here.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -95,16 +96,9 @@ def _start_helper() -> subprocess.Popen[bytes] | None:
         return None
 
 
-def _wait(helper: subprocess.Popen[bytes]) -> None:
-    try:
-        helper.wait(HELPER_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        helper.kill()
-        helper.wait()
-
-
 def warm_up() -> bool:
-    """Run a tiny search of each method so that Numba loads (or compiles) every kernel now.
+    """Run a tiny search, refinement and beam fit so that Numba loads (or compiles) every
+    kernel a search or the page uses now.
 
     The first search in a process pays for loading the kernels from Numba's cache (about
     1 s on 2 cores) or compiling them (once after an install or a library change; see
@@ -112,7 +106,7 @@ def warm_up() -> bool:
     Returns whether it worked; a failure is logged, never raised: the first real search
     then pays instead.
     """
-    from .api import localize, refine_pose
+    from .api import beam_fit, localize, refine_pose
 
     helper = None
     try:
@@ -120,9 +114,11 @@ def warm_up() -> bool:
         prepared, scan = _tiny()
         _search_kernels(prepared, scan)
         if helper is not None:
-            _wait(helper)
+            with contextlib.suppress(subprocess.TimeoutExpired):  # killed below
+                helper.wait(HELPER_TIMEOUT_S)
         localize(prepared, [scan])
         refine_pose(prepared, [scan], (0.25, 0.25, 0.0))
+        beam_fit(prepared, [scan], (0.25, 0.25, 0.0))  # the page colours each scan by fit with it
     except Exception:  # a warm-up must never take the caller down
         _log.warning("search warm-up failed; the first search will be slower", exc_info=True)
         return False

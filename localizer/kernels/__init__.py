@@ -6,7 +6,9 @@ One module per stage, with the helpers they share in `common`:
 - `cost`: J(q) at poses and over grids of poses (method.md eq 10);
 - `pyramid`: quantizing and min-pooling the field for the branch and bound;
 - `bnb`: heading tables, bounds, dives and the depth-first branch and bound;
-- `ray`: ray casting through an occupancy grid.
+- `ray`: ray casting through an occupancy grid;
+- `threads`: the thread layer the parallel kernels run on (`share`, `split`), instead of
+  Numba's ``prange``.
 
 Every function is private (``_``-prefixed), takes only contiguous arrays, scalars and
 the `typing.NamedTuple` bundles of `common` and `bnb` (Numba passes a NamedTuple as one

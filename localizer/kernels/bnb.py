@@ -342,7 +342,7 @@ def _bnb_dives(prob: BnbProblem, picks: np.ndarray) -> tuple[np.ndarray, np.ndar
     bounds = np.empty(n_m)
     leaves = np.full((n_m, 4), np.inf)
     reads = np.zeros(n_m, np.int64)
-    split(_dive_share, n_m, prob, picks, bounds, leaves, reads, shares=8 * n_m)
+    split(_dive_share, n_m, prob, picks, bounds, leaves, reads, shares=n_m)
     return bounds, leaves, reads
 
 

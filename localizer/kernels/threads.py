@@ -10,7 +10,7 @@ chunks do.
 Why not ``prange``:
 
 - Compile time. Numba's parallel transform of each ``prange`` loop took most of the cold
-  compile: 60 s for `localizer.api.warm_up` on 2 cores, against about half that without.
+  compile: 60 s for `localizer.warm_up` on 2 cores, against about half that without.
 - Two Python threads (a server's search and the watchdog) may call kernels at once;
   Numba's workqueue layer, the one it falls back to without OpenMP or TBB, aborts the
   process then. Plain threads over ``nogil`` kernels have no such layer.
@@ -85,7 +85,7 @@ def split(kernel: Callable[..., Any], n: int, *args: Any, shares: int = 0, min_s
     counter = itertools.count()  # next() is atomic under the GIL
 
     def work() -> None:
-        for s in iter(counter.__next__, None):
+        for s in counter:
             if s >= m:
                 return
             kernel(s, m, *args)
