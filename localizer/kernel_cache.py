@@ -14,7 +14,7 @@ import contextlib
 import importlib
 
 #: The kernel modules (`localizer.kernels`).
-KERNEL_MODULES = ("common", "cost", "pyramid", "bnb", "ray", "edt")
+KERNEL_MODULES = ("common", "cost", "pyramid", "bnb", "ray", "edt", "refine")
 #: Seconds to load every kernel from the cache, and to compile them all (measured on the
 #: 2-core development machine: a cold compile of `localizer.warm_up`, empty NUMBA_CACHE_DIR,
 #: took 16 s wall once the kernels ran on plain threads (`kernels.threads`); a quarter more

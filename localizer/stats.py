@@ -14,11 +14,11 @@ class BnbStats:
     ----------
     headings : T, headings over 360°.
     roots, searched_roots : roots of the tree, and root searches run over all rounds.
-    rounds, sub_rounds : threshold rounds in all, and in the quarter-points search.
-    sub_lookups : lookups of the quarter-points search.
+    rounds, sub_rounds : threshold rounds in all, and in the sub-search (an eighth of the points).
+    sub_lookups : lookups of the sub-search.
     exact_hypotheses : how many of the runners-up are exact.
     exact_below : every distinct pose with J below this was searched exactly.
-    incumbent : the full J of the quarter-points search's best pose (bounds J* above).
+    incumbent : the full J of the sub-search's best pose (bounds J* above).
     nodes, leaves : nodes bounded and leaves scored.
     best_cost : J of the best leaf at the search points.
     nodes_per_level : nodes bounded at each translation level k = 0..depth.

@@ -2,7 +2,7 @@
 
 ``python -m localizer.bench.throughput [LOG] [--cases N]`` builds the bench's map of a
 log, runs `branch_and_bound` (without the ray model) on N of its odd scans and reports,
-per stage (the quarter-points incumbent search, the full search), the lookups of
+per stage (the sub-search for the incumbent, the full search), the lookups of
 `localizer.stats.BnbStats` per CPU-second (``time.process_time``: every thread's CPU),
 then the same for `kernels.gather._plain_gather` reading the same pooled level and
 heading-table rows at random origins. CPU-seconds, not wall time, so that it says

@@ -7,6 +7,7 @@ One module per stage, with the helpers they share in `common`:
 - `pyramid`: quantizing and min-pooling the field for the branch and bound;
 - `bnb`: heading tables, bounds, dives and the depth-first branch and bound;
 - `ray`: ray casting through an occupancy grid;
+- `refine`: the local grid descent that refines each hypothesis;
 - `threads`: the thread layer the parallel kernels run on (`share`, `split`), instead of
   Numba's ``prange``.
 

@@ -316,7 +316,8 @@ def _dive(prob, m, q_m, n, bounds, leaves, reads):  # type: ignore[no-untyped-de
         best = np.inf
         pick = 0
         for q in range(nc):
-            v, nl, _ = _node_bound(prob, ck[q], cj[q], cr[q], cc[q], cu[q], np.inf)
+            # a child's bound stops at the best one's so far: it could only be picked below it
+            v, nl, _ = _node_bound(prob, ck[q], cj[q], cr[q], cc[q], cu[q], best)
             count += nl
             if q == 0 or v < best:
                 best = v

@@ -20,7 +20,7 @@ FastCorrelativeScanMatcher2D (Hess et al. 2016, §V):
    point's own σᵢ², is a lower bound of J over the node; any partial sum is one too,
    which stops a bound as soon as it reaches the threshold.
 3. **Threshold.** The work grows with the pruning threshold, and J* is not known. A
-   first search on a quarter of the points (a spread prefix of their order), its
+   first search on an eighth of the points (a spread prefix of their order), its
    threshold doubled until a leaf lies below it, gives poses whose full J bounds J*
    from above; the full search then runs once, pruning at that bound plus a margin.
 4. **Runners-up.** Each root keeps its K best *mutually distinct* leaves (the rule of
@@ -83,6 +83,8 @@ from .headings import heading_tables, search_points
 from .tree import Counters, Roots, Tree, distinct, problem, rounds
 
 SUB_POINTS_MIN = 24
+#: The incumbent's search takes this fraction of the points (1/8: see docs/benchmark.md).
+SUB_FRACTION = 8
 
 
 def tree_depth(prepared: PreparedMap, config: BnbConfig) -> int:
@@ -114,7 +116,7 @@ class BnbResult:
     lookups : pooled reads plus point samples.
     stats : the tree's counters.
     points : the search points the costs are over.
-    timing : ``pyramid_s``, ``coarse_s`` and ``sub_s`` (the quarter-points part of it).
+    timing : ``pyramid_s``, ``coarse_s`` and ``sub_s`` (its sub-search on an eighth of the points).
     """
 
     poses: FloatArray
@@ -148,7 +150,7 @@ def branch_and_bound(
     ``BnbResult.exact_below``. See the module notes.
 
     ``extra(points, poses)`` (the ray model's cost, >= 0) widens the search: with the
-    incumbent q₀ (the quarter-points search's best), every distinct leaf with
+    incumbent q₀ (the sub-search's best, on an eighth of the points), every distinct leaf with
     J <= J(q₀) + extra(q₀) is searched exactly (up to ``pool`` of them), at most
     ``extra_cap`` per point above J(q₀), so that the pool holds the leaf of least
     J + extra whenever it is certified (`bnb_search`).
@@ -189,9 +191,9 @@ def branch_and_bound(
     nms = hypotheses.in_cells(res, step)
     report(progress, 0.02, "branch and bound")
 
-    # 1. a quarter of the points: cheap rounds that find the pose of least J on them (no
+    # 1. an eighth of the points: cheap rounds that find the pose of least J on them (no
     #    margin: only an incumbent is wanted, the full search below is exact on its own)
-    n_sub = min(len(pts), max(SUB_POINTS_MIN, len(pts) // 4))
+    n_sub = min(len(pts), max(SUB_POINTS_MIN, len(pts) // SUB_FRACTION))
     sub = pts.subset(np.arange(n_sub))
     k_root = search.top_k
     pool = k_root if pool is None else max(pool, k_root)
@@ -219,7 +221,7 @@ def branch_and_bound(
     target, kernel_margin = -math.inf, margin
     if extra is not None and incumbent_pose is not None:
         # every leaf that could beat q0 by J + extra has J below J(q0) + extra(q0); the
-        # quarter-points minimum is <= J*, so each root keeps what lies below that
+        # sub-search minimum is <= J*, so each root keeps what lies below that
         widen = min(float(extra(pts, incumbent_pose[None, :])), extra_cap * len(pts))
         target = incumbent + widen
         tau0 = max(tau0, target * (1 + 1e-12) + 1e-12)

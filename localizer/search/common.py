@@ -18,6 +18,7 @@ from ..errors import LocalizerError
 from ..field import DistanceField
 from ..geometry import Pose
 from ..hypotheses import HypothesisConfig
+from ..kernels.refine import _descend
 from ..model import ModelConfig, ScanPoints, costs_grid
 from ..rank import RayRanker
 from ..stats import SearchStats
@@ -125,20 +126,6 @@ def rank_refined(
     return Ranked(order, cost[order], combined[order], None if beams is None else beams[order], flat)
 
 
-def is_allowed(frame: frames.GridFrame, allowed: BoolArray, poses_grid: FloatArray) -> BoolArray:
-    """Whether each grid-frame pose stands on an allowed cell (the cell that contains it)."""
-    rows, cols = frames.cell_containing(frame, poses_grid[:, 0], poses_grid[:, 1])
-    ok = frames.on_map(frame, rows, cols)
-    out = np.zeros(len(poses_grid), dtype=bool)
-    out[ok] = allowed[rows[ok], cols[ok]]
-    return out
-
-
-_NEIGHBOURS = np.array(
-    [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.float64
-)
-
-
 def refine_grid(
     field: DistanceField,
     points: ScanPoints,
@@ -156,34 +143,21 @@ def refine_grid(
     in free space) until it stays put; σ² carries the half-step inflation of that level,
     and a last pass uses the plain model. ``allowed`` (default: the free cells) is where
     a pose may move. Returns refined grid-frame poses and the count of J evaluations.
+    The descent runs in one kernel call (`localizer.kernels.refine`).
     """
     allowed = field.free if allowed is None else allowed
-    poses = np.array(seeds_grid, dtype=np.float64, copy=True)
-    evaluations = 0
+    poses = np.array(seeds_grid, dtype=np.float64, copy=True).reshape(-1, 3)
     schedule = [(xy_step / 2**lvl, yaw_step / 2**lvl, True) for lvl in range(1, levels + 1)]
     schedule.append((schedule[-1][0] if schedule else xy_step, schedule[-1][1] if schedule else yaw_step, False))
-    for step_xy, step_yaw, inflate in schedule:
-        pts = points.inflated(step_xy / 2, step_yaw / 2) if inflate else points
-        scale = np.array([step_xy, step_xy, step_yaw])
-        active = np.ones(len(poses), dtype=bool)
-        for _ in range(max_moves):
-            idx = np.nonzero(active)[0]
-            if len(idx) == 0:
-                break
-            trial = poses[idx, None, :] + _NEIGHBOURS[None, :, :] * scale
-            flat = trial.reshape(-1, 3)
-            J = costs_grid(field, pts, model, flat)
-            J[~is_allowed(field.frame, allowed, flat)] = np.inf
-            evaluations += len(flat)
-            J = J.reshape(len(idx), len(_NEIGHBOURS))
-            best = np.argmin(J, axis=1)
-            centre = len(_NEIGHBOURS) // 2
-            stay = (best == centre) | ~np.isfinite(J[np.arange(len(idx)), best])
-            moved = idx[~stay]
-            poses[moved] = trial[~stay, best[~stay]]
-            active[:] = False
-            active[moved] = True
-    return poses, evaluations
+    steps = np.array([(step_xy, step_xy, step_yaw) for step_xy, step_yaw, _ in schedule], dtype=np.float64)
+    sig2 = np.stack([(points.inflated(step_xy / 2, step_yaw / 2) if inflate else points).sigma2
+                     for step_xy, step_yaw, inflate in schedule]).astype(np.float64)
+    view = points.view()
+    evals = np.zeros(len(poses), np.int64)
+    if len(poses):
+        _descend(field.view(), view.px, view.py, np.ascontiguousarray(sig2), model.view(), steps,
+                 np.ascontiguousarray(allowed, dtype=np.bool_), field.frame.resolution, max_moves, poses, evals)
+    return poses, int(evals.sum())
 
 
 def local_refine(
