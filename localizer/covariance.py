@@ -193,5 +193,9 @@ def calibration_scale(
         return 1.0
     x, y = transform_points(pose, points.xy[inlier]).T
     u, v = frames.map_to_grid(field.frame, x, y)  # blocks fixed to the map's cells, not to its origin
-    blocks = np.unique(np.floor(np.stack([u, v], axis=1) / config.cell_m).astype(np.int64), axis=0)
+    bu = np.floor(u / config.cell_m).astype(np.int64)
+    bv = np.floor(v / config.cell_m).astype(np.int64)
+    bu -= bu.min()
+    bv -= bv.min()
+    blocks = np.unique(bu * (int(bv.max()) + 1) + bv)  # one key per (bu, bv) block: a 1-D unique is fast
     return max(1.0, float(inlier.sum()) / len(blocks))

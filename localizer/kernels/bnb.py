@@ -119,6 +119,9 @@ def _heading_rows(start, stride, px, py, res, dtheta, toff, lo_r, lo_c, span, fr
     """The rows ``start, start + stride, ...`` of `_heading_tables`."""
     n = px.shape[0]
     n_lvl = toff.shape[0] - 1
+    ranges = np.empty(n)
+    for i in range(n):
+        ranges[i] = math.sqrt(px[i] * px[i] + py[i] * py[i])
     for row in range(start, toff[n_lvl], stride):
         j = 0
         while j + 1 < n_lvl and row >= toff[j + 1]:
@@ -135,7 +138,7 @@ def _heading_rows(start, stride, px, py, res, dtheta, toff, lo_r, lo_c, span, fr
             gc = (c * px[i] - s * py[i]) / res
             m = 0.0
             if j > 0:
-                m = math.sqrt(px[i] * px[i] + py[i] * py[i]) * scale + 1e-9
+                m = ranges[i] * scale + 1e-9
             r_lo = math.floor(gr - m)
             c_lo = math.floor(gc - m)
             lo_r[row, i] = int(r_lo)

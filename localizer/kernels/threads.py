@@ -57,6 +57,9 @@ def _executor() -> ThreadPoolExecutor:
         return _pool
 
 
+_ready: set[Callable[..., Any]] = set()  # the share kernels that have run in this process
+
+
 def _compile(kernel: Callable[..., Any], n: int, args: tuple[Any, ...]) -> None:
     """Compile (or load) ``kernel`` for these argument types with an empty share, without
     Numba's warning that a share kernel has no ``prange`` to parallelize (it has none by
@@ -75,8 +78,10 @@ def split(kernel: Callable[..., Any], n: int, *args: Any, shares: int = 0, min_s
     caller's thread alone (handing them over would cost more than they take). Returns
     when every share is done.
     """
-    if getattr(kernel, "signatures", None) == []:  # a share kernel's first call in this process
-        _compile(kernel, n, args)
+    if kernel not in _ready:
+        if getattr(kernel, "signatures", None) == []:  # a share kernel's first call in this process
+            _compile(kernel, n, args)
+        _ready.add(kernel)  # asking Numba for its signatures costs more than a small share
     k = min(threads(), n // max(min_share, 1))
     if k <= 1:
         kernel(0, 1, *args)
