@@ -339,3 +339,35 @@ def test_heading_step_follows_the_median_range_not_the_farthest_return():
     assert heading_count(pts, 0.05, quantile=1.0) == math.ceil(2 * math.pi * 40.0 / 0.05)
     _, n_t, _ = search_points(pts, BnbConfig(points=100, depth=4), 0.05)
     assert n_t < 300
+
+
+def test_a_better_leaf_lowers_the_ray_models_threshold(small):
+    """The threshold J(q0) + extra(q0) of the ray model's pool drops to J(q) + extra(q) for each
+    better leaf q found; the best leaf stays the exact one, and the margin stays searched.
+    """
+    prepared, field, scan = small
+    model = ModelConfig()
+    cfg = Settings.from_options(bnb_points=60, bnb_depth=4)
+    points = scan_points([scan], model)
+    margin = cfg.hypotheses.default_margin
+
+    def wide(pts: ScanPoints, poses: np.ndarray) -> float:
+        return 2.0 * len(pts)  # the incumbent, and every leaf after it, look bad to the rays
+
+    asked: list[int] = []
+
+    def narrowing(pts: ScanPoints, poses: np.ndarray) -> float:
+        asked.append(1)
+        return 2.0 * len(pts) if len(asked) == 1 else 0.0  # only the incumbent looks bad
+
+    plain = branch_and_bound(prepared, points, model, cfg.search, cfg.bnb, cfg.hypotheses, pool=20, extra=wide,
+                             extra_cap=10.0)
+    narrowed = branch_and_bound(prepared, points, model, cfg.search, cfg.bnb, cfg.hypotheses, pool=20,
+                                extra=narrowing, extra_cap=10.0)
+    n = len(narrowed.points)
+    assert len(asked) >= 2  # the search asked again at a leaf it found
+    np.testing.assert_array_equal(plain.poses[0], narrowed.poses[0])
+    assert plain.cost[0] == narrowed.cost[0]
+    assert narrowed.exact_below >= narrowed.cost[0] + margin * n * (1 - 1e-9)
+    assert narrowed.exact_below < plain.exact_below
+    assert narrowed.lookups < plain.lookups

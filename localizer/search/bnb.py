@@ -153,7 +153,8 @@ def branch_and_bound(
     incumbent q₀ (the sub-search's best, on an eighth of the points), every distinct leaf with
     J <= J(q₀) + extra(q₀) is searched exactly (up to ``pool`` of them), at most
     ``extra_cap`` per point above J(q₀), so that the pool holds the leaf of least
-    J + extra whenever it is certified (`bnb_search`).
+    J + extra whenever it is certified (`bnb_search`). Each better leaf q that the search
+    finds lowers that bound to J(q) + extra(q) (capped alike), never below J* + margin.
     """
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -219,6 +220,7 @@ def branch_and_bound(
     worst = _max_cost(model, len(pts))
     tau0 = (incumbent + margin) * (1 + 1e-12) + 1e-12
     target, kernel_margin = -math.inf, margin
+    retarget = None
     if extra is not None and incumbent_pose is not None:
         # every leaf that could beat q0 by J + extra has J below J(q0) + extra(q0); the
         # sub-search minimum is <= J*, so each root keeps what lies below that
@@ -226,8 +228,14 @@ def branch_and_bound(
         target = incumbent + widen
         tau0 = max(tau0, target * (1 + 1e-12) + 1e-12)
         kernel_margin = max(margin, tau0 - float(sub_cost[0]))
+
+        def retarget(pose: FloatArray, cost: float) -> float:
+            # a leaf q of J(q) found below the target lowers it to J(q) + extra(q): the leaf of
+            # least J + extra has J below that too
+            return cost + min(float(extra(pts, pose[None, :])), extra_cap * len(pts))
+
     cand_poses, cand_cost, exact_below = rounds(
-        tree, tau0, True, margin, worst, counters, progress, (0.3, 0.8), target, kernel_margin
+        tree, tau0, True, margin, worst, counters, progress, (0.3, 0.8), target, kernel_margin, retarget,
     )
     n_exact = len(cand_cost)
     if n_exact < search.top_k and config.dives:  # too few below the threshold: dives fill the list

@@ -69,13 +69,15 @@ def distinct(tree: Tree, poses: FloatArray, cost: FloatArray) -> tuple[IntArray,
 def rounds(
     tree: Tree, tau: float, schedule: bool, margin: float, worst: float, counters: Counters,
     progress: Progress | None, span: tuple[float, float], target: float = -math.inf,
-    kernel_margin: float | None = None,
+    kernel_margin: float | None = None, retarget: Callable[[FloatArray, float], float] | None = None,
 ) -> tuple[FloatArray, FloatArray, float]:
     """Search rounds below every root: ``(poses, cost, exact_below)`` of distinct leaves.
 
     With ``schedule``, a round that finds no leaf doubles ``tau`` (J* lay above it);
     without, ``tau`` must already be >= J*. A round whose threshold cut runners-up below
-    ``max(best + margin, target)`` is followed by one more up to there. Each root keeps
+    ``max(best + margin, target)`` is followed by one more up to there; ``retarget(pose,
+    J)``, called between kernel calls with each new best leaf, may lower ``target`` (never
+    below best + margin, which the threshold keeps). Each root keeps
     its ``tree.k_root`` best distinct leaves and prunes at its best + ``kernel_margin``
     (default ``margin``); the merged list keeps ``tree.pool``. ``exact_below``: every
     distinct leaf with J below it was found (below the final threshold, the pool's last
@@ -87,6 +89,7 @@ def rounds(
     k_margin = margin if kernel_margin is None else kernel_margin
     cand_poses = np.empty((0, 3))
     cand_cost = np.empty(0)
+    best_seen = math.inf
     rounds = 0
     while True:
         rounds += 1
@@ -113,6 +116,9 @@ def rounds(
                     cand_cost = np.concatenate([cand_cost, out_c[jj, qq]])
                     keep, tau_k = distinct(tree, cand_poses, cand_cost)
                     cand_poses, cand_cost = cand_poses[keep], cand_cost[keep]
+                    if retarget is not None and float(cand_cost[0]) < best_seen:
+                        best_seen = float(cand_cost[0])
+                        target = min(target, retarget(cand_poses[0], best_seen))
                     tau_run = min(tau_run, tau_k, max(float(cand_cost[0]) + margin, target))
             done = 1.0 - 0.5**rounds * (1.0 - (n_call + 1) / CALLS_PER_ROUND)
             report(progress, span[0] + (span[1] - span[0]) * done, "branch and bound")
