@@ -49,12 +49,15 @@ def _reference(field, points, model, seeds, xy_step, yaw_step, levels, allowed, 
     return poses, evaluations
 
 
-def test_descent_matches_the_numpy_descent_bit_for_bit():
+def _room(n_beams):
+    """The synthetic room's field, the default model and a scan's points from (2.3, 2.1, 0.4)."""
     grid = room_map()
-    prepared = prepare(grid)
-    field = prepared.field
     model = ModelConfig()
-    points = scan_points([raycast(grid, (2.3, 2.1, 0.4), n_beams=180)], model)
+    return prepare(grid).field, model, scan_points([raycast(grid, (2.3, 2.1, 0.4), n_beams=n_beams)], model)
+
+
+def test_descent_matches_the_numpy_descent_bit_for_bit():
+    field, model, points = _room(180)
     rng = np.random.default_rng(3)
     seeds_map = np.column_stack([rng.uniform(-0.5, 10.5, 40), rng.uniform(-0.5, 6.5, 40), rng.uniform(-4, 4, 40)])
     seeds = frames.poses_map_to_grid(field.frame, seeds_map)  # some in walls, some off the map
@@ -68,11 +71,7 @@ def test_descent_matches_the_numpy_descent_bit_for_bit():
 
 
 def test_descent_of_no_seeds_and_of_seeds_with_nowhere_to_go():
-    grid = room_map()
-    prepared = prepare(grid)
-    field = prepared.field
-    model = ModelConfig()
-    points = scan_points([raycast(grid, (2.3, 2.1, 0.4), n_beams=60)], model)
+    field, model, points = _room(60)
     poses, n = refine_grid(field, points, model, np.empty((0, 3)), 0.05, 0.02, 2)
     assert poses.shape == (0, 3) and n == 0
     seeds = frames.poses_map_to_grid(field.frame, np.array([[2.3, 2.1, 0.4], [50.0, 50.0, 0.0]]))
