@@ -59,7 +59,12 @@ import numpy as np
 from numba import njit
 
 from .common import _bilinear, _rho
-from .threads import share, split
+from .threads import share, split, threads
+
+#: Shares per thread of the search's and the dives' roots: each share is one call through
+#: Numba's dispatcher (about 7 µs with the problem's 27 fields), and 4 per thread balance
+#: the roots as well as 32 did (docs/benchmark.md).
+SHARES_PER_THREAD = 4
 
 
 class BnbProblem(NamedTuple):
@@ -346,7 +351,7 @@ def _bnb_dives(prob: BnbProblem, picks: np.ndarray) -> tuple[np.ndarray, np.ndar
     bounds = np.empty(n_m)
     leaves = np.full((n_m, 4), np.inf)
     reads = np.zeros(n_m, np.int64)
-    split(_dive_share, n_m, prob, picks, bounds, leaves, reads, shares=n_m)
+    split(_dive_share, n_m, prob, picks, bounds, leaves, reads, shares=min(n_m, SHARES_PER_THREAD * threads()))
     return bounds, leaves, reads
 
 
@@ -534,5 +539,5 @@ def _bnb_batch(prob: BnbProblem, tasks: np.ndarray, tau0: float, margin: float, 
     out_t = np.full((nb, k_max), -1, np.int64)
     counters = np.zeros((nb, 4 + top_k + 1), np.int64)
     split(_bnb_share, nb, prob, tasks, float(tau0), float(margin), int(k_max), float(rad2), float(yaw_steps), depth,
-          out_c, out_r, out_k, out_t, counters, shares=min(nb, 64))
+          out_c, out_r, out_k, out_t, counters, shares=min(nb, SHARES_PER_THREAD * threads()))
     return out_c, out_r, out_k, out_t, counters
