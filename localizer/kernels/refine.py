@@ -23,7 +23,7 @@ def _descend(field: FieldView, px: np.ndarray, py: np.ndarray, sig2: np.ndarray,
              allowed: np.ndarray, res: float, max_moves: int, poses: np.ndarray, evals: np.ndarray) -> None:
     """Descend every row of ``poses`` (N, 3; grid frame) in place.
 
-    ``steps`` (L, 3) holds each level's (xy, xy, yaw) step and ``sig2`` (L, P) its σ²;
+    ``steps`` (L, 2) holds each level's (xy, yaw) step and ``sig2`` (L, P) its σ²;
     ``allowed`` (rows, cols) bool is where a pose may stand (the cell that contains it).
     ``evals[n]`` counts the J evaluations of seed n (27 per move tried).
     """
@@ -55,8 +55,8 @@ def _descend_share(start, stride, field, px, py, sig2, loss, steps, allowed, res
                     for dj in (-1.0, 0.0, 1.0):
                         for dk in (-1.0, 0.0, 1.0):
                             tx = x + di * steps[lvl, 0]
-                            ty = y + dj * steps[lvl, 1]
-                            tt = th + dk * steps[lvl, 2]
+                            ty = y + dj * steps[lvl, 0]
+                            tt = th + dk * steps[lvl, 1]
                             col = int(math.floor(tx / res))
                             row = n_rows - 1 - int(math.floor(ty / res))
                             if 0 <= row < n_rows and 0 <= col < n_cols and allowed[row, col]:

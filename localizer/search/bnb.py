@@ -222,18 +222,16 @@ def branch_and_bound(
     target, kernel_margin = -math.inf, margin
     retarget = None
     if extra is not None and incumbent_pose is not None:
-        # every leaf that could beat q0 by J + extra has J below J(q0) + extra(q0); the
-        # sub-search minimum is <= J*, so each root keeps what lies below that
-        widen = min(float(extra(pts, incumbent_pose[None, :])), extra_cap * len(pts))
-        target = incumbent + widen
-        tau0 = max(tau0, target * (1 + 1e-12) + 1e-12)
-        kernel_margin = max(margin, tau0 - float(sub_cost[0]))
 
         def retarget(pose: FloatArray, cost: float) -> float:
-            # a leaf q of J(q) found below the target lowers it to J(q) + extra(q): the leaf of
-            # least J + extra has J below that too
+            # every leaf that could beat q by J + extra has J below J(q) + extra(q)
             return cost + min(float(extra(pts, pose[None, :])), extra_cap * len(pts))
 
+        # the sub-search minimum is <= J*, so each root keeps what lies below the target;
+        # each better leaf the search finds lowers it (`rounds`)
+        target = retarget(incumbent_pose, incumbent)
+        tau0 = max(tau0, target * (1 + 1e-12) + 1e-12)
+        kernel_margin = max(margin, tau0 - float(sub_cost[0]))
     cand_poses, cand_cost, exact_below = rounds(
         tree, tau0, True, margin, worst, counters, progress, (0.3, 0.8), target, kernel_margin, retarget,
     )

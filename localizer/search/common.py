@@ -149,13 +149,13 @@ def refine_grid(
     poses = np.array(seeds_grid, dtype=np.float64, copy=True).reshape(-1, 3)
     schedule = [(xy_step / 2**lvl, yaw_step / 2**lvl, True) for lvl in range(1, levels + 1)]
     schedule.append((schedule[-1][0] if schedule else xy_step, schedule[-1][1] if schedule else yaw_step, False))
-    steps = np.array([(step_xy, step_xy, step_yaw) for step_xy, step_yaw, _ in schedule], dtype=np.float64)
+    steps = np.array([(step_xy, step_yaw) for step_xy, step_yaw, _ in schedule], dtype=np.float64)
     sig2 = np.stack([(points.inflated(step_xy / 2, step_yaw / 2) if inflate else points).sigma2
                      for step_xy, step_yaw, inflate in schedule]).astype(np.float64)
     view = points.view()
     evals = np.zeros(len(poses), np.int64)
     if len(poses):
-        _descend(field.view(), view.px, view.py, np.ascontiguousarray(sig2), model.view(), steps,
+        _descend(field.view(), view.px, view.py, sig2, model.view(), steps,
                  np.ascontiguousarray(allowed, dtype=np.bool_), field.frame.resolution, max_moves, poses, evals)
     return poses, int(evals.sum())
 
