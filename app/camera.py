@@ -61,23 +61,29 @@ def fit_when_ready(client: viser.ClientHandle, fit: Callable[[viser.ClientHandle
     that reports its first pose again within `REFIT_S` had the fit undone by messages
     that reached it later (seen on a busy machine): it is fitted again, and so is one that
     reports the page's own default view (`PAGE_DEFAULT_VIEW`; a reloaded page reports it
-    after the server's view). A pose here is a look-at and a distance, so that the same view
-    re-levelled (`CameraWatch`) counts too.
+    after the server's view), or a canvas of another size than the last fit's (a page
+    still laying out when it first reported: a fit to that size left the map a third too
+    large). A pose here is a look-at and a distance, so that the same view re-levelled
+    (`CameraWatch`) counts too.
     """
     lock = threading.Lock()
     first: list[np.ndarray] = []
     since = [0.0]
+    fitted_size = [(0, 0)]
 
     def on_camera(cam: viser.CameraHandle) -> None:
         look_at = np.asarray(cam.look_at, float)
         pose = np.append(look_at, np.linalg.norm(np.asarray(cam.position, float) - look_at))
+        size = (int(cam.image_width), int(cam.image_height))
         with lock:
             if not first:
                 first.append(pose)
                 since[0] = time.monotonic()
             elif not (time.monotonic() - since[0] < REFIT_S
-                      and (np.allclose(pose, first[0], atol=1e-6) or np.allclose(pose, PAGE_DEFAULT_VIEW, atol=1e-3))):
+                      and (np.allclose(pose, first[0], atol=1e-6) or np.allclose(pose, PAGE_DEFAULT_VIEW, atol=1e-3)
+                           or size != fitted_size[0])):
                 return
+            fitted_size[0] = size
         fit(client)
 
     client.camera.on_update(on_camera)

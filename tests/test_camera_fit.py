@@ -14,6 +14,7 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
+import pytest
 
 from app import camera
 
@@ -33,11 +34,13 @@ class FakeCamera:
         self.callbacks.append(fn)
 
     def report(self, position: tuple[float, float, float], look_at: tuple[float, float, float],
-               wxyz: tuple[float, float, float, float] | None = None) -> None:
-        """The page reports this camera."""
+               wxyz: tuple[float, float, float, float] | None = None, size: tuple[int, int] | None = None) -> None:
+        """The page reports this camera (and, with ``size``, a new canvas size)."""
         self.position, self.look_at = np.array(position), np.array(look_at)
         if wxyz is not None:
             self.wxyz = np.array(wxyz)
+        if size is not None:
+            self.image_width, self.image_height = size
         self.update_timestamp += 1.0
         for fn in list(self.callbacks):
             fn(self)
@@ -75,6 +78,21 @@ def test_a_late_default_view_is_fitted_again_even_after_the_servers_view_came_fi
 def test_a_view_the_user_moved_to_is_left_alone() -> None:
     cam, fits = watched_page(FITTED)
     cam.report((4.0, 2.0, 10.0), (4.0, 2.01, 0.0), wxyz=LEVEL)
+    assert fits == [1]
+
+
+def test_a_canvas_that_changed_size_after_the_first_fit_is_fitted_again() -> None:
+    cam, fits = watched_page(DEFAULT)  # the page reported while still laying out
+    cam.report(*FITTED, wxyz=LEVEL, size=(1100, 700))  # the fit arrives, at the canvas's final size
+    assert len(fits) == 2
+    cam.report(*FITTED, wxyz=LEVEL, size=(1100, 700))  # the report of that refit: nothing more
+    assert len(fits) == 2
+
+
+def test_a_window_resized_long_after_the_first_fit_keeps_its_view(monkeypatch: pytest.MonkeyPatch) -> None:
+    cam, fits = watched_page(DEFAULT)
+    monkeypatch.setattr(camera, "REFIT_S", 0.0)  # the first report is long past
+    cam.report(*FITTED, wxyz=LEVEL, size=(1920, 1080))
     assert fits == [1]
 
 
