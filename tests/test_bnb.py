@@ -248,6 +248,25 @@ def test_bnb_best_leaf_equals_exhaustive_leaves(origin, region):
     np.testing.assert_allclose(pose[:2] % prepared.frame.resolution, prepared.frame.resolution / 2, atol=1e-9)
 
 
+def test_given_incumbents_keep_the_best_leaf_exact_and_only_change_the_work(small):
+    prepared, _, scan = small
+    model = ModelConfig()
+    cfg = Settings(model=model).replace(bnb_points=40, bnb_depth=4)
+    points = scan_points([scan], model)
+    found = branch_and_bound(prepared, points, model, cfg.search, cfg.bnb, cfg.hypotheses)
+    at_best = branch_and_bound(prepared, points, model, cfg.search, cfg.bnb, cfg.hypotheses,
+                               incumbents=found.poses[:1])
+    assert at_best.cost[0] == found.cost[0] and at_best.stats.sub_lookups == 0
+    np.testing.assert_array_equal(at_best.poses[0], found.poses[0])
+    assert at_best.stats.incumbent == found.cost[0]  # J*'s own pose: the least threshold
+    far = found.poses[-1:] + np.array([[0.0, 0.0, math.pi]])  # a poor incumbent: more work, same answer
+    worse = branch_and_bound(prepared, points, model, cfg.search, cfg.bnb, cfg.hypotheses, incumbents=far)
+    assert worse.cost[0] == found.cost[0] and worse.lookups >= at_best.lookups
+    for bad in (np.array([[-50.0, 0.5, 0.0]]), np.array([[np.nan, 0.5, 0.0]]), np.empty((0, 3)), np.zeros((1, 2))):
+        with pytest.raises(LocalizerError, match="incumbent"):
+            branch_and_bound(prepared, points, model, cfg.search, cfg.bnb, cfg.hypotheses, incumbents=bad)
+
+
 @pytest.mark.parametrize("truth", [(2.3, 2.1, 0.4), (8.6, 1.4, -2.6)])
 def test_localize_with_bnb_finds_the_true_pose(truth):
     grid = room_map()

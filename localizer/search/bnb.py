@@ -141,6 +141,7 @@ def branch_and_bound(
     pool: int | None = None,
     extra: Callable[[ScanPoints, FloatArray], float] | None = None,
     extra_cap: float = math.inf,
+    incumbents: FloatArray | None = None,
 ) -> BnbResult:
     """Up to ``pool`` (default ``search.top_k``) distinct leaves of lowest J, over all free
     cells and 360°.
@@ -155,6 +156,10 @@ def branch_and_bound(
     ``extra_cap`` per point above J(q₀), so that the pool holds the leaf of least
     J + extra whenever it is certified (`bnb_search`). Each better leaf q that the search
     finds lowers that bound to J(q) + extra(q) (capped alike), never below J* + margin.
+
+    ``incumbents`` (grid-frame poses, at least one) replaces the sub-search: their full J
+    bounds J* instead. The result is as exact; only the work changes (with J*'s own pose,
+    it is the least work this tree can do: `scripts/search_floor.py`).
     """
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -194,14 +199,20 @@ def branch_and_bound(
 
     # 1. an eighth of the points: cheap rounds that find the pose of least J on them (no
     #    margin: only an incumbent is wanted, the full search below is exact on its own)
-    n_sub = min(len(pts), max(SUB_POINTS_MIN, len(pts) // SUB_FRACTION))
-    sub = pts.subset(np.arange(n_sub))
     k_root = search.top_k
     pool = k_root if pool is None else max(pool, k_root)
-    sub_tree = Tree(problem(prepared, sub, tables.first_points(n_sub), model, search.region, roots),
-                    n_roots, k_root, k_root, nms, hypotheses, to_poses)
-    sub_poses, sub_cost, _ = rounds(sub_tree, config.tau_start * n_sub, True, 0.0, _max_cost(model, len(sub)),
-                                    counters, progress, (0.02, 0.3))
+    if incumbents is None:
+        n_sub = min(len(pts), max(SUB_POINTS_MIN, len(pts) // SUB_FRACTION))
+        sub = pts.subset(np.arange(n_sub))
+        sub_tree = Tree(problem(prepared, sub, tables.first_points(n_sub), model, search.region, roots),
+                        n_roots, k_root, k_root, nms, hypotheses, to_poses)
+        sub_poses, sub_cost, _ = rounds(sub_tree, config.tau_start * n_sub, True, 0.0, _max_cost(model, len(sub)),
+                                        counters, progress, (0.02, 0.3))
+    else:  # J >= 0 is the only lower bound of J* then
+        sub_poses, sub_cost = np.atleast_2d(np.asarray(incumbents, float)), np.zeros(1)
+        ok = sub_poses.shape[1] == 3 and len(sub_poses) > 0 and bool(np.isfinite(sub_poses).all())
+        if not (ok and frames.on_map(frame, *frames.cell_containing(frame, sub_poses[:, 0], sub_poses[:, 1])).all()):
+            raise LocalizerError("incumbents must be finite (x, y, yaw) grid-frame poses on the map")
     sub_rounds, sub_lookups = counters.rounds, counters.lookups
     timing["sub_s"] = time.perf_counter() - t1
 
