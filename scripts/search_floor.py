@@ -9,14 +9,14 @@ the other in one process:
   exact search over these nodes and bounds, in any order (best-first included), must
   look at least at the nodes whose bound lies below J*, which is what this one does.
 
-It prints per building the median lookups of each, their ratio, and their median and p90
-times; with ``--old-json`` (the ``--json`` of a ``bench --against`` run) also both
-against the old side's lookups on the same cases (lookups are deterministic, times
-are not: compare times only within one run).
+With ``--against OLD_CHECKOUT`` an old checkout answers the same cases too, in its own
+process (the worker of ``bench --against``), interleaved case by case with the two runs
+here; the side that goes first alternates. It prints per building the median lookups,
+the median and p90 times, and the ratios: floor to default, and both to the old code.
 
 Usage::
 
-    .venv/bin/python scripts/search_floor.py [--cases 20] [--split even,odd,thirds] [--old-json against.json]
+    .venv/bin/python scripts/search_floor.py [--cases 20] [--split even,odd,thirds] [--against /tmp/old] [--threads 2]
 
 Needs ``../shared/data``.
 """
@@ -24,7 +24,8 @@ Needs ``../shared/data``.
 from __future__ import annotations
 
 import argparse
-import json
+import math
+import os
 import sys
 import tempfile
 import time
@@ -38,9 +39,10 @@ sys.path.insert(0, str(ROOT))
 
 import localizer  # noqa: E402
 from localizer import Settings, load_map, localize, prepare  # noqa: E402
-from localizer.bench.compare import _cases  # noqa: E402
+from localizer.bench.compare import _cases, _Side  # noqa: E402
 from localizer.bench.core import building_name  # noqa: E402
 from localizer.maps import save_map  # noqa: E402
+from localizer.scans import to_echo_yaml  # noqa: E402
 from localizer.search import bnb  # noqa: E402
 
 LOGS = ROOT.parent / "shared" / "data" / "logs" / "radish_gmapping_corrected"
@@ -57,14 +59,33 @@ class Recorder:
 
     def __call__(self, *args: Any, **kwargs: Any) -> bnb.BnbResult:
         """`bnb.branch_and_bound` with this recorder's incumbents (``None``: its own sub-search)."""
-        self.last = self.real(*args, incumbents=self.incumbents, **kwargs)
+        kwargs["incumbents"] = self.incumbents
+        self.last = self.real(*args, **kwargs)
         return self.last
 
 
 def _timed(pm: Any, scan: Any, settings: Settings) -> tuple[float, int]:
+    """Wall seconds of one `localize`, and its lookups."""
     t0 = time.perf_counter()
     h = localize(pm, [scan], settings)
-    return time.perf_counter() - t0, int(h.stats.to_dict()["lookups"])
+    wall = time.perf_counter() - t0
+    return wall, h.stats.lookups
+
+
+def _row(label: str, a: np.ndarray) -> str:
+    """One table row of columns (lookups default, floor, old; seconds default, floor, old)."""
+    def ms(col: int) -> str:
+        return f"{np.median(a[:, col]) * 1e3:.1f} / {np.percentile(a[:, col], 90) * 1e3:.1f}"
+
+    def ratio(num: int, den: int) -> str:
+        med = np.median(a[:, num]) / np.median(a[:, den])
+        return f"{med:.2f} / {np.percentile(a[:, num], 90) / np.percentile(a[:, den], 90):.2f}"
+
+    old = "- | - | - | -"
+    if np.isfinite(a[:, 5]).all():
+        old = f"{ms(5)} | {np.median(a[:, 1] / a[:, 2]):.2f} | {ratio(3, 5)} | {ratio(4, 5)}"
+    return (f"| {label} | {np.median(a[:, 0]) / 1e6:.1f}M / {np.median(a[:, 1]) / 1e6:.1f}M | {ms(3)} | {ms(4)} "
+            f"| {np.percentile(a[:, 4], 90) / np.median(a[:, 4]):.2f} | {ratio(4, 3)} | {old} |")
 
 
 def main() -> int:
@@ -72,49 +93,59 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=20)
     ap.add_argument("--split", default="even,odd,thirds")
-    ap.add_argument("--old-json", type=Path, help="a `globloc bench --against ... --json` document")
+    ap.add_argument("--against", type=Path, help="an old checkout, timed on the same cases")
+    ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     if not LOGS.is_dir():
         print(f"no shared logs at {LOGS}", file=sys.stderr)
         return 2
-    old = json.loads(args.old_json.read_text())["cases"] if args.old_json else {}
+    os.environ["NUMBA_NUM_THREADS"] = str(args.threads)  # before numba starts, as in the old side
+    old = _Side("old", args.against.resolve(), args.threads) if args.against else None
     localizer.warm_up()
     rec = Recorder()
-    bnb.branch_and_bound = rec  # type: ignore[assignment]  # bnb_search looks it up at call time
+    bnb.branch_and_bound = rec  # bnb_search looks it up at call time
     default, floor = Settings(), Settings().replace(bnb_margin=0.0, rank_pool=0)
-    print("| building | lookups default / floor (median) | floor / default | default ms median / p90 "
-          "| floor ms median / p90 | floor p90 / median | default / old lookups | floor / old lookups |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
-    with tempfile.TemporaryDirectory() as tmp:
-        for split in args.split.split(","):
-            for name in NAMES:
-                log = LOGS / f"{name}-corrected.log.gz"
-                queries, grid = _cases(log, split, args.cases, 0)
-                pm = prepare(load_map(save_map(grid, Path(tmp) / f"{name}-{split}.yaml")))
-                rec.incumbents = None
-                localize(pm, [queries[0]])
-                rows = []
-                for scan in queries:
+    print("| building | lookups default / floor (median) | default ms median / p90 | floor ms median / p90 "
+          "| floor p90 / median | floor / default (median / p90) | old ms median / p90 | floor / old lookups "
+          "| default / old (median / p90) | floor / old (median / p90) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for split in args.split.split(","):
+                for name in NAMES:
+                    log = LOGS / f"{name}-corrected.log.gz"
+                    label = f"{building_name(log)} ({split})"
+                    queries, grid = _cases(log, split, args.cases, 0)
+                    map_path = save_map(grid, Path(tmp) / f"{name}-{split}.yaml")
+                    files = []
+                    for n, scan in enumerate(queries):
+                        files.append(Path(tmp) / f"{name}-{split}-{n}.yaml")
+                        files[-1].write_text(to_echo_yaml(scan))
+                    pm = prepare(load_map(map_path))
                     rec.incumbents = None
-                    w0, l0 = _timed(pm, scan, default)
-                    assert rec.last is not None
-                    rec.incumbents = rec.last.poses[:1].copy()
-                    w1, l1 = _timed(pm, scan, floor)
-                    rows.append((l0, l1, w0, w1))
-                a = np.array(rows, float)
-                label = f"{building_name(log)} ({split})"
-                vs_old = "| - | -"
-                if label in old:
-                    ol = np.array([c["stats"]["lookups"] for c in old[label]["old"]], float)
-                    if len(ol) == len(a):
-                        vs_old = f"| {np.median(a[:, 0] / ol):.2f} | {np.median(a[:, 1] / ol):.2f}"
-
-                def ms(col: int, a: np.ndarray = a) -> str:
-                    return f"{np.median(a[:, col]) * 1e3:.1f} / {np.percentile(a[:, col], 90) * 1e3:.1f}"
-
-                print(f"| {label} | {np.median(a[:, 0]) / 1e6:.1f}M / {np.median(a[:, 1]) / 1e6:.1f}M "
-                      f"| {np.median(a[:, 1] / a[:, 0]):.2f} | {ms(2)} | {ms(3)} "
-                      f"| {np.percentile(a[:, 3], 90) / np.median(a[:, 3]):.2f} {vs_old} |", flush=True)
+                    localize(pm, [queries[0]])
+                    if old is not None:
+                        old.ask({"op": "map", "name": label, "yaml": str(map_path), "warm": str(files[0])})
+                    rows = []
+                    for n, (scan, path) in enumerate(zip(queries, files, strict=True)):
+                        old_s = old_lookups = math.nan
+                        mount = list(scan.T_base_lidar) if scan.T_base_lidar is not None else None
+                        if old is not None and n % 2:
+                            reply = old.ask({"op": "case", "name": label, "scan": str(path), "T_base_lidar": mount})
+                            old_s, old_lookups = reply["wall_s"], reply["stats"]["lookups"]
+                        rec.incumbents = None
+                        w0, l0 = _timed(pm, scan, default)
+                        assert rec.last is not None
+                        rec.incumbents = rec.last.poses[:1].copy()
+                        w1, l1 = _timed(pm, scan, floor)
+                        if old is not None and not n % 2:
+                            reply = old.ask({"op": "case", "name": label, "scan": str(path), "T_base_lidar": mount})
+                            old_s, old_lookups = reply["wall_s"], reply["stats"]["lookups"]
+                        rows.append((l0, l1, old_lookups, w0, w1, old_s))
+                    print(_row(label, np.array(rows, float)), flush=True)
+    finally:
+        if old is not None:
+            old.close()
     return 0
 
 
