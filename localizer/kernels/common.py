@@ -61,6 +61,14 @@ def _rho(z, loss_id, param):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, inline="always")
+def _cell_containing(u, v, res, n_rows):  # type: ignore[no-untyped-def]
+    """``(row, col)`` of the map cell that contains grid-frame point (u, v): the kernels'
+    copy of `localizer.frames.cell_containing` (the indices may lie off the map).
+    """
+    return n_rows - 1 - int(math.floor(v / res)), int(math.floor(u / res))
+
+
+@njit(cache=True, inline="always")
 def _bilinear(dist, r0, c0, fr, fc):  # type: ignore[no-untyped-def]
     """Bilinear interpolation between cells (r0, c0) .. (r0 + 1, c0 + 1) at fractions (fr, fc)."""
     top = dist[r0, c0] * (1.0 - fc) + dist[r0, c0 + 1] * fc

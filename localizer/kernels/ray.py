@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .common import FieldView, _sample
+from .common import FieldView, _cell_containing, _sample
 from .threads import share, split
 
 
@@ -37,16 +37,14 @@ def _raycast_counts(hits, passes, res, n_rows, ox, oy, ex, ey, valid):  # type: 
         last_c = -1
         for j in range(max(n, 0)):
             t = (j * 0.5 * res) / length
-            c = int(math.floor((ox[k] + t * dx) / res))
-            r = n_rows - 1 - int(math.floor((oy[k] + t * dy) / res))
+            r, c = _cell_containing(ox[k] + t * dx, oy[k] + t * dy, res, n_rows)
             if r == last_r and c == last_c:
                 continue
             last_r = r
             last_c = c
             if 0 <= r < h and 0 <= c < w:
                 passes[r, c] += 1
-        c = int(math.floor(ex[k] / res))
-        r = n_rows - 1 - int(math.floor(ey[k] / res))
+        r, c = _cell_containing(ex[k], ey[k], res, n_rows)
         if 0 <= r < h and 0 <= c < w:
             hits[r, c] += 1
 

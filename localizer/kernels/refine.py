@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .common import FieldView, LossView, PointsView
+from .common import FieldView, LossView, PointsView, _cell_containing
 from .cost import _pose_cost
 from .threads import share, split
 
@@ -57,8 +57,7 @@ def _descend_share(start, stride, field, px, py, sig2, loss, steps, allowed, res
                             tx = x + di * steps[lvl, 0]
                             ty = y + dj * steps[lvl, 0]
                             tt = th + dk * steps[lvl, 1]
-                            col = int(math.floor(tx / res))
-                            row = n_rows - 1 - int(math.floor(ty / res))
+                            row, col = _cell_containing(tx, ty, res, n_rows)
                             if 0 <= row < n_rows and 0 <= col < n_cols and allowed[row, col]:
                                 j = _pose_cost(field, pts, loss, tx, ty, tt)
                                 if j < best:
