@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -72,6 +72,27 @@ def _timed(pm: Any, scan: Any, settings: Settings) -> tuple[float, int]:
     return wall, h.stats.lookups
 
 
+def _default_and_floor(rec: Recorder, pm: Any, scan: Any, default: Settings,
+                       floor: Settings) -> tuple[float, int, float, int]:
+    """One case as it ships, then at the floor (J*'s leaf from that run as the incumbent):
+    ``(default s, default lookups, floor s, floor lookups)``.
+    """
+    rec.incumbents = None
+    w0, l0 = _timed(pm, scan, default)
+    assert rec.last is not None
+    rec.incumbents = rec.last.poses[:1].copy()
+    w1, l1 = _timed(pm, scan, floor)
+    return w0, l0, w1, l1
+
+
+def _ask_old(old: _Side | None, request: dict[str, Any]) -> tuple[float, float]:
+    """The old checkout's wall seconds and lookups for one case (NaN without one)."""
+    if old is None:
+        return math.nan, math.nan
+    reply = old.ask(request)
+    return reply["wall_s"], reply["stats"]["lookups"]
+
+
 def _row(label: str, a: np.ndarray) -> str:
     """One table row of columns (lookups default, floor, old; seconds default, floor, old)."""
     def ms(col: int) -> str:
@@ -99,7 +120,7 @@ def main() -> int:
     if not LOGS.is_dir():
         print(f"no shared logs at {LOGS}", file=sys.stderr)
         return 2
-    os.environ["NUMBA_NUM_THREADS"] = str(args.threads)  # before numba starts, as in the old side
+    numba.set_num_threads(args.threads)  # the old side gets NUMBA_NUM_THREADS (`_Side`)
     old = _Side("old", args.against.resolve(), args.threads) if args.against else None
     localizer.warm_up()
     rec = Recorder()
@@ -128,20 +149,14 @@ def main() -> int:
                         old.ask({"op": "map", "name": label, "yaml": str(map_path), "warm": str(files[0])})
                     rows = []
                     for n, (scan, path) in enumerate(zip(queries, files, strict=True)):
-                        old_s = old_lookups = math.nan
                         mount = list(scan.T_base_lidar) if scan.T_base_lidar is not None else None
-                        if old is not None and n % 2:
-                            reply = old.ask({"op": "case", "name": label, "scan": str(path), "T_base_lidar": mount})
-                            old_s, old_lookups = reply["wall_s"], reply["stats"]["lookups"]
-                        rec.incumbents = None
-                        w0, l0 = _timed(pm, scan, default)
-                        assert rec.last is not None
-                        rec.incumbents = rec.last.poses[:1].copy()
-                        w1, l1 = _timed(pm, scan, floor)
-                        if old is not None and not n % 2:
-                            reply = old.ask({"op": "case", "name": label, "scan": str(path), "T_base_lidar": mount})
-                            old_s, old_lookups = reply["wall_s"], reply["stats"]["lookups"]
-                        rows.append((l0, l1, old_lookups, w0, w1, old_s))
+                        request = {"op": "case", "name": label, "scan": str(path), "T_base_lidar": mount}
+                        if n % 2:  # the side that goes first alternates
+                            old_s, old_lookups = _ask_old(old, request)
+                        here = _default_and_floor(rec, pm, scan, default, floor)
+                        if not n % 2:
+                            old_s, old_lookups = _ask_old(old, request)
+                        rows.append((here[1], here[3], old_lookups, here[0], here[2], old_s))
                     print(_row(label, np.array(rows, float)), flush=True)
     finally:
         if old is not None:

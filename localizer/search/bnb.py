@@ -210,9 +210,11 @@ def branch_and_bound(
                                         counters, progress, (0.02, 0.3))
     else:  # J >= 0 is the only lower bound of J* then
         sub_poses, sub_cost = np.atleast_2d(np.asarray(incumbents, float)), np.zeros(1)
-        ok = sub_poses.shape[1] == 3 and len(sub_poses) > 0 and bool(np.isfinite(sub_poses).all())
-        if not (ok and frames.on_map(frame, *frames.cell_containing(frame, sub_poses[:, 0], sub_poses[:, 1])).all()):
-            raise LocalizerError("incumbents must be finite (x, y, yaw) grid-frame poses on the map")
+        if not (sub_poses.ndim == 2 and sub_poses.shape[1] == 3 and len(sub_poses) and np.isfinite(sub_poses).all()):
+            raise LocalizerError("incumbents must be finite (x, y, yaw) grid-frame poses, one per row")
+    rows, cols = frames.cell_containing(frame, sub_poses[:, 0], sub_poses[:, 1])
+    if not frames.on_map(frame, rows, cols).all():  # only given incumbents can lie off it
+        raise LocalizerError("an incumbent pose lies off the map")
     sub_rounds, sub_lookups = counters.rounds, counters.lookups
     timing["sub_s"] = time.perf_counter() - t1
 
@@ -220,7 +222,6 @@ def branch_and_bound(
     tree = Tree(problem(prepared, pts, tables, model, search.region, roots),
                 n_roots, k_root, pool, nms, hypotheses, to_poses)
     incumbent, incumbent_pose = math.inf, None
-    rows, cols = frames.cell_containing(frame, sub_poses[:, 0], sub_poses[:, 1])
     for pose, r, c in zip(sub_poses, rows, cols, strict=True):
         t = int(round(pose[2] / step)) % n_t
         value = float(_node_value(tree.problem, 0, 0, int(r), int(c), t))
